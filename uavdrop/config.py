@@ -1,0 +1,465 @@
+"""Typed, frozen configuration loaded from ``config.toml`` and validated before anything flies.
+
+Every field carries a one-line doc with its unit and its allowed range in the dataclass field's
+metadata (see :func:`spec`). Keys in the file carry their unit in the name (``mass_kg``,
+``max_tilt_deg``); angles are given in degrees in the file only and read in radians through the
+``*_rad`` properties. A bad file raises :class:`ConfigError` naming the key, the value and what
+is allowed; the CLI turns that into exit code 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import operator
+import os
+import tomllib
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar, get_args, get_origin
+
+T = TypeVar("T")
+
+Vec3 = tuple[float, float, float]
+
+
+class ConfigError(ValueError):
+    """A configuration file or override that cannot be flown; the message names every bad key."""
+
+
+def spec(
+    doc: str,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+) -> Any:
+    """A dataclass field with its doc (unit included) and numeric bounds, checked at load time."""
+    return field(metadata={"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le})
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """The multirotor and its autopilot's inner loops as the controller models them (Eq. 7-8)."""
+
+    mass_kg: float = spec("UAV mass m without the load [kg]", gt=0, le=100)
+    k_roll: float = spec("roll loop gain K_phi [-]", gt=0, le=2)
+    tau_roll_s: float = spec("roll loop time constant tau_phi [s]", gt=0, le=2)
+    k_pitch: float = spec("pitch loop gain K_theta [-]", gt=0, le=2)
+    tau_pitch_s: float = spec("pitch loop time constant tau_theta [s]", gt=0, le=2)
+    k_yaw: float = spec("yaw loop gain K_psi [-]", gt=0, le=2)
+    tau_yaw_s: float = spec("yaw loop time constant tau_psi [s]", gt=0, le=5)
+    k_climb: float = spec("climb-rate loop gain K_z [-]", gt=0, le=2)
+    tau_climb_s: float = spec("climb-rate loop time constant tau_z [s]", gt=0, le=5)
+    max_tilt_deg: float = spec("roll and pitch setpoint limit (the set U) [deg]", gt=0, le=45)
+    max_climb_mps: float = spec("climb-rate setpoint limit, upwards [m/s]", gt=0, le=10)
+    max_descent_mps: float = spec("climb-rate setpoint limit, downwards [m/s]", gt=0, le=10)
+    wpnav_speed_up_mps: float = spec(
+        "autopilot WPNAV_SPEED_UP: climb at thrust 1 [m/s]", gt=0, le=10
+    )
+    wpnav_speed_dn_mps: float = spec(
+        "autopilot WPNAV_SPEED_DN: descent at thrust 0 [m/s]", gt=0, le=10
+    )
+
+    @property
+    def max_tilt_rad(self) -> float:
+        """Roll and pitch setpoint limit [rad]."""
+        return math.radians(self.max_tilt_deg)
+
+
+@dataclass(frozen=True)
+class LoadConfig:
+    """The cable-suspended load."""
+
+    mass_kg: float = spec("load mass m_L [kg]", gt=0, le=20)
+    cable_length_m: float = spec(
+        "taut cable length l from the vehicle's centre of mass [m]", gt=0.1, le=20
+    )
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The downward camera: OpenCV pinhole intrinsics, distortion and its mounting on the body."""
+
+    width_px: int = spec("image width [px]", ge=16, le=8192)
+    height_px: int = spec("image height [px]", ge=16, le=8192)
+    fx_px: float = spec("focal length along x [px]", gt=0)
+    fy_px: float = spec("focal length along y [px]", gt=0)
+    cx_px: float = spec("principal point x [px]", ge=0)
+    cy_px: float = spec("principal point y [px]", ge=0)
+    distortion: tuple[float, float, float, float, float] = spec(
+        "OpenCV distortion k1, k2, p1, p2, k3 [-]", ge=-10, le=10
+    )
+    p_C_B_m: Vec3 = spec("camera centre in the body frame B (FLU) [m]", ge=-5, le=5)
+    mount_rpy_deg: Vec3 = spec(
+        "camera rotation from the nominal nadir mount (image top = forward), roll-pitch-yaw [deg]",
+        ge=-180,
+        le=180,
+    )
+    rate_hz: float = spec("frame rate [Hz]", gt=0, le=240)
+    latency_s: float = spec("capture-to-application latency of a frame [s]", ge=0, le=1)
+
+    @property
+    def mount_rpy_rad(self) -> Vec3:
+        """Camera rotation from the nominal nadir mount [rad]."""
+        r, p, y = (math.radians(a) for a in self.mount_rpy_deg)
+        return (r, p, y)
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    """The ground target and the box it carries."""
+
+    height_m: float = spec(
+        "height h of the box top above the ground: the release plane [m]", ge=0, le=5
+    )
+    box_size_m: tuple[float, float] = spec("box length (along heading) and width [m]", gt=0, le=5)
+
+
+@dataclass(frozen=True)
+class BezierConfig:
+    """Target-motion prediction by constrained Bezier regression (Eq. 11-14)."""
+
+    window: int = spec("number N of past target positions in the regression [-]", ge=3, le=200)
+    order: int = spec("Bezier curve order n [-]", ge=2, le=12)
+    horizon_s: float = spec(
+        "prediction horizon t_p - t_N beyond the newest sample [s]", gt=0, le=10
+    )
+    v_max_mps: float = spec("target speed bound u_max per axis [m/s]", gt=0, le=50)
+    a_max_mps2: float = spec("target acceleration bound a_max per axis [m/s^2]", gt=0, le=50)
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    """The NMPC of Eq. 15-16."""
+
+    stages: int = spec("number of shooting stages N [-]", ge=2, le=200)
+    dt_s: float = spec("stage length [s]", gt=0, le=1)
+    z_des_m: float = spec("desired load height above the target's box top z_des [m]", gt=0, le=50)
+    psi_des_deg: float = spec("desired constant yaw psi_des, ENU (0 = east) [deg]", ge=-180, le=180)
+    q_p: Vec3 = spec("weights Q_p on the load-target position error x, y, z [1/m^2]", ge=0)
+    q_v: Vec3 = spec("weights Q_v on the load-target velocity error [s^2/m^2]", ge=0)
+    q_o: Vec3 = spec("weights Q_o on roll, pitch, yaw error [1/rad^2]", ge=0)
+    q_l: tuple[float, float, float, float] = spec(
+        "weights Q_L on phi_L, theta_L [1/rad^2] and their rates [s^2/rad^2]", ge=0
+    )
+    r: tuple[float, float, float, float] = spec(
+        "weights R on roll_ref, pitch_ref, yaw_ref [1/rad^2] and climb_ref [s^2/m^2]", ge=0
+    )
+    terminal_scale: float = spec("terminal cost J_t(t_p) as a multiple of the stage cost [-]", ge=0)
+    max_iterations: int = spec(
+        "SQP iterations per control step (1 = real-time iteration) [-]", ge=1, le=100
+    )
+    time_limit_ms: float = spec("solve time beyond which a step counts as an overrun [ms]", gt=0)
+
+
+@dataclass(frozen=True)
+class PidConfig:
+    """The cascaded PID baseline on the load position over the target."""
+
+    kp_pos: float = spec("position-to-velocity gain [1/s]", ge=0)
+    kp_vel: float = spec("velocity-to-tilt gain [rad/(m/s)]", ge=0)
+    ki_vel: float = spec("velocity integral gain [rad/m]", ge=0)
+    kd_swing: float = spec("load-swing damping gain on eta_L rate [-]", ge=0)
+    kp_z: float = spec("height-to-climb-rate gain [1/s]", ge=0)
+    max_speed_mps: float = spec("horizontal speed command limit [m/s]", gt=0)
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Which controller flies and how often."""
+
+    kind: Literal["nmpc", "pid"] = spec("controller that produces the setpoints")
+    rate_hz: float = spec("control and setpoint rate [Hz]", gt=0, le=400)
+    pid: PidConfig = spec("cascaded PID baseline")
+
+
+@dataclass(frozen=True)
+class ReleaseConfig:
+    """The release condition of Eq. 17-18 and its interlock."""
+
+    d_m: float = spec("release radius d: largest predicted horizontal miss [m]", gt=0, le=10)
+    gripper_latency_s: float = spec("command-to-open delay of the gripper [s]", ge=0, le=2)
+    consecutive: int = spec(
+        "consecutive satisfied checks before the gripper opens [-]", ge=1, le=100
+    )
+    max_estimate_age_s: float = spec("oldest estimate a release may rely on [s]", gt=0, le=5)
+    min_height_m: float = spec("lowest vehicle height above ground for a release [m]", ge=0)
+
+
+@dataclass(frozen=True)
+class EstimationConfig:
+    """Where load and target states come from."""
+
+    source: Literal["truth", "camera"] = spec(
+        "'camera' estimates; 'truth' reads the simulator (tests)"
+    )
+
+
+@dataclass(frozen=True)
+class LinksConfig:
+    """The companion's links to the autopilot and the Arduino."""
+
+    autopilot: Literal["ardupilot", "px4"] = spec("autopilot firmware family")
+    mavlink_url: str = spec("pymavlink connection URL (udpin:, udpout:, tcp:, serial device)")
+    mavlink_baud: int = spec("baud rate when mavlink_url is a serial device [bit/s]", gt=0)
+    source_system: int = spec("our MAVLink system id (the autopilot's) [-]", ge=1, le=255)
+    source_component: int = spec(
+        "our MAVLink component id (191 = onboard computer) [-]", ge=1, le=255
+    )
+    telemetry_hz: float = spec(
+        "requested ATTITUDE / LOCAL_POSITION_NED / IMU rate [Hz]", gt=0, le=400
+    )
+    heartbeat_hz: float = spec("companion heartbeat rate [Hz]", gt=0, le=50)
+    arduino_port: str = spec("Arduino serial device")
+    arduino_baud: int = spec("Arduino baud rate [bit/s]", gt=0)
+    arduino_heartbeat_hz: float = spec("heartbeat rate to the Arduino [Hz]", gt=0, le=50)
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits the application enforces whatever the controller asks."""
+
+    link_timeout_s: float = spec(
+        "autopilot silence that counts as MAVLink link loss [s]", gt=0, le=30
+    )
+    arduino_timeout_s: float = spec(
+        "load-cell silence that counts as Arduino link loss [s]", gt=0, le=30
+    )
+    min_alt_m: float = spec("lowest height above ground while tracking [m]", ge=0)
+    max_alt_m: float = spec("highest height above ground [m]", gt=0, le=500)
+    geofence_radius_m: float = spec(
+        "horizontal distance from home beyond which we return [m]", gt=0
+    )
+    max_tilt_deg: float = spec("measured tilt beyond which we level and hold [deg]", gt=0, le=60)
+    stall_timeout_s: float = spec("a task silent this long is treated as failed [s]", gt=0, le=30)
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """The mission the application flies."""
+
+    takeoff_alt_m: float = spec("take-off height above ground [m]", gt=0, le=100)
+    hold_s: float = spec("time to hold before landing in the spine mission [s]", ge=0, le=3600)
+    ready_timeout_s: float = spec("longest wait for the autopilot to be ready to arm [s]", gt=0)
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """Where results and logs go."""
+
+    dir: str = spec("folder for run results and flight logs")
+
+
+@dataclass(frozen=True)
+class SimAutopilotConfig:
+    """The simulated ArduPilot's true inner loops (measured on ArduCopter SITL), not the model's."""
+
+    tau_tilt_s: float = spec("roll/pitch first-order time constant [s]", gt=0, le=2)
+    delay_tilt_s: float = spec("roll/pitch dead time [s]", ge=0, le=1)
+    tau_climb_s: float = spec("climb-rate time constant [s]", gt=0, le=5)
+    delay_climb_s: float = spec("climb-rate dead time [s]", ge=0, le=2)
+    yaw_rate_max_dps: float = spec("largest yaw rate while turning to a yaw setpoint [deg/s]", gt=0)
+    guid_timeout_s: float = spec(
+        "GUID_TIMEOUT: setpoint silence before the vehicle levels [s]", ge=0.1, le=5
+    )
+    level_tau_s: float = spec("time constant of levelling after GUID_TIMEOUT [s]", gt=0, le=2)
+    ekf_ready_s: float = spec("time after start before a position estimate exists [s]", ge=0)
+    land_speed_mps: float = spec("LAND descent speed [m/s]", gt=0)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The simulated world's truth (only used by ``--sim`` and the tests)."""
+
+    physics_hz: float = spec("fixed integrator rate [Hz]", ge=200, le=5000)
+    drag_vehicle_nspm: float = spec("vehicle linear drag coefficient [N s/m]", ge=0)
+    drag_load_nspm: float = spec("load linear drag coefficient [N s/m]", ge=0)
+    tension_noise_n: float = spec("load-cell noise standard deviation [N]", ge=0)
+    tension_bias_n: float = spec("load-cell bias [N]")
+    tension_rate_hz: float = spec("load-cell sample rate (HX711: 80) [Hz]", gt=0, le=1000)
+    home_lat_deg: float = spec("latitude reported for home [deg]", ge=-90, le=90)
+    home_lon_deg: float = spec("longitude reported for home [deg]", ge=-180, le=180)
+    autopilot: SimAutopilotConfig = spec("simulated autopilot")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration: one section per table of ``config.toml``."""
+
+    vehicle: VehicleConfig = spec("vehicle")
+    load: LoadConfig = spec("load")
+    camera: CameraConfig = spec("camera")
+    target: TargetConfig = spec("target")
+    bezier: BezierConfig = spec("bezier")
+    nmpc: NmpcConfig = spec("nmpc")
+    control: ControlConfig = spec("control")
+    release: ReleaseConfig = spec("release")
+    estimation: EstimationConfig = spec("estimation")
+    links: LinksConfig = spec("links")
+    safety: SafetyConfig = spec("safety")
+    mission: MissionConfig = spec("mission")
+    log: LogConfig = spec("log")
+    sim: SimConfig = spec("sim")
+
+
+def default_config_path() -> Path:
+    """``$UAVDROP_CONFIG``, else ``./config.toml``, else the repository's ``config.toml``."""
+    env = os.environ.get("UAVDROP_CONFIG")
+    if env:
+        return Path(env)
+    cwd = Path("config.toml")
+    if cwd.is_file():
+        return cwd
+    return Path(__file__).resolve().parent.parent / "config.toml"
+
+
+def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = None) -> Config:
+    """Read, merge ``overrides`` (nested tables, e.g. a scenario's) and validate a config file."""
+    path = path or default_config_path()
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: no such file; pass an existing config.toml") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    if overrides:
+        raw = merge(raw, overrides)
+    return from_dict(Config, raw, source=str(path))
+
+
+def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep-merge ``over`` onto ``base`` (tables merge, other values replace)."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def from_dict(cls: type[T], raw: Mapping[str, Any], source: str = "config") -> T:
+    """Build dataclass ``cls`` from nested mappings; one :class:`ConfigError` lists all faults."""
+    errors: list[str] = []
+    obj = _build(cls, raw, "", errors)
+    if errors:
+        raise ConfigError(f"{source}: invalid configuration:\n  " + "\n  ".join(errors))
+    return typing.cast(T, obj)
+
+
+def describe(cfg: object, prefix: str = "") -> list[str]:
+    """Lines ``[section] key = value  # doc`` for printing a resolved configuration."""
+    lines: list[str] = []
+    hints = typing.get_type_hints(type(cfg))
+    for f in dataclasses.fields(cfg):  # type: ignore[arg-type]
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(hints[f.name]):
+            name = f"{prefix}.{f.name}" if prefix else f.name
+            lines.append(f"[{name}]")
+            lines.extend(describe(value, name))
+        else:
+            shown = list(value) if isinstance(value, tuple) else value
+            lines.append(f"{f.name} = {shown!r}  # {f.metadata.get('doc', '')}")
+    return lines
+
+
+def _build(cls: type[Any], raw: object, where: str, errors: list[str]) -> object | None:
+    section = f"[{where}]" if where else "top level"
+    if not isinstance(raw, Mapping):
+        errors.append(f"{section}: expected a table, got {raw!r}")
+        return None
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in raw:
+        if key not in fields:
+            allowed = ", ".join(fields)
+            errors.append(f"{section} {key}: unknown key; allowed keys are {allowed}")
+    values: dict[str, object] = {}
+    for name, f in fields.items():
+        path = f"{where}.{name}" if where else name
+        tp = hints[name]
+        if name not in raw:
+            kind = "section" if dataclasses.is_dataclass(tp) else "key"
+            errors.append(f"[{path}]: missing {kind} ({f.metadata.get('doc', '')})")
+            continue
+        if dataclasses.is_dataclass(tp):
+            values[name] = _build(typing.cast(type[Any], tp), raw[name], path, errors)
+        else:
+            values[name] = _check_value(tp, raw[name], f.metadata, path, errors)
+    if any(v is None for v in values.values()) or len(values) != len(fields):
+        return None
+    built: object = cls(**values)
+    return built
+
+
+def _check_value(
+    tp: Any, value: object, meta: Mapping[str, Any], path: str, errors: list[str]
+) -> object | None:
+    doc = meta.get("doc", "")
+    where = f"{_key(path)} = {value!r}"
+    origin = get_origin(tp)
+    if origin is Literal:
+        choices = get_args(tp)
+        if value not in choices:
+            errors.append(f"{where}: must be one of {', '.join(map(repr, choices))} ({doc})")
+            return None
+        return value
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, list | tuple) or len(value) != len(args):
+            errors.append(f"{where}: must be a list of {len(args)} numbers ({doc})")
+            return None
+        items = [
+            _check_scalar(args[i], v, meta, f"{path}[{i}]", errors) for i, v in enumerate(value)
+        ]
+        return None if any(i is None for i in items) else tuple(items)
+    return _check_scalar(tp, value, meta, path, errors)
+
+
+def _check_scalar(
+    tp: Any, value: object, meta: Mapping[str, Any], path: str, errors: list[str]
+) -> object | None:
+    doc = meta.get("doc", "")
+    where = f"{_key(path)} = {value!r}"
+    if tp is str:
+        if not isinstance(value, str):
+            errors.append(f"{where}: must be a string ({doc})")
+            return None
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            errors.append(f"{where}: must be true or false ({doc})")
+            return None
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            errors.append(f"{where}: must be an integer ({doc})")
+            return None
+        number: float = value
+    elif tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            errors.append(f"{where}: must be a number ({doc})")
+            return None
+        number = float(value)
+        if not math.isfinite(number):
+            errors.append(f"{where}: must be finite ({doc})")
+            return None
+    else:  # pragma: no cover - a programming error in the dataclasses above
+        raise TypeError(f"unsupported config type {tp!r} at {path}")
+    checks = {"gt": operator.gt, "ge": operator.ge, "lt": operator.lt, "le": operator.le}
+    signs = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+    limits = {k: meta[k] for k in checks if meta.get(k) is not None}
+    if not all(checks[k](number, b) for k, b in limits.items()):
+        allowed = " and ".join(f"{signs[k]} {b}" for k, b in limits.items())
+        errors.append(f"{where}: out of range, allowed {allowed} ({doc})")
+        return None
+    return int(number) if tp is int else number
+
+
+def _key(path: str) -> str:
+    section, _, key = path.rpartition(".")
+    return f"[{section}] {key}" if section else key

@@ -1,0 +1,211 @@
+"""The typed state shared by the application's tasks.
+
+Each datum is an immutable snapshot stamped with ``t``, the monotonic time [s] (the event loop's
+clock) of the measurement it came from, so any reader can tell how fresh it is. Each attribute of
+:class:`SharedState` has exactly one writer task, named in its doc; writers replace the snapshot,
+readers never mutate it. Frames: ENU inertial I, body B (FLU).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+Vec = NDArray[np.float64]
+
+
+def _zeros3() -> Vec:
+    return np.zeros(3)
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """The autopilot's view of the vehicle, converted to ENU/FLU at the MAVLink edge."""
+
+    t: float
+    """time of the newest message this snapshot holds [s, monotonic]"""
+    p_I: Vec = field(default_factory=_zeros3)
+    """position of the centre of mass in I (ENU, origin at the autopilot's local origin) [m]"""
+    v_I: Vec = field(default_factory=_zeros3)
+    """velocity in I [m/s]"""
+    a_I: Vec = field(default_factory=_zeros3)
+    """acceleration in I, gravity removed (v_dot of Eq. 7) [m/s^2]"""
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """roll, pitch, yaw of B in I (ENU/FLU, Z-Y-X; yaw 0 = east) [rad]"""
+    t_position: float = -math.inf
+    """time of the newest position/velocity [s]"""
+    t_attitude: float = -math.inf
+    """time of the newest attitude [s]"""
+    mode: str = "UNKNOWN"
+    """autopilot flight mode name (e.g. GUIDED, LAND)"""
+    armed: bool = False
+    """whether the motors are armed"""
+    has_position: bool = False
+    """whether the autopilot has a position estimate (EKF origin set)"""
+    battery_v: float = math.nan
+    """battery voltage [V]"""
+
+
+@dataclass(frozen=True)
+class TensionSample:
+    """One load-cell sample from the Arduino."""
+
+    t: float
+    """time the sample was received [s, monotonic]"""
+    tension_n: float
+    """cable tension |T| [N]"""
+    seq: int
+    """the Arduino's sequence number"""
+
+
+class GripperState(StrEnum):
+    """What the gripper is doing, as acknowledged by its controller."""
+
+    UNKNOWN = "unknown"
+    CLOSED = "closed"
+    OPENING = "opening"
+    OPEN = "open"
+
+
+@dataclass(frozen=True)
+class Gripper:
+    """The gripper at the cable's lower end."""
+
+    t: float
+    """time of the last acknowledgement or command [s]"""
+    state: GripperState = GripperState.UNKNOWN
+    """acknowledged state"""
+    commanded_open: bool = False
+    """whether an open command has been sent"""
+
+
+@dataclass(frozen=True)
+class LoadEstimate:
+    """The load's state (Eq. 1-3): cable unit vector, its rate and the load angles."""
+
+    t: float
+    """time of the newest measurement used [s]"""
+    n_I: Vec
+    """cable unit vector from the vehicle to the load in I [-]"""
+    ndot_I: Vec
+    """its time derivative [1/s]"""
+    eta_L: tuple[float, float]
+    """load angles phi_L, theta_L of Eq. 2 [rad]"""
+    etadot_L: tuple[float, float]
+    """their rates [rad/s]"""
+    tension_n: float = math.nan
+    """tension used for this estimate [N]"""
+
+
+@dataclass(frozen=True)
+class TargetTrack:
+    """The newest measured target position."""
+
+    t: float
+    """capture time of the frame (or truth sample) [s]"""
+    p_T_I: Vec
+    """box-top centre in I [m]"""
+    confidence: float = 1.0
+    """detector/tracker confidence in [0, 1]"""
+
+
+@dataclass(frozen=True)
+class TargetPrediction:
+    """Predicted target trajectory over the horizon (Bezier stage, Eq. 11-14)."""
+
+    t: float
+    """time of the newest sample the prediction starts from, t_N [s]"""
+    times: Vec
+    """absolute times of the samples [s]"""
+    p_T_I: Vec
+    """positions at ``times``, shape (K, 3) [m]"""
+    v_T_I: Vec
+    """velocities at ``times``, shape (K, 3) [m/s]"""
+    method: str = "bezier"
+    """"bezier", or "const_vel" when it fell back"""
+
+    def at(self, t: float) -> tuple[Vec, Vec]:
+        """Position and velocity at absolute time ``t`` (linear interpolation, held at the ends)."""
+        p = np.array([np.interp(t, self.times, self.p_T_I[:, i]) for i in range(3)])
+        v = np.array([np.interp(t, self.times, self.v_T_I[:, i]) for i in range(3)])
+        return p, v
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """An attitude and climb-rate setpoint for the autopilot's inner loops (the NMPC's input v)."""
+
+    t: float
+    """time it was computed [s]"""
+    roll: float
+    """roll reference phi_ref, ENU/FLU [rad]"""
+    pitch: float
+    """pitch reference theta_ref, ENU/FLU (positive: nose down, accelerates forward) [rad]"""
+    yaw: float
+    """yaw reference psi_ref, ENU (0 = east) [rad]"""
+    climb_mps: float
+    """vertical-speed reference v_z,ref, up positive [m/s]"""
+
+
+class Phase(StrEnum):
+    """Mission phases."""
+
+    PREFLIGHT = "preflight"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    HOLD = "hold"
+    SEARCH = "search"
+    APPROACH = "approach"
+    TRACK = "track"
+    RELEASE = "release"
+    EGRESS = "egress"
+    LAND = "land"
+    LANDED = "landed"
+    FAILSAFE = "failsafe"
+    ABORTED = "aborted"
+
+
+@dataclass
+class Health:
+    """Counters and flags about the links and tasks (writers: the named link or task)."""
+
+    mavlink_errors: int = 0
+    """MAVLink messages that failed to decode or were refused (writer: mavlink link)"""
+    arduino_errors: int = 0
+    """corrupt, truncated or garbage Arduino lines (writer: arduino link)"""
+    arduino_reconnects: int = 0
+    """times the Arduino port was re-opened (writer: arduino link)"""
+    setpoints_sent: int = 0
+    """SET_ATTITUDE_TARGET messages sent (writer: setpoint task)"""
+    failsafe_reason: str = ""
+    """why the supervisor took over, empty when it did not (writer: supervisor)"""
+
+
+@dataclass
+class SharedState:
+    """Everything the tasks share; each attribute's doc names its single writer."""
+
+    vehicle: VehicleState = field(default_factory=lambda: VehicleState(t=-math.inf))
+    """writer: the autopilot link's receive task"""
+    tension: TensionSample | None = None
+    """writer: the Arduino link's receive task"""
+    gripper: Gripper = field(default_factory=lambda: Gripper(t=-math.inf))
+    """writer: the Arduino link (acknowledgements)"""
+    load: LoadEstimate | None = None
+    """writer: the load-estimation task"""
+    target: TargetTrack | None = None
+    """writer: the target-perception task"""
+    prediction: TargetPrediction | None = None
+    """writer: the prediction task"""
+    setpoint: Setpoint | None = None
+    """writer: the control task"""
+    phase: Phase = Phase.PREFLIGHT
+    """writer: the mission task"""
+    phase_log: list[tuple[str, float]] = field(default_factory=list)
+    """(phase, time since start [s]) of each transition; writer: the mission task"""
+    health: Health = field(default_factory=Health)
+    """counters; each counter's doc names its writer"""
