@@ -1,1 +1,1 @@
-"""log stage."""
+"""Logging: console/journal output now; the flight-log recorder and plots join later."""

@@ -1,0 +1,238 @@
+"""The application: one asyncio loop, one task per job, a supervisor, the setpoint stream.
+
+:class:`Application` owns the shared state and the links, starts the link, control, supervisor
+and watchdog tasks, and runs a mission (``mission.py``) that moves through the phases. A task
+that fails becomes a failsafe (hold, then land); SIGINT/SIGTERM stop the setpoint stream and
+leave the vehicle holding position in the autopilot's own LOITER mode.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import structlog
+
+from uavdrop.config import Config
+from uavdrop.links.autopilot import AutopilotLink
+from uavdrop.service import sd_notify, watchdog_interval_s
+from uavdrop.state import Phase, Setpoint, SharedState
+from uavdrop.supervisor import Supervisor
+
+log = structlog.get_logger("uavdrop.app")
+
+
+class Controller(Protocol):
+    """Turns the shared state into the next setpoint."""
+
+    def update(self, t: float, state: SharedState) -> Setpoint:
+        """The setpoint to send now [ENU/FLU rad, m/s]."""
+
+
+class Mission(Protocol):
+    """A sequence of phases flown by the application."""
+
+    async def fly(self, app: Application) -> str:
+        """Fly until done; returns the outcome ("landed", "failsafe_landed", ...)."""
+
+
+class ArduinoLinkLike(Protocol):
+    """The part of the Arduino link the application drives."""
+
+    async def run(self) -> None:
+        """Receive tension and acks forever."""
+
+
+@dataclass
+class FlightSummary:
+    """What a flight did, written to ``summary.json``."""
+
+    outcome: str
+    phases: list[tuple[str, float]]
+    sim_time_s: float
+    wall_time_s: float
+    setpoints_sent: int
+    link_errors: dict[str, int]
+    failsafe_reason: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The JSON object of ``summary.json``."""
+        out: dict[str, Any] = {
+            "outcome": self.outcome,
+            "phases": [[name, round(t, 3)] for name, t in self.phases],
+            "sim_time_s": round(self.sim_time_s, 3),
+            "wall_time_s": round(self.wall_time_s, 3),
+            "setpoints_sent": self.setpoints_sent,
+            "link_errors": self.link_errors,
+            "failsafe_reason": self.failsafe_reason,
+        }
+        out.update(self.extra)
+        return out
+
+
+class Application:
+    """The flight application: links, tasks, supervisor, setpoint stream and a mission."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        state: SharedState,
+        autopilot: AutopilotLink,
+        controller: Controller,
+        arduino: ArduinoLinkLike | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.state = state
+        self.autopilot = autopilot
+        self.arduino = arduino
+        self.controller = controller
+        self.streaming = False
+        """whether the control task sends setpoints (set by the mission)"""
+        self.failsafe_reason = ""
+        """why the application took over, empty while all is well"""
+        self.failsafe_event = asyncio.Event()
+        self.stop_event = asyncio.Event()
+        self.supervisor = Supervisor(cfg.safety.stall_timeout_s, self._on_task_failure)
+        self._t0 = 0.0
+        self.extra_tasks: list[tuple[str, Callable[[], Any]]] = []
+        """(name, coroutine factory) of further tasks to run beside the core ones"""
+
+    # -- time and phases ---------------------------------------------------------------------
+    def now(self) -> float:
+        """The loop's clock [s]."""
+        return asyncio.get_running_loop().time()
+
+    def set_phase(self, phase: Phase, why: str) -> None:
+        """Enter ``phase`` (the mission task is the only caller), logging the condition met."""
+        if phase == self.state.phase and self.state.phase_log:
+            return
+        self.state.phase = phase
+        self.state.phase_log.append((phase.value, self.now() - self._t0))
+        log.info("phase", phase=phase.value, why=why, t=round(self.now() - self._t0, 3))
+
+    # -- failsafe ----------------------------------------------------------------------------
+    def trigger_failsafe(self, reason: str) -> None:
+        """Ask the mission to hold then land; the first reason is kept."""
+        if not self.failsafe_reason:
+            self.failsafe_reason = reason
+            self.state.health.failsafe_reason = reason
+            log.error("failsafe", reason=reason)
+        self.failsafe_event.set()
+
+    async def _on_task_failure(self, name: str, reason: str) -> None:
+        self.trigger_failsafe(f"task {name} {reason}")
+
+    # -- tasks -------------------------------------------------------------------------------
+    async def _control_task(self) -> None:
+        period = 1.0 / self.cfg.control.rate_hz
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            self.supervisor.beat("control")
+            now = loop.time()
+            if self.streaming:
+                vehicle = self.state.vehicle
+                if vehicle.mode != "GUIDED" and now - vehicle.t < self.cfg.safety.link_timeout_s:
+                    # A pilot (or the autopilot's own failsafe) took over: never fight it.
+                    self.streaming = False
+                    self.trigger_failsafe(f"mode changed to {vehicle.mode}: pilot took over")
+                else:
+                    sp = self.controller.update(now, self.state)
+                    self.state.setpoint = sp
+                    self.autopilot.send_setpoint(sp)
+            next_t += period
+            await asyncio.sleep(max(0.0, next_t - loop.time()))
+
+    async def _link_watch_task(self) -> None:
+        """MAVLink link loss while flying becomes a failsafe."""
+        while True:
+            self.supervisor.beat("link_watch")
+            await asyncio.sleep(0.1)
+            age = self.now() - self.state.vehicle.t
+            if self.state.vehicle.armed and age > self.cfg.safety.link_timeout_s:
+                self.trigger_failsafe(f"MAVLink link lost ({age:.1f} s without telemetry)")
+
+    async def _systemd_watchdog_task(self, interval: float) -> None:
+        while True:
+            sd_notify("WATCHDOG=1")
+            await asyncio.sleep(interval)
+
+    def _install_signal_handlers(self) -> None:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self._on_signal, sig)
+            except (NotImplementedError, RuntimeError):  # not the main thread
+                return
+
+    def _on_signal(self, sig: int) -> None:
+        log.warning("stop requested", signal=signal.Signals(sig).name)
+        self.streaming = False
+        self.stop_event.set()
+
+    # -- the flight --------------------------------------------------------------------------
+    async def run(self, mission: Mission) -> FlightSummary:
+        """Start the tasks, fly ``mission``, stop the tasks and summarise."""
+        loop = asyncio.get_running_loop()
+        self._t0 = loop.time()
+        wall0 = time.perf_counter()
+        sup = self.supervisor
+        sup.spawn("autopilot_link", self.autopilot.run())
+        if self.arduino is not None:
+            sup.spawn("arduino_link", self.arduino.run())
+        sup.spawn("control", self._control_task(), watched=True)
+        sup.spawn("link_watch", self._link_watch_task(), watched=True)
+        sup.spawn("supervisor", sup.watch())
+        for name, factory in self.extra_tasks:
+            sup.spawn(name, factory())
+        interval = watchdog_interval_s()
+        if interval is not None:
+            sup.spawn("systemd_watchdog", self._systemd_watchdog_task(interval))
+        self._install_signal_handlers()
+        sd_notify("READY=1")
+        fly = loop.create_task(mission.fly(self), name="mission")
+        stop = loop.create_task(self.stop_event.wait(), name="stop")
+        try:
+            done, _ = await asyncio.wait({fly, stop}, return_when=asyncio.FIRST_COMPLETED)
+            if fly in done:
+                outcome = fly.result()
+            else:
+                fly.cancel()
+                await asyncio.gather(fly, return_exceptions=True)
+                await self.autopilot.set_mode("LOITER")
+                outcome = "stopped_holding"
+        finally:
+            stop.cancel()
+            self.streaming = False
+            sd_notify("STOPPING=1")
+            await sup.stop()
+        health = self.state.health
+        return FlightSummary(
+            outcome=outcome,
+            phases=list(self.state.phase_log),
+            sim_time_s=loop.time() - self._t0,
+            wall_time_s=time.perf_counter() - wall0,
+            setpoints_sent=health.setpoints_sent,
+            link_errors={
+                "mavlink": health.mavlink_errors,
+                "arduino": health.arduino_errors,
+                "arduino_reconnects": health.arduino_reconnects,
+            },
+            failsafe_reason=self.failsafe_reason,
+        )
+
+    async def wait_until(
+        self, condition: Callable[[], bool], timeout: float, poll_s: float = 0.05
+    ) -> bool:
+        """Wait until ``condition()`` holds (True) or ``timeout`` passes or a failsafe (False)."""
+        deadline = self.now() + timeout
+        while not condition():
+            if self.failsafe_event.is_set() or self.now() > deadline:
+                return False
+            await asyncio.sleep(poll_s)
+        return True
