@@ -272,6 +272,39 @@ class SimAutopilotConfig:
 
 
 @dataclass(frozen=True)
+class SimWindConfig:
+    """The simulated wind: a mean plus a seeded Ornstein-Uhlenbeck gust process per axis."""
+
+    mean_mps: Vec3 = spec("mean wind velocity in I, east north up [m/s]", ge=-30, le=30)
+    gust_intensity_mps: float = spec(
+        "gust standard deviation per horizontal axis (vertical: half of it) [m/s]", ge=0, le=10
+    )
+    gust_time_constant_s: float = spec("gust correlation time constant [s]", gt=0, le=120)
+    seed: int = spec("seed of the gust process [-]", ge=0)
+
+
+@dataclass(frozen=True)
+class SimTargetConfig:
+    """The simulated ground target's motion, driven like by a person with a joystick."""
+
+    mean_speed_mps: float = spec("average speed of the random drive [m/s]", ge=0, le=10)
+    peak_speed_mps: float = spec("largest speed, at least mean_speed_mps [m/s]", gt=0, le=15)
+    max_accel_mps2: float = spec(
+        "largest acceleration, along and across the path [m/s^2]", gt=0, le=10
+    )
+    max_turn_rate_dps: float = spec("largest turn rate [deg/s]", gt=0, le=360)
+    mean_hold_s: float = spec("mean time between joystick changes [s]", gt=0, le=60)
+    arena_radius_m: float = spec(
+        "beyond this distance from the start the driver turns back [m]", gt=0, le=1000
+    )
+    start_m: tuple[float, float] = spec("start position, east north [m]", ge=-1000, le=1000)
+    start_heading_deg: float = spec(
+        "start heading, ENU (0 = east, 90 = north) [deg]", ge=-360, le=360
+    )
+    seed: int = spec("seed of the random drive [-]", ge=0)
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """The simulated world's truth (only used by ``--sim`` and the tests)."""
 
@@ -284,6 +317,8 @@ class SimConfig:
     home_lat_deg: float = spec("latitude reported for home [deg]", ge=-90, le=90)
     home_lon_deg: float = spec("longitude reported for home [deg]", ge=-180, le=180)
     autopilot: SimAutopilotConfig = spec("simulated autopilot")
+    wind: SimWindConfig = spec("simulated wind")
+    target: SimTargetConfig = spec("simulated ground target's motion")
 
 
 @dataclass(frozen=True)
