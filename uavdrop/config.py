@@ -130,6 +130,29 @@ class BezierConfig:
     )
     v_max_mps: float = spec("target speed bound u_max per axis [m/s]", gt=0, le=50)
     a_max_mps2: float = spec("target acceleration bound a_max per axis [m/s^2]", gt=0, le=50)
+    recency_s: float = spec(
+        "recency constant s of the weights w_i = tanh(s / (t_N - t_i)) (Fast-Tracker: 1.2) [s]",
+        gt=0,
+        le=100,
+    )
+    pin_weight: float = spec(
+        "extra weight on the newest sample on top of its w_N = 1 (0 = none) [-]", ge=0, le=1e6
+    )
+    accel_weight_s3: float = spec(
+        "weight of the regulariser integral |B''(t)|^2 dt over [t_1, t_p] (0 = off) [s^3]",
+        ge=0,
+        le=100,
+    )
+    const_vel_samples: int = spec(
+        "newest samples in the constant-velocity line fit (fallback and baseline) [-]",
+        ge=2,
+        le=200,
+    )
+    max_iterations: int = spec(
+        "clarabel iteration limit per solve; beyond it the prediction falls back [-]",
+        ge=1,
+        le=500,
+    )
 
 
 @dataclass(frozen=True)
@@ -160,11 +183,13 @@ class NmpcConfig:
 class PidConfig:
     """The cascaded PID baseline on the load position over the target."""
 
-    kp_pos: float = spec("position-to-velocity gain [1/s]", ge=0)
-    kp_vel: float = spec("velocity-to-tilt gain [rad/(m/s)]", ge=0)
-    ki_vel: float = spec("velocity integral gain [rad/m]", ge=0)
-    kd_swing: float = spec("load-swing damping gain on eta_L rate [-]", ge=0)
-    kp_z: float = spec("height-to-climb-rate gain [1/s]", ge=0)
+    kp_pos: float = spec("load position error to vehicle velocity command gain [1/s]", ge=0)
+    kp_vel: float = spec("velocity error to horizontal acceleration gain [1/s]", ge=0)
+    ki_vel: float = spec("velocity error integral to acceleration gain [1/s^2]", ge=0)
+    kd_swing: float = spec(
+        "swing damping: acceleration per load velocity relative to the vehicle [1/s]", ge=0
+    )
+    kp_z: float = spec("load height error to climb-rate gain [1/s]", ge=0)
     max_speed_mps: float = spec("horizontal speed command limit [m/s]", gt=0)
 
 
@@ -191,12 +216,46 @@ class ReleaseConfig:
 
 
 @dataclass(frozen=True)
+class UkfConfig:
+    """The load-state UKF of Section IV-B (Eq. 9-10), state [n_I, n_dot_I]."""
+
+    process_psd: float = spec(
+        "spectral density of the white noise w on each component of n_ddot (Eq. 9) [1/s^3]",
+        gt=0,
+        le=100,
+    )
+    meas_std: float = spec(
+        "std of the camera's noise omega on each component of n_I (Eq. 10) [-]", gt=0, le=1
+    )
+    norm_std: float = spec("std of the soft pseudo-measurement |n_I| = 1 [-]", gt=0, le=1)
+    ortho_std_ps: float = spec(
+        "std of the soft pseudo-measurement n_I . n_dot_I = 0 [1/s]", gt=0, le=10
+    )
+    init_n_std: float = spec("initial std of each component of n_I [-]", gt=0, le=2)
+    init_ndot_std_ps: float = spec("initial std of each component of n_dot_I [1/s]", gt=0, le=20)
+    max_step_s: float = spec(
+        "largest single prediction step; longer gaps are split into equal steps [s]",
+        gt=0,
+        le=0.5,
+    )
+    history_s: float = spec(
+        "span of inputs and filter states kept to place late measurements [s]", ge=0, le=5
+    )
+    max_n_std: float = spec(
+        "std of n_I (root of the trace of its covariance) beyond which the filter is unhealthy [-]",
+        gt=0,
+        le=10,
+    )
+
+
+@dataclass(frozen=True)
 class EstimationConfig:
     """Where load and target states come from."""
 
     source: Literal["truth", "camera"] = spec(
         "'camera' estimates; 'truth' reads the simulator (tests)"
     )
+    ukf: UkfConfig = spec("load-state UKF (Section IV-B)")
 
 
 @dataclass(frozen=True)
@@ -217,6 +276,14 @@ class LinksConfig:
     arduino_port: str = spec("Arduino serial device")
     arduino_baud: int = spec("Arduino baud rate [bit/s]", gt=0)
     arduino_heartbeat_hz: float = spec("heartbeat rate to the Arduino [Hz]", gt=0, le=50)
+    arduino_failsafe_s: float = spec(
+        "heartbeat silence after which the board holds the gripper closed [s]", ge=0.1, le=60
+    )
+    arduino_ack_timeout_s: float = spec(
+        "wait for an Arduino command's acknowledgement before retrying [s]", gt=0, le=5
+    )
+    arduino_attempts: int = spec("sends of an Arduino command before giving up [-]", ge=1, le=20)
+    arduino_reopen_s: float = spec("period of re-open attempts of a lost Arduino port [s]", gt=0)
 
 
 @dataclass(frozen=True)
