@@ -213,6 +213,12 @@ class ReleaseConfig:
     )
     max_estimate_age_s: float = spec("oldest estimate a release may rely on [s]", gt=0, le=5)
     min_height_m: float = spec("lowest vehicle height above ground for a release [m]", ge=0)
+    rule: Literal["ballistic", "simple"] = spec(
+        "'ballistic': Eq. 17-18 on the predicted target; 'simple': load over the target, slow"
+    )
+    simple_max_speed_mps: float = spec(
+        "simple rule: largest horizontal load speed relative to the target [m/s]", gt=0, le=10
+    )
 
 
 @dataclass(frozen=True)
@@ -372,6 +378,27 @@ class SimTargetConfig:
 
 
 @dataclass(frozen=True)
+class SimCameraConfig:
+    """How the simulated camera forms its images: noise, exposure, blur, drops, what it sees."""
+
+    exposure_s: float = spec(
+        "shutter time over which the image smears with motion [s]", ge=0, le=0.1
+    )
+    noise_std_dn: float = spec("sensor noise standard deviation [DN of 255]", ge=0, le=50)
+    gain_amplitude: float = spec("the exposure gain varies slowly within 1 +- this [-]", ge=0, lt=1)
+    gain_period_s: float = spec("period of the slow exposure change [s]", gt=0, le=3600)
+    drop_probability: float = spec("probability that a frame is lost [-]", ge=0, lt=1)
+    load_radius_m: float = spec("radius of the load as the camera sees it [m]", gt=0, le=1)
+    load_colour_bgr: tuple[int, int, int] = spec(
+        "load colour, blue green red [0-255]", ge=0, le=255
+    )
+    target_colour_bgr: tuple[int, int, int] = spec(
+        "colour of the box on the target, blue green red [0-255]", ge=0, le=255
+    )
+    seed: int = spec("seed of the ground texture, noise, exposure and drops [-]", ge=0)
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """The simulated world's truth (only used by ``--sim`` and the tests)."""
 
@@ -386,6 +413,7 @@ class SimConfig:
     autopilot: SimAutopilotConfig = spec("simulated autopilot")
     wind: SimWindConfig = spec("simulated wind")
     target: SimTargetConfig = spec("simulated ground target's motion")
+    camera: SimCameraConfig = spec("simulated camera's image formation")
 
 
 @dataclass(frozen=True)
