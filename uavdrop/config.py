@@ -139,7 +139,8 @@ class BezierConfig:
         "extra weight on the newest sample on top of its w_N = 1 (0 = none) [-]", ge=0, le=1e6
     )
     accel_weight_s3: float = spec(
-        "weight of the regulariser integral |B''(t)|^2 dt over [t_1, t_p] (0 = off) [s^3]",
+        "weight of integral |B''(t)|^2 dt over [t_1, t_p] against the weighted mean squared "
+        "residual of Eq. 13 (0 = off) [s^3]",
         ge=0,
         le=100,
     )
@@ -342,6 +343,10 @@ class SimAutopilotConfig:
     level_tau_s: float = spec("time constant of levelling after GUID_TIMEOUT [s]", gt=0, le=2)
     ekf_ready_s: float = spec("time after start before a position estimate exists [s]", ge=0)
     land_speed_mps: float = spec("LAND descent speed [m/s]", gt=0)
+    angle_max_deg: float = spec("ANGLE_MAX: largest lean angle it flies [deg]", gt=0, le=80)
+    thrust_to_weight: float = spec(
+        "largest thrust over the vehicle's weight (without the load) [-]", gt=1, le=5
+    )
 
 
 @dataclass(frozen=True)
