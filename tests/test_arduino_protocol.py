@@ -76,7 +76,6 @@ EXAMPLES: list[tuple[bytes, Message]] = [
     (b"$E,17,FS*E2", Error(17, ErrorCode.FS)),
     (b"$E,0,CRC*9C", Error(0, ErrorCode.CRC)),
     (b"$E,0,LEN*C4", Error(0, ErrorCode.LEN)),
-    (b"$E,9,ARG*2D", Error(9, ErrorCode.ARG)),
     (b"$C,3,8000,25000*7D", SetCalibration(3, 8000, 25000)),
     (b"$A,3,C*4C", Ack(3, "C")),
     (b"$F,4,1000*4C", SetFailsafe(4, 1000)),

@@ -67,13 +67,11 @@ class ErrorCode(StrEnum):
     CRC = "CRC"
     """checksum mismatch"""
     FMT = "FMT"
-    """malformed frame or field"""
+    """malformed frame, or a field wrong in number, form or range behind a good checksum"""
     LEN = "LEN"
     """line longer than MAX_LINE"""
     UNK = "UNK"
     """unknown message type"""
-    ARG = "ARG"
-    """argument out of range"""
     FS = "FS"
     """refused while the heartbeat fail-safe holds the gripper closed"""
     EEP = "EEP"
@@ -464,6 +462,13 @@ class LineParser:
         self._overlong = False
         self._garbage = bytearray()
 
+    def reset(self) -> None:
+        """Forget a partly received line (the port was re-opened); the counters are kept."""
+        self._buf.clear()
+        self._garbage.clear()
+        self._in_frame = False
+        self._overlong = False
+
     def feed(self, data: bytes) -> list[Message | BadLine]:
         """Parse ``data``; returns the completed messages and dropped lines, in order."""
         out: list[Message | BadLine] = []
@@ -501,10 +506,7 @@ class LineParser:
         elif self._garbage:
             self._count(BadKind.GARBAGE)
             out.append(BadLine(BadKind.GARBAGE, bytes(self._garbage)))
-        self._buf.clear()
-        self._garbage.clear()
-        self._in_frame = False
-        self._overlong = False
+        self.reset()
 
     def _count(self, kind: BadKind) -> None:
         setattr(self.stats, kind.value, getattr(self.stats, kind.value) + 1)
