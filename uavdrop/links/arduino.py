@@ -261,20 +261,26 @@ class ArduinoLink:
 
     async def run(self) -> None:
         """Open, serve and re-open the stream until cancelled; never raises anything else."""
-        loop = asyncio.get_running_loop()
-        quiet_since: float | None = None
+        try:
+            await self._connect_forever()
+        finally:
+            for task in self._tasks:
+                task.cancel()
+
+    async def _connect_forever(self) -> None:
+        reported = False  # an unavailable port is logged once per outage, not per attempt
         while True:
             try:
                 stream = await self._opener()
             except (OSError, ValueError, StreamClosedError) as exc:
-                if quiet_since is None:
+                if not reported:
                     log.warning(
                         "arduino_unavailable", port=self.config.arduino_port, error=str(exc)
                     )
-                    quiet_since = loop.time()
+                    reported = True
                 await asyncio.sleep(self.config.arduino_reopen_s)
                 continue
-            quiet_since = None
+            reported = False
             if self._ever_connected:
                 self.state.health.arduino_reconnects += 1
             self._ever_connected = True
