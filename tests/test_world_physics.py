@@ -134,6 +134,11 @@ def test_conical_pendulum_tension_and_rotation_rate(alpha_deg: float) -> None:
         math.remainder(omega * 3.0, 2 * math.pi), abs=1e-6
     )
     assert world.tension_n == pytest.approx(ML * G / math.cos(alpha), rel=1e-6)
+    # n rotates about the vertical at omega: |n_dot| = omega sin(alpha)
+    truth = world.load_truth(7.0)
+    assert float(np.linalg.norm(truth.ndot_I)) == pytest.approx(omega * math.sin(alpha), rel=1e-6)
+    assert truth.eta_L == pytest.approx(world.load_angles)
+    assert truth.t == 7.0 and truth.tension_n == world.tension_n
 
 
 def test_pendulum_released_above_the_pivot_plane_falls_free() -> None:
@@ -211,6 +216,18 @@ def test_accelerating_from_a_hanging_load_swings_about_atan_a_over_g() -> None:
     # the relative motion is a pendulum in the uniform field F R e3, released beta off it
     assert max(angles) == pytest.approx(2 * beta, rel=1e-3)
     assert min(angles) == pytest.approx(0.0, abs=1e-3)
+
+
+def test_drag_carries_the_centre_of_mass_to_the_wind_speed() -> None:
+    # equal drag per mass k on both bodies: the tension is internal, so the centre of mass obeys
+    # v_cm' = -k (v_cm - w) exactly, and the relative motion is not excited: no swing
+    k, wind = 0.5, np.array([3.0, -2.0, 0.0])
+    world = make_world(drag_v=k * M, drag_l=k * ML, wind=WindParams(tuple(wind)))
+    for t in (1.0, 2.0, 4.0):
+        run(world, 1.0 if t < 2.5 else 2.0, hover_thrust())
+        v_cm = (M * world.v_I + ML * world.v_L_I) / (M + ML)
+        assert v_cm == pytest.approx(wind * (1 - math.exp(-k * t)), abs=1e-9)
+    assert world.load_angles == pytest.approx((0.0, 0.0), abs=1e-9)
 
 
 def test_constraint_holds_through_gusty_manoeuvres() -> None:

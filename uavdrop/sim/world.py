@@ -47,9 +47,10 @@ import numpy as np
 import structlog
 
 from uavdrop.config import Config
-from uavdrop.model.frames import Vec, load_angles
+from uavdrop.model.frames import Vec, load_angle_rates, load_angles
 from uavdrop.sim.target import GroundTarget, TargetMotion
 from uavdrop.sim.wind import Wind, WindParams
+from uavdrop.state import LoadEstimate
 
 log = structlog.get_logger(__name__)
 
@@ -318,6 +319,25 @@ class World:
         return load_angles(self.n_I)
 
     @property
+    def load_angle_rates(self) -> tuple[float, float]:
+        """(phi_L_dot, theta_L_dot) [rad/s] through Eq. 3."""
+        phi_L, theta_L = self.load_angles
+        return load_angle_rates(phi_L, theta_L, self.ndot_I)
+
+    def load_truth(self, t: float) -> LoadEstimate:
+        """The true load state as a :class:`LoadEstimate` stamped ``t`` (the caller's clock)."""
+        n_I, ndot_I = self.n_I, self.ndot_I
+        eta_L = load_angles(n_I)
+        return LoadEstimate(
+            t=t,
+            n_I=n_I,
+            ndot_I=ndot_I,
+            eta_L=eta_L,
+            etadot_L=load_angle_rates(eta_L[0], eta_L[1], ndot_I),
+            tension_n=self.tension_n,
+        )
+
+    @property
     def tension_n(self) -> float:
         """Cable tension |T| now [N] (0 when slack or released)."""
         if self._mode is not LoadMode.TAUT:
@@ -486,7 +506,7 @@ class World:
         self._mode = LoadMode.TAUT
         if radial > 0.0:
             m_eff = 1.0 / (1.0 / self._mL + (0.0 if v_held else 1.0 / self._m))
-            log.info("cable taut again", t=round(self._t, 4), impulse_ns=round(m_eff * radial, 4))
+            log.debug("cable taut again", t=round(self._t, 4), impulse_ns=round(m_eff * radial, 4))
 
     def _ground_vehicle(self) -> None:
         s = self._s
