@@ -1,0 +1,511 @@
+"""The MAVLink link to an ArduPilot Copter: telemetry in, commands and attitude setpoints out.
+
+This is the code that flies the real vehicle. It speaks MAVLink 2 (pymavlink's ``ardupilotmega``
+dialect, parsing only: no pymavlink I/O) over any :class:`~uavdrop.links.transport.ByteStream`,
+so the same class runs over UDP, TCP, a serial port or an in-memory pipe.
+
+All NED/FRD <-> ENU/FLU and unit conversions of the application live here: what it writes into
+``SharedState.vehicle`` is ENU/FLU and SI, stamped with the companion-clock time of the
+measurement (the autopilot's ``time_boot_ms``/``time_usec`` mapped through :class:`ClockOffset`).
+
+Setpoints follow ArduPilot Copter's GUIDED reading of SET_ATTITUDE_TARGET (GUID_OPTIONS bit 3
+clear): type_mask 7 (body rates ignored), a NED/FRD unit quaternion, thrust read as a climb rate
+(0.5 holds height, 1 climbs at WPNAV_SPEED_UP, 0 descends at WPNAV_SPEED_DN).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import dataclasses
+import math
+
+import numpy as np
+import structlog
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from uavdrop.config import LinksConfig, VehicleConfig
+from uavdrop.links.transport import ByteStream, StreamClosedError
+from uavdrop.model.frames import (
+    T_FLU_FRD,
+    euler_enu_to_ned,
+    euler_ned_to_enu,
+    euler_to_matrix,
+    ned_to_enu,
+    quaternion_from_euler,
+)
+from uavdrop.state import Setpoint, SharedState, Vec, VehicleState
+
+log = structlog.get_logger(__name__)
+
+G = 9.80665
+"""standard gravity [m/s^2] (SCALED_IMU's milli-g unit and the gravity removed from a_I)"""
+
+COPTER_MODES: dict[str, int] = {
+    "STABILIZE": 0,
+    "ACRO": 1,
+    "ALT_HOLD": 2,
+    "AUTO": 3,
+    "GUIDED": 4,
+    "LOITER": 5,
+    "RTL": 6,
+    "CIRCLE": 7,
+    "LAND": 9,
+    "DRIFT": 11,
+    "SPORT": 13,
+    "FLIP": 14,
+    "AUTOTUNE": 15,
+    "POSHOLD": 16,
+    "BRAKE": 17,
+    "THROW": 18,
+    "AVOID_ADSB": 19,
+    "GUIDED_NOGPS": 20,
+    "SMART_RTL": 21,
+}
+"""ArduCopter flight-mode names and their HEARTBEAT custom_mode numbers"""
+
+AUTOPILOT_COMPONENT = mavlink2.MAV_COMP_ID_AUTOPILOT1
+ATTITUDE_THRUST_MASK = 0b0000_0111
+"""SET_ATTITUDE_TARGET type_mask: the three body rates ignored, attitude and thrust used"""
+SYS_STATUS_HZ = 1.0
+"""requested SYS_STATUS (battery) rate [Hz]: slow data, kept off the telemetry budget"""
+POSITION_FRESH_S = 1.0
+"""LOCAL_POSITION_NED newer than this means the autopilot has a position estimate [s]"""
+IMU_PREFERENCE_S = 1.0
+"""SCALED_IMU is ignored while a HIGHRES_IMU arrived within this long [s]"""
+ACK_TIMEOUT_S = 1.0
+"""wait for a COMMAND_ACK before resending the command [s]"""
+COMMAND_TRIES = 3
+"""COMMAND_LONG sends (first one included) before a command counts as unanswered"""
+ARM_RETRY_S = 1.0
+"""pause between arming attempts while pre-arm checks fail [s]"""
+
+
+def mode_name(custom_mode: int) -> str:
+    """ArduCopter mode name of a HEARTBEAT custom_mode (``MODE_<n>`` when unknown)."""
+    for name, number in COPTER_MODES.items():
+        if number == custom_mode:
+            return name
+    return f"MODE_{custom_mode}"
+
+
+def climb_to_thrust(climb_mps: float, speed_up_mps: float, speed_dn_mps: float) -> float:
+    """SET_ATTITUDE_TARGET thrust in [0, 1] asking ArduPilot GUIDED for ``climb_mps`` (up > 0).
+
+    0.5 holds height; 0.5 + climb / (2 WPNAV_SPEED_UP) above, 0.5 + climb / (2 WPNAV_SPEED_DN)
+    below, clamped, so a request beyond the autopilot's climb limits saturates there.
+    """
+    speed = speed_up_mps if climb_mps > 0 else speed_dn_mps
+    return min(1.0, max(0.0, 0.5 + climb_mps / (2.0 * speed)))
+
+
+class CommandError(RuntimeError):
+    """A MAVLink command the autopilot refused or did not answer."""
+
+    def __init__(self, message: str, command: int, result: int | None) -> None:
+        super().__init__(message)
+        self.command = command
+        self.result = result
+        """MAV_RESULT of the last COMMAND_ACK, or None when none came"""
+
+
+def command_name(command: int) -> str:
+    """MAV_CMD name of a command number."""
+    entry = mavlink2.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD_{command}"
+
+
+def result_name(result: int | None) -> str:
+    """MAV_RESULT name of a COMMAND_ACK result (``no ack`` for None)."""
+    if result is None:
+        return "no ack"
+    entry = mavlink2.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT_{result}"
+
+
+class ClockOffset:
+    """Maps the autopilot's boot clock onto the companion's loop clock.
+
+    Each stamped message gives ``t_receive - t_boot`` = offset + latency, latency >= 0; the
+    minimum over a sliding window is the offset with the least latency, so the mapped time is
+    the measurement's time on the companion clock, never later than its reception. A boot
+    clock that jumps back (autopilot reboot) restarts the estimate.
+    """
+
+    def __init__(self, window_s: float = 10.0) -> None:
+        self.window_s = window_s
+        self._samples: collections.deque[tuple[float, float]] = collections.deque()
+        self._last_boot = -math.inf
+
+    def to_local(self, t_boot_s: float, t_receive: float) -> float:
+        """Companion time [s] of a measurement stamped ``t_boot_s``, received at ``t_receive``."""
+        if t_boot_s < self._last_boot - 1.0:
+            self._samples.clear()
+        self._last_boot = t_boot_s
+        offset = t_receive - t_boot_s
+        # Monotonic deque: offsets increase from the front, so the front is the window minimum.
+        while self._samples and self._samples[-1][1] >= offset:
+            self._samples.pop()
+        self._samples.append((t_receive, offset))
+        while t_receive - self._samples[0][0] > self.window_s:
+            self._samples.popleft()
+        return t_boot_s + self._samples[0][1]
+
+
+class MavlinkLink:
+    """The companion's MAVLink link to ArduPilot; the single writer of ``state.vehicle``.
+
+    ``run()`` must be running (as a task) for anything to be received; the command helpers
+    wait for COMMAND_ACKs that ``run()`` delivers. Writes ``state.health.mavlink_errors`` (bad
+    or undecodable bytes) and ``state.health.setpoints_sent``.
+    """
+
+    def __init__(
+        self,
+        stream: ByteStream,
+        links: LinksConfig,
+        vehicle: VehicleConfig,
+        state: SharedState,
+    ) -> None:
+        self.stream = stream
+        self.links = links
+        self.vehicle = vehicle
+        self.state = state
+        self.target_system = links.source_system
+        self.last_statustext = ""
+        """the newest STATUSTEXT from the autopilot (e.g. why arming was refused)"""
+        self.imu_message = ""
+        """the acceleration source request_intervals() obtained: HIGHRES_IMU, SCALED_IMU or ''"""
+        self._mav = mavlink2.MAVLink(
+            None, srcSystem=links.source_system, srcComponent=links.source_component
+        )
+        self._mav.robust_parsing = True
+        self._clock = ClockOffset()
+        self._acks: dict[int, asyncio.Future[int]] = {}
+        self._command_lock = asyncio.Lock()
+        self._heartbeat = asyncio.Event()
+        self._t0: float | None = None
+        self._t_position_rx = -math.inf
+        self._t_highres_rx = -math.inf
+        self._R_I_B: Vec = np.eye(3)
+
+    # ------------------------------------------------------------------ sending
+
+    def _now(self) -> float:
+        now = asyncio.get_running_loop().time()
+        if self._t0 is None:
+            self._t0 = now
+        return now
+
+    def _boot_ms(self) -> int:
+        now = self._now()
+        assert self._t0 is not None
+        return int((now - self._t0) * 1000.0) % (1 << 32)
+
+    def _send(self, msg: mavlink2.MAVLink_message) -> None:
+        buf = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        self.stream.write(buf)
+
+    def send_heartbeat(self) -> None:
+        """One companion HEARTBEAT (onboard controller, no autopilot)."""
+        self._send(
+            self._mav.heartbeat_encode(
+                mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink2.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink2.MAV_STATE_ACTIVE,
+            )
+        )
+
+    def send_setpoint(self, sp: Setpoint) -> None:
+        """Send ``sp`` (ENU/FLU angles, climb rate up) as ArduPilot GUIDED's SET_ATTITUDE_TARGET."""
+        roll, pitch, yaw = euler_enu_to_ned(sp.roll, sp.pitch, sp.yaw)
+        q = quaternion_from_euler(roll, pitch, yaw)
+        thrust = climb_to_thrust(
+            sp.climb_mps, self.vehicle.wpnav_speed_up_mps, self.vehicle.wpnav_speed_dn_mps
+        )
+        self._send(
+            self._mav.set_attitude_target_encode(
+                self._boot_ms(),
+                self.target_system,
+                AUTOPILOT_COMPONENT,
+                ATTITUDE_THRUST_MASK,
+                q,
+                0.0,
+                0.0,
+                0.0,
+                thrust,
+            )
+        )
+        self.state.health.setpoints_sent += 1
+
+    async def command(self, command: int, *params: float) -> int:
+        """Send COMMAND_LONG ``command`` with up to 7 params; the MAV_RESULT of its COMMAND_ACK.
+
+        Resends (with an increasing confirmation) when no ACK comes within ACK_TIMEOUT_S;
+        raises CommandError after COMMAND_TRIES sends without an answer.
+        """
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        loop = asyncio.get_running_loop()
+        async with self._command_lock:
+            for confirmation in range(COMMAND_TRIES):
+                ack: asyncio.Future[int] = loop.create_future()
+                self._acks[command] = ack
+                self._send(
+                    self._mav.command_long_encode(
+                        self.target_system, AUTOPILOT_COMPONENT, command, confirmation, *p
+                    )
+                )
+                try:
+                    async with asyncio.timeout(ACK_TIMEOUT_S):
+                        return await ack
+                except TimeoutError:
+                    log.info("no command ack, resending", command=command_name(command))
+                finally:
+                    self._acks.pop(command, None)
+        raise CommandError(
+            f"{command_name(command)}: no COMMAND_ACK from system {self.target_system} after "
+            f"{COMMAND_TRIES} tries of {ACK_TIMEOUT_S} s; is the link up and run() running?",
+            command,
+            None,
+        )
+
+    async def _command_ok(self, what: str, command: int, *params: float) -> None:
+        result = await self.command(command, *params)
+        if result != mavlink2.MAV_RESULT_ACCEPTED:
+            said = f"; autopilot said {self.last_statustext!r}" if self.last_statustext else ""
+            raise CommandError(f"{what}: refused with {result_name(result)}{said}", command, result)
+
+    async def set_mode(self, name: str) -> None:
+        """Switch to ArduCopter mode ``name`` (a COPTER_MODES key, e.g. GUIDED, LAND).
+
+        Returns once the autopilot acknowledged it; ``state.vehicle.mode`` follows with its next
+        HEARTBEAT. Raises ValueError for an unknown name and CommandError when refused.
+        """
+        number = COPTER_MODES.get(name.upper())
+        if number is None:
+            raise ValueError(
+                f"flight mode {name!r}: unknown; known modes: {', '.join(COPTER_MODES)}"
+            )
+        await self._command_ok(
+            f"set mode {name.upper()}",
+            mavlink2.MAV_CMD_DO_SET_MODE,
+            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            number,
+        )
+
+    async def arm(self, timeout_s: float = 60.0) -> None:
+        """Arm, resending every ARM_RETRY_S while pre-arm checks refuse, for up to ``timeout_s``.
+
+        Returns when the arm command is ACCEPTED or a HEARTBEAT shows the motors armed; raises
+        CommandError after ``timeout_s`` with the last refusal and STATUSTEXT.
+        """
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        result: int | None = None
+        while True:
+            with contextlib.suppress(CommandError):
+                result = await self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            if result == mavlink2.MAV_RESULT_ACCEPTED or self.state.vehicle.armed:
+                return
+            if loop.time() + ARM_RETRY_S > deadline:
+                break
+            log.info(
+                "arming refused, retrying", result=result_name(result), why=self.last_statustext
+            )
+            await asyncio.sleep(ARM_RETRY_S)
+        raise CommandError(
+            f"arm: not armed after {timeout_s} s (last answer {result_name(result)}, "
+            f"autopilot said {self.last_statustext!r}); check its pre-arm messages",
+            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+            result,
+        )
+
+    async def takeoff(self, alt_m: float) -> None:
+        """Start a GUIDED take-off to ``alt_m`` above home [m]; returns once it is accepted."""
+        if not alt_m > 0:
+            raise ValueError(f"takeoff alt_m = {alt_m!r}: must be a positive height [m]")
+        await self._command_ok(
+            f"take off to {alt_m} m", mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m
+        )
+
+    async def land(self) -> None:
+        """Switch to LAND: descend where it is and disarm on touchdown."""
+        await self.set_mode("LAND")
+
+    async def request_intervals(self) -> None:
+        """Ask for ATTITUDE, LOCAL_POSITION_NED and an IMU at telemetry_hz, SYS_STATUS slowly.
+
+        HIGHRES_IMU is asked for first, SCALED_IMU if it is refused; ``imu_message`` says which
+        one streams ('' if neither: ``a_I`` then stays zero). Raises CommandError when
+        ATTITUDE or LOCAL_POSITION_NED is refused.
+        """
+        period_us = 1e6 / self.links.telemetry_hz
+        for msg_id in (
+            mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+            mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        ):
+            await self._command_ok(
+                f"message interval of {mavlink2.mavlink_map[msg_id].msgname}",
+                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                msg_id,
+                period_us,
+            )
+        self.imu_message = ""
+        for msg_id in (mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_SCALED_IMU):
+            name = mavlink2.mavlink_map[msg_id].msgname
+            try:
+                await self._command_ok(
+                    f"message interval of {name}",
+                    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    msg_id,
+                    period_us,
+                )
+            except CommandError as exc:
+                log.warning("imu stream refused", message=name, error=str(exc))
+                continue
+            self.imu_message = name
+            break
+        try:
+            await self._command_ok(
+                "message interval of SYS_STATUS",
+                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
+                1e6 / SYS_STATUS_HZ,
+            )
+        except CommandError as exc:
+            log.warning("battery stream refused", error=str(exc))
+
+    # ---------------------------------------------------------------- receiving
+
+    async def wait_heartbeat(self, timeout_s: float) -> None:
+        """Wait for the autopilot's next HEARTBEAT; TimeoutError after ``timeout_s``."""
+        self._heartbeat.clear()
+        try:
+            async with asyncio.timeout(timeout_s):
+                await self._heartbeat.wait()
+        except TimeoutError:
+            raise TimeoutError(
+                f"no HEARTBEAT from autopilot system {self.target_system} within {timeout_s} s; "
+                f"check links.mavlink_url and that run() is running"
+            ) from None
+
+    async def run(self) -> None:
+        """Receive and decode forever, sending companion heartbeats at heartbeat_hz.
+
+        Bad bytes are counted, never raised; returns nothing and ends only by cancellation or
+        by StreamClosedError when the stream closes.
+        """
+        loop = asyncio.get_running_loop()
+        beats = asyncio.create_task(self._send_heartbeats())
+        try:
+            while True:
+                data = await self.stream.read()
+                self.feed(data, loop.time())
+        finally:
+            beats.cancel()
+
+    async def _send_heartbeats(self) -> None:
+        period = 1.0 / self.links.heartbeat_hz
+        with contextlib.suppress(StreamClosedError):
+            while True:
+                self.send_heartbeat()
+                await asyncio.sleep(period)
+
+    def feed(self, data: bytes, t_receive: float) -> None:
+        """Decode received bytes (``t_receive``: companion time they arrived [s])."""
+        try:
+            messages = self._mav.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink raises assorted errors on hostile input
+            self.state.health.mavlink_errors += 1
+            log.debug("mavlink parse error", error=str(exc))
+            return
+        for msg in messages:
+            if msg.get_type() == "BAD_DATA":
+                self.state.health.mavlink_errors += 1
+                continue
+            if (
+                msg.get_srcSystem() != self.target_system
+                or msg.get_srcComponent() != AUTOPILOT_COMPONENT
+            ):
+                continue
+            try:
+                self._handle(msg, t_receive)
+            except (ValueError, ArithmeticError, TypeError) as exc:
+                self.state.health.mavlink_errors += 1
+                log.warning("mavlink message not usable", message=msg.get_type(), error=str(exc))
+
+    def _handle(self, msg: mavlink2.MAVLink_message, t_rx: float) -> None:
+        kind = msg.get_type()
+        v = self.state.vehicle
+        new: VehicleState | None = None
+        if kind == "HEARTBEAT":
+            if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
+                return
+            new = dataclasses.replace(
+                v,
+                t=max(v.t, t_rx),
+                mode=mode_name(msg.custom_mode),
+                armed=bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+            )
+            self._heartbeat.set()
+        elif kind == "ATTITUDE":
+            t = self._clock.to_local(msg.time_boot_ms / 1000.0, t_rx)
+            rpy = euler_ned_to_enu(msg.roll, msg.pitch, msg.yaw)
+            self._R_I_B = euler_to_matrix(*rpy)
+            new = dataclasses.replace(v, t=max(v.t, t), rpy=rpy, t_attitude=t)
+        elif kind == "LOCAL_POSITION_NED":
+            t = self._clock.to_local(msg.time_boot_ms / 1000.0, t_rx)
+            self._t_position_rx = t_rx
+            new = dataclasses.replace(
+                v,
+                t=max(v.t, t),
+                p_I=ned_to_enu(np.array([msg.x, msg.y, msg.z])),
+                v_I=ned_to_enu(np.array([msg.vx, msg.vy, msg.vz])),
+                t_position=t,
+            )
+        elif kind == "HIGHRES_IMU":
+            self._t_highres_rx = t_rx
+            t = self._clock.to_local(msg.time_usec / 1e6, t_rx)
+            new = self._with_accel(v, t, np.array([msg.xacc, msg.yacc, msg.zacc]))
+        elif kind == "SCALED_IMU":
+            if t_rx - self._t_highres_rx < IMU_PREFERENCE_S:
+                return
+            t = self._clock.to_local(msg.time_boot_ms / 1000.0, t_rx)
+            f_FRD = np.array([msg.xacc, msg.yacc, msg.zacc]) * (G / 1000.0)
+            new = self._with_accel(v, t, f_FRD)
+        elif kind == "SYS_STATUS":
+            mv = msg.voltage_battery
+            new = dataclasses.replace(
+                v, t=max(v.t, t_rx), battery_v=math.nan if mv == 0xFFFF else mv / 1000.0
+            )
+        elif kind == "STATUSTEXT":
+            self._log_statustext(msg)
+        elif kind == "COMMAND_ACK":
+            ack = self._acks.get(msg.command)
+            if ack is not None and not ack.done() and msg.result != mavlink2.MAV_RESULT_IN_PROGRESS:
+                ack.set_result(int(msg.result))
+        has_position = t_rx - self._t_position_rx < POSITION_FRESH_S
+        if new is None and has_position != v.has_position:
+            new = v
+        if new is not None:
+            self.state.vehicle = dataclasses.replace(new, has_position=has_position)
+
+    def _with_accel(self, v: VehicleState, t: float, f_FRD: Vec) -> VehicleState:
+        """``v`` with a_I from a body FRD specific force [m/s^2] and the newest attitude."""
+        a_I: Vec = self._R_I_B @ (T_FLU_FRD @ f_FRD) - np.array([0.0, 0.0, G])
+        return dataclasses.replace(v, t=max(v.t, t), a_I=a_I)
+
+    def _log_statustext(self, msg: mavlink2.MAVLink_message) -> None:
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
+        text = text.rstrip("\x00")
+        self.last_statustext = text
+        if msg.severity <= mavlink2.MAV_SEVERITY_ERROR:
+            log.error("autopilot says", text=text, severity=int(msg.severity))
+        elif msg.severity <= mavlink2.MAV_SEVERITY_WARNING:
+            log.warning("autopilot says", text=text, severity=int(msg.severity))
+        else:
+            log.info("autopilot says", text=text, severity=int(msg.severity))
