@@ -144,6 +144,12 @@ class BezierConfig:
         ge=0,
         le=100,
     )
+    jerk_weight_s5: float = spec(
+        "weight of integral |d3B/dt3|^2 dt over [t_1, t_p], a constant-acceleration prior "
+        "for the extrapolation (0 = off) [s^5]",
+        ge=0,
+        le=100,
+    )
     const_vel_samples: int = spec(
         "newest samples in the constant-velocity line fit (fallback and baseline) [-]",
         ge=2,
