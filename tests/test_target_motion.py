@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from uavdrop.config import load_config
-from uavdrop.sim.target import GroundTarget, Segment, TargetMotion
+from uavdrop.sim.target import DriveSegment, GroundTarget, TargetMotion
 
 BOX = (0.6, 0.45)
 H = 0.4
@@ -80,7 +80,7 @@ def test_same_seed_same_drive_other_seed_other_drive() -> None:
 
 def test_scripted_straight_run_ramps_at_the_acceleration_limit() -> None:
     motion = TargetMotion(
-        max_accel_mps2=1.0, segments=(Segment(5.0, 2.0, 0.0),), start_I=(1.0, 2.0)
+        max_accel_mps2=1.0, segments=(DriveSegment(5.0, 2.0, 0.0),), start_I=(1.0, 2.0)
     )
     target = GroundTarget(motion, BOX, H)  # heading north by default
     run = drive(target, 5.0, 0.01)
@@ -95,7 +95,7 @@ def test_scripted_straight_run_ramps_at_the_acceleration_limit() -> None:
 
 def test_scripted_turn_drives_a_circle_of_radius_speed_over_rate() -> None:
     speed, rate_dps = 1.0, 30.0
-    motion = TargetMotion(segments=(Segment(100.0, speed, rate_dps),))
+    motion = TargetMotion(segments=(DriveSegment(100.0, speed, rate_dps),))
     target = GroundTarget(motion, BOX, H)
     drive(target, 5.0, 0.005)  # past the ramp
     lap = drive(target, 360.0 / rate_dps, 0.005)
@@ -107,7 +107,7 @@ def test_scripted_turn_drives_a_circle_of_radius_speed_over_rate() -> None:
 
 
 def test_fast_turn_is_limited_by_the_lateral_acceleration() -> None:
-    motion = TargetMotion(max_accel_mps2=1.0, segments=(Segment(20.0, 2.5, 60.0),))
+    motion = TargetMotion(max_accel_mps2=1.0, segments=(DriveSegment(20.0, 2.5, 60.0),))
     run = drive(GroundTarget(motion, BOX, H), 20.0, 0.01)
     # 60 deg/s at 2.5 m/s would need 2.6 m/s^2 centripetal
     assert (run["speed"] * np.abs(run["rate"])).max() <= 1.0 + 1e-9
@@ -120,9 +120,12 @@ def test_fast_turn_is_limited_by_the_lateral_acceleration() -> None:
     [
         ({"mean_speed_mps": 3.0}, "mean_speed_mps"),
         ({"max_accel_mps2": 0.0}, "max_accel_mps2"),
-        ({"segments": (Segment(1.0, 3.0, 0.0),)}, "segment 0: speed_mps"),
-        ({"segments": (Segment(1.0, 1.0, 0.0), Segment(0.0, 1.0, 0.0))}, "segment 1: duration_s"),
-        ({"segments": (Segment(1.0, 1.0, 90.0),)}, "max_turn_rate_dps"),
+        ({"segments": (DriveSegment(1.0, 3.0, 0.0),)}, "segment 0: speed_mps"),
+        (
+            {"segments": (DriveSegment(1.0, 1.0, 0.0), DriveSegment(0.0, 1.0, 0.0))},
+            "segment 1: duration_s",
+        ),
+        ({"segments": (DriveSegment(1.0, 1.0, 90.0),)}, "max_turn_rate_dps"),
     ],
     ids=["mean-above-peak", "no-accel", "segment-too-fast", "empty-segment", "segment-turns-fast"],
 )
@@ -132,7 +135,7 @@ def test_bad_motion_is_refused_with_a_clear_message(kwargs: dict[str, object], m
 
 
 def test_box_corners_follow_position_and_heading() -> None:
-    motion = TargetMotion(segments=(Segment(10.0, 0.0, 0.0),), start_I=(3.0, 4.0))
+    motion = TargetMotion(segments=(DriveSegment(10.0, 0.0, 0.0),), start_I=(3.0, 4.0))
     target = GroundTarget(motion, BOX, H)  # heading north: length along y
     corners = target.box_corners_I
     assert corners == pytest.approx(
@@ -145,7 +148,7 @@ def test_box_corners_follow_position_and_heading() -> None:
 
 
 def test_box_of_a_diagonal_heading() -> None:
-    motion = TargetMotion(segments=(Segment(10.0, 0.0, 0.0),), start_heading_deg=45.0)
+    motion = TargetMotion(segments=(DriveSegment(10.0, 0.0, 0.0),), start_heading_deg=45.0)
     target = GroundTarget(motion, BOX, H)
     d = 0.29 / math.sqrt(2)
     assert target.box_contains(d, d)  # 0.29 along the heading

@@ -11,7 +11,7 @@ from scipy.special import ellipk
 
 from uavdrop.config import load_config
 from uavdrop.model.frames import euler_to_matrix, rot_y
-from uavdrop.sim.target import GroundTarget, Segment, TargetMotion
+from uavdrop.sim.target import DriveSegment, GroundTarget, TargetMotion
 from uavdrop.sim.wind import Wind, WindParams
 from uavdrop.sim.world import LoadMode, PhysicsParams, World
 
@@ -25,7 +25,7 @@ H_BOX = 0.4
 
 def still_target(east: float = 50.0, north: float = 50.0) -> GroundTarget:
     """A target parked at (east, north), heading north: its box is 0.45 m east-west, 0.6 north."""
-    motion = TargetMotion(segments=(Segment(1e6, 0.0, 0.0),), start_I=(east, north))
+    motion = TargetMotion(segments=(DriveSegment(1e6, 0.0, 0.0),), start_I=(east, north))
     return GroundTarget(motion, BOX, H_BOX)
 
 
@@ -358,7 +358,7 @@ def test_landing_in_the_box_or_on_the_ground(target_east: float, in_box: bool) -
 def test_landing_on_a_moving_box_uses_its_position_at_that_instant() -> None:
     # north at 2 m/s after a 0.4 s ramp at 5 m/s^2: y(t) = y0 + 2 (t - 0.2) for t >= 0.4
     motion = TargetMotion(
-        max_accel_mps2=5.0, segments=(Segment(100.0, 2.0, 0.0),), start_I=(0.0, -10.0)
+        max_accel_mps2=5.0, segments=(DriveSegment(100.0, 2.0, 0.0),), start_I=(0.0, -10.0)
     )
     world = make_world(pinned=True, p0=(0.0, 0.0, 6.0), target=GroundTarget(motion, BOX, H_BOX))
     t_fall = math.sqrt(2 * (6.0 - L - H_BOX) / G)

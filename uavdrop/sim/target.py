@@ -33,7 +33,7 @@ _LATERAL_SHARE = 0.8  # turning may use this much of max_accel, so braking alway
 
 
 @dataclass(frozen=True)
-class Segment:
+class DriveSegment:
     """One scripted piece of drive: hold ``speed_mps`` and ``turn_rate_dps`` for ``duration_s``."""
 
     duration_s: float
@@ -51,7 +51,7 @@ class TargetMotion:
     max_accel_mps2: float = 1.0
     max_turn_rate_dps: float = 60.0
     seed: int = 0
-    segments: tuple[Segment, ...] = ()
+    segments: tuple[DriveSegment, ...] = ()
     """scripted drive; empty = random joystick drive"""
     start_I: tuple[float, float] = (0.0, 0.0)
     """start position, east north [m]"""
@@ -90,7 +90,9 @@ class TargetMotion:
                 )
 
     @classmethod
-    def from_config(cls, cfg: SimTargetConfig, segments: Sequence[Segment] = ()) -> TargetMotion:
+    def from_config(
+        cls, cfg: SimTargetConfig, segments: Sequence[DriveSegment] = ()
+    ) -> TargetMotion:
         """The motion of ``[sim.target]``, optionally scripted by ``segments``."""
         return cls(
             mean_speed_mps=cfg.mean_speed_mps,
