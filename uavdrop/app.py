@@ -18,7 +18,7 @@ from typing import Any, Protocol
 import structlog
 
 from uavdrop.config import Config
-from uavdrop.links.autopilot import AutopilotLink
+from uavdrop.links.autopilot import AutopilotLink, CommandError
 from uavdrop.service import sd_notify, watchdog_interval_s
 from uavdrop.state import Phase, Setpoint, SharedState
 from uavdrop.supervisor import Supervisor
@@ -204,8 +204,14 @@ class Application:
             else:
                 fly.cancel()
                 await asyncio.gather(fly, return_exceptions=True)
-                await self.autopilot.set_mode("LOITER")
                 outcome = "stopped_holding"
+                try:
+                    await self.autopilot.set_mode("LOITER")
+                except CommandError as exc:
+                    log.error(
+                        "LOITER refused after stop; the vehicle levels and drifts", error=str(exc)
+                    )
+                    outcome = "stopped_drifting"
         finally:
             stop.cancel()
             self.streaming = False

@@ -9,9 +9,14 @@ from __future__ import annotations
 
 import asyncio
 
+import structlog
+
 from uavdrop.app import Application
 from uavdrop.control.hold import HoldController
+from uavdrop.links.autopilot import CommandError
 from uavdrop.state import Phase
+
+log = structlog.get_logger("uavdrop.mission")
 
 FAILSAFE_HOLD_S = 2.0
 """how long the failsafe holds level before it commands LAND [s]"""
@@ -22,9 +27,12 @@ SLOWEST_LAND_MPS = 0.3
 class MissionAborted(Exception):  # noqa: N818 - an outcome, not an error
     """Raised inside a mission when a step cannot be completed; carries the outcome."""
 
-    def __init__(self, outcome: str) -> None:
-        super().__init__(outcome)
+    def __init__(self, outcome: str, why: str) -> None:
+        super().__init__(f"{outcome}: {why}")
         self.outcome = outcome
+        """short machine-readable outcome for summary.json"""
+        self.why = why
+        """what went wrong, for the log"""
 
 
 def hold_here(app: Application) -> HoldController:
@@ -43,36 +51,48 @@ async def preflight_arm_takeoff(app: Application) -> None:
     cfg = app.cfg
     ap = app.autopilot
     app.set_phase(Phase.PREFLIGHT, "application started")
-    if not await ap.wait_heartbeat(timeout=cfg.mission.ready_timeout_s):
-        raise MissionAborted("no_heartbeat")
-    await ap.request_intervals()
-    if not await ap.set_mode("GUIDED"):
-        raise MissionAborted("guided_refused")
+    try:
+        await ap.wait_heartbeat(timeout_s=cfg.mission.ready_timeout_s)
+    except TimeoutError as exc:
+        raise MissionAborted("no_heartbeat", str(exc)) from exc
+    try:
+        await ap.request_intervals()
+        await ap.set_mode("GUIDED")
+    except CommandError as exc:
+        raise MissionAborted("guided_refused", str(exc)) from exc
     ready = await app.wait_until(
         lambda: app.state.vehicle.has_position, cfg.mission.ready_timeout_s
     )
     if not ready:
-        raise MissionAborted("no_position_estimate")
+        raise MissionAborted("no_position_estimate", "no LOCAL_POSITION_NED from the autopilot")
     app.set_phase(Phase.ARM, "heartbeat, GUIDED and a position estimate")
-    if not await ap.arm(timeout=cfg.mission.ready_timeout_s):
-        raise MissionAborted("arm_refused")
+    try:
+        await ap.arm(timeout_s=cfg.mission.ready_timeout_s)
+    except CommandError as exc:
+        raise MissionAborted("arm_refused", str(exc)) from exc
     app.set_phase(Phase.TAKEOFF, "armed")
     alt = cfg.mission.takeoff_alt_m
-    if not await ap.takeoff(alt):
-        raise MissionAborted("takeoff_refused")
+    try:
+        await ap.takeoff(alt)
+    except CommandError as exc:
+        raise MissionAborted("takeoff_refused", str(exc)) from exc
     climb_time = alt / cfg.vehicle.wpnav_speed_up_mps
     reached = await app.wait_until(
         lambda: float(app.state.vehicle.p_I[2]) >= 0.95 * alt, timeout=3.0 * climb_time + 15.0
     )
     if not reached:
-        raise MissionAborted("takeoff_not_reached")
+        raise MissionAborted("takeoff_not_reached", f"did not reach {0.95 * alt:.1f} m")
 
 
 async def land_and_wait(app: Application, why: str) -> bool:
     """Command LAND and wait until the vehicle disarms on the ground; True if it did."""
     app.streaming = False
     app.set_phase(Phase.LAND, why)
-    await app.autopilot.land()
+    try:
+        await app.autopilot.land()
+    except CommandError as exc:
+        log.error("land refused", error=str(exc))
+        return False
     v = app.state.vehicle
     timeout = max(0.0, float(v.p_I[2])) / SLOWEST_LAND_MPS + 30.0
     loop = asyncio.get_running_loop()
@@ -118,5 +138,5 @@ class HoverMission:
         except MissionAborted as abort:
             if app.failsafe_event.is_set():
                 return await failsafe_land(app)
-            app.set_phase(Phase.ABORTED, abort.outcome)
+            app.set_phase(Phase.ABORTED, abort.why)
             return abort.outcome

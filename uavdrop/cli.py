@@ -1,0 +1,105 @@
+"""The ``uavdrop`` command line: ``config check``, ``fly mission``, ``sim autopilot``.
+
+Exit codes: 0 success, 1 a flight that did not end as planned, 2 bad configuration or
+arguments (nothing flew).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from uavdrop.config import Config, ConfigError, describe, load_config
+from uavdrop.log.console import configure_logging
+
+EXIT_OK = 0
+EXIT_FLIGHT_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavdrop", description=__doc__)
+    p.add_argument("--log-level", default="info", help="debug, info, warning, error")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    config = sub.add_parser("config", help="configuration tools")
+    config_sub = config.add_subparsers(dest="config_command", required=True)
+    check = config_sub.add_parser("check", help="validate a config file and print it resolved")
+    check.add_argument("path", nargs="?", type=Path, help="config.toml (default: ./config.toml)")
+
+    fly = sub.add_parser("fly", help="fly a mission")
+    fly_sub = fly.add_subparsers(dest="fly_command", required=True)
+    mission = fly_sub.add_parser("mission", help="arm, take off, fly the mission, land")
+    mission.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
+    mission.add_argument("--sim", action="store_true", help="fly the simulated world")
+    mission.add_argument("--fast", action="store_true", help="with --sim: virtual clock, no wait")
+    mission.add_argument("--out", type=Path, help="folder for summary.json (default: [log] dir)")
+
+    sim = sub.add_parser("sim", help="simulator components")
+    sim_sub = sim.add_subparsers(dest="sim_command", required=True)
+    ap = sim_sub.add_parser("autopilot", help="serve the simulated ArduPilot over MAVLink")
+    ap.add_argument("--listen", default="udpin:127.0.0.1:14550", help="URL to serve on")
+    ap.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
+    return p
+
+
+def _load(path: Path | None) -> Config:
+    return load_config(path)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``uavdrop`` console script."""
+    args = _parser().parse_args(argv)
+    configure_logging(args.log_level)
+    try:
+        if args.command == "config":
+            cfg = _load(args.path)
+            print("\n".join(describe(cfg)))
+            print(f"# {args.path or 'config.toml'}: OK", file=sys.stderr)
+            return EXIT_OK
+        if args.command == "fly":
+            return _fly(args)
+        if args.command == "sim":
+            from uavdrop.sim.autopilot import serve_autopilot
+
+            asyncio.run(serve_autopilot(args.listen, _load(args.config)))
+            return EXIT_OK
+    except ConfigError as exc:
+        print(f"uavdrop: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return EXIT_OK
+    return EXIT_BAD_INPUT  # pragma: no cover - argparse requires a command
+
+
+def _fly(args: argparse.Namespace) -> int:
+    from uavdrop.flight import fly_mission
+
+    cfg = _load(args.config)
+    if args.fast and not args.sim:
+        print("uavdrop: --fast needs --sim (a real vehicle flies in real time)", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    out = args.out or Path(cfg.log.dir)
+    summary = fly_mission(cfg, sim=args.sim, fast=args.fast)
+    out.mkdir(parents=True, exist_ok=True)
+    data = summary.as_dict()
+    (out / "summary.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    phases = " → ".join(f"{name}@{t:.1f}s" for name, t in summary.phases)
+    print(f"outcome: {summary.outcome}")
+    print(f"phases: {phases}")
+    print(
+        f"sim time {summary.sim_time_s:.1f} s, wall time {summary.wall_time_s:.1f} s, "
+        f"setpoints sent {summary.setpoints_sent}, link errors {summary.link_errors}"
+    )
+    if summary.failsafe_reason:
+        print(f"failsafe: {summary.failsafe_reason}")
+    print(f"summary: {out / 'summary.json'}")
+    return EXIT_OK if summary.outcome == "landed" else EXIT_FLIGHT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
