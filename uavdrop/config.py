@@ -255,7 +255,7 @@ class UkfConfig:
         "span of inputs and filter states kept to place late measurements [s]", ge=0, le=5
     )
     max_n_std: float = spec(
-        "std of n_I (root of the trace of its covariance) beyond which the filter is unhealthy [-]",
+        "std of n_I (root mean of its 3 variances) beyond which the filter is unhealthy [-]",
         gt=0,
         le=10,
     )
