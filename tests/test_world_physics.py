@@ -230,6 +230,31 @@ def test_drag_carries_the_centre_of_mass_to_the_wind_speed() -> None:
     assert world.load_angles == pytest.approx((0.0, 0.0), abs=1e-9)
 
 
+def test_free_vehicle_swinging_its_load_balances_energy_with_the_thrust_work() -> None:
+    # the tension does no net work on the pair: E(t) - E(0) = integral of m F R e3 . v dt
+    world = make_world()
+    displaced(world, math.radians(40.0))
+    R = euler_to_matrix(0.1, -0.2, 0.0)
+    F = hover_thrust()
+
+    def energy() -> float:
+        v, vL = world.v_I, world.v_L_I
+        kinetic = 0.5 * M * float(v @ v) + 0.5 * ML * float(vL @ vL)
+        return kinetic + G * (M * float(world.p_I[2]) + ML * float(world.p_L_I[2]))
+
+    def power() -> float:
+        return M * F * float(R[:, 2] @ world.v_I)
+
+    e0, work, p_prev = energy(), 0.0, power()
+    for _ in range(round(10.0 / DT)):
+        world.step(DT, R, F)
+        p_now = power()
+        work += 0.5 * DT * (p_prev + p_now)
+        p_prev = p_now
+    assert abs(work) > 10.0  # the thrust did real work
+    assert energy() - e0 == pytest.approx(work, abs=1e-3 * ML * G * L)
+
+
 def test_constraint_holds_through_gusty_manoeuvres() -> None:
     world = make_world(drag_v=0.3, drag_l=0.05, wind=WindParams((3.0, -1.0, 0.0), 1.5, 1.0, 4))
     for k in range(round(10.0 / DT)):
