@@ -4,10 +4,12 @@ The newest N target positions (x, y in the ENU inertial frame I [m]) are fitted 
 curve of order n per axis over tau in [0, 1], mapped from t in [t_1, t_p] by Eq. 12 with
 t_p = t_N + horizon. The control points minimise the weighted squared distance of Eq. 13 with
 the recency weights w_i = tanh(s / (t_N - t_i)) (Fast-Tracker, s = 1.2 s; the newest sample has
-w = 1 plus an extra pin weight), plus an optional acceleration regulariser
-lambda * integral |B''(t)|^2 dt, subject to the bounds of Eq. 14 on the control points' first
-and second differences (which bound the curve's velocity and acceleration everywhere on
-[t_1, t_p], since a Bezier curve lies in the hull of its control points).
+w = 1 plus an extra pin weight), divided by sum w_i so that the regulariser weights do not depend
+on N, plus two optional regularisers over [t_1, t_p]: lambda_a * integral |B''(t)|^2 dt
+(acceleration) and lambda_j * integral |B'''(t)|^2 dt (jerk: a constant-acceleration prior for
+the extrapolation, which the acceleration term alone flattens). They are subject to the bounds of
+Eq. 14 on the control points' first and second differences, which bound the curve's velocity and
+acceleration everywhere on [t_1, t_p] since a Bezier curve lies in the hull of its control points.
 
 The unconstrained weighted least-squares minimiser is tried first: when it satisfies Eq. 14 it
 is the QP's optimum (the problem is convex and no bound is active) and the solver is skipped —
@@ -174,8 +176,6 @@ class BezierPredictor:
         self._last_curve: BezierCurve | None = None
         self._last_reason = ""
         n = cfg.order
-        # integral_0^1 |d2B/dtau2|^2 dtau = c^T H c; divided by T^3 it is the integral over t.
-        d2 = _difference(n, 2)
         self._accel_gram = _smoothness_gram(n, 2)
         self._jerk_gram = _smoothness_gram(n, 3)
         # Upper triangle of one axis block in CSC order (column by column); P = diag(G, G).
@@ -190,7 +190,7 @@ class BezierPredictor:
         self._nz_block = nz_block
         # Eq. 14 per axis as rows +D1, -D1, +D2, -D2 (times T and T^2 moved into b); the QP
         # stacks the x block over the y block: A c + s = b, s >= 0.
-        d1 = _difference(n, 1)
+        d1, d2 = _difference(n, 1), _difference(n, 2)
         self._block = np.vstack((d1, -d1, d2, -d2))
         a_dense = np.kron(np.eye(2), self._block)
         self._b = np.zeros(a_dense.shape[0])
@@ -199,8 +199,9 @@ class BezierPredictor:
         settings.verbose = False
         settings.presolve_enable = False
         settings.max_iter = cfg.max_iterations
-        # Measured on this problem: refinement doubles the solve time and changes nothing at
-        # 1e-6 m; threads only cost on a 12-variable problem.
+        # Measured on this problem: iterative refinement nearly doubles the solve time for no
+        # gain; threads only cost on 12 variables; tolerances of 1e-7 keep the predicted
+        # positions within a few mm of the exact optimum (1e-8: 0.2 mm, about 30 % slower).
         settings.iterative_refinement_enable = False
         settings.max_threads = 1
         settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-7
@@ -305,22 +306,24 @@ class BezierPredictor:
             gram += (cfg.jerk_weight_s5 / duration**5) * self._jerk_gram
         origin = xy[-1]
         rhs = weighted @ (xy - origin)
+        rows = self._block.shape[0]
+        b_axis = self._b[:rows]
+        b_axis[: 2 * n] = cfg.v_max_mps * duration / n
+        b_axis[2 * n :] = cfg.a_max_mps2 * duration**2 / (n * (n - 1))
+        try:
+            unconstrained = np.linalg.solve(gram, rhs)
+        except np.linalg.LinAlgError:
+            unconstrained = None
+        if unconstrained is not None and np.all(
+            self._block @ unconstrained <= b_axis[:, None] * (1 + _BOUND_SLACK)
+        ):
+            return BezierCurve(t_1=t_1, t_p=t_p, control_points=unconstrained + origin), ""
+        self._b[rows:] = b_axis
         nz = gram[self._tri]
         self._p_nz[: self._nz_block] = nz
         self._p_nz[self._nz_block :] = nz
         self._q[: n + 1] = -rhs[:, 0]
         self._q[n + 1 :] = -rhs[:, 1]
-        rows = self._block.shape[0]
-        b_axis = self._b[:rows]
-        b_axis[: 2 * n] = cfg.v_max_mps * duration / n
-        b_axis[2 * n :] = cfg.a_max_mps2 * duration**2 / (n * (n - 1))
-        self._b[rows:] = b_axis
-        try:
-            free = np.linalg.solve(gram, rhs)
-        except np.linalg.LinAlgError:
-            free = None
-        if free is not None and np.all(self._block @ free <= b_axis[:, None] * (1 + _BOUND_SLACK)):
-            return BezierCurve(t_1=t_1, t_p=t_p, control_points=free + origin), ""
         try:
             self._solver.update(P=self._p_nz, q=self._q, b=self._b)
             solution = self._solver.solve()
