@@ -20,11 +20,11 @@ import pytest
 
 from uavdrop.clock import VirtualTimeLoop
 from uavdrop.config import CameraConfig, SimCameraConfig, load_config
-from uavdrop.model.frames import cable_unit_vector, euler_to_matrix, rot_z
+from uavdrop.model.frames import cable_unit_vector, euler_to_matrix, rot_y, rot_z
 from uavdrop.perception.camera import CameraError, VideoCaptureSource
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.sim.camera_source import SimCameraSource
-from uavdrop.sim.renderer import Renderer, SceneSnapshot, Segment
+from uavdrop.sim.renderer import SKY_BGR, Renderer, SceneSnapshot, Segment
 
 CONFIG = load_config()
 LOAD_BGR = CONFIG.sim.camera.load_colour_bgr
@@ -278,6 +278,15 @@ def test_sensor_effects_keep_objects_in_place(
     np.testing.assert_allclose(
         centroid(box_top_mask(image)), centroid(box_top_mask(reference)), atol=0.5
     )
+
+
+def test_the_sky_fills_the_view_above_the_horizon(renderer: Renderer) -> None:
+    # pitched 90 deg (FLU): the optical axis is horizontal, and image up looks at the ground
+    scene = dataclasses.replace(make_scene((0.0, 0.0, 5.0)), R_I_B=rot_y(math.pi / 2))
+    sky = np.all(renderer.render(scene).image == SKY_BGR, axis=2)
+    cy = round(CONFIG.camera.cy_px)
+    assert sky[cy + 3 :].all()
+    assert not sky[: cy - 3].any()
 
 
 def test_the_ground_tiles_everywhere(renderer: Renderer) -> None:

@@ -3,7 +3,8 @@
 What the camera sees (frames as in ``perception/geometry.py``; I is ENU):
 
 - the ground z = 0: a procedural grass field with an asphalt road and painted lines, generated
-  from the seed at start-up and tiled every ``TEXTURE_SIZE_PX * TEXTURE_M_PER_PX`` metres;
+  from the seed at start-up and tiled every ``TEXTURE_SIZE_PX * TEXTURE_M_PER_PX`` metres, and
+  a plain sky (``SKY_BGR``) above the horizon should the camera ever see it;
 - the target: a dark grey chassis (its box's footprint plus ``CHASSIS_MARGIN_M``) from the
   ground to half the box height, carrying the box (``box_size_m``, top at ``box_height_m`` = h)
   whose top is ``target_colour_bgr`` and whose sides are darker shades of it;
@@ -46,6 +47,7 @@ CHASSIS_MARGIN_M = (0.2, 0.15)
 """how much the UGV's chassis is longer and wider than its box [m]"""
 CHASSIS_COLOUR_BGR: BGR = (62, 60, 58)
 CABLE_COLOUR_BGR: BGR = (25, 25, 25)
+SKY_BGR: BGR = (235, 210, 190)
 CABLE_THICKNESS_PX = 2
 BLUR_MIN_PX = 1.0
 """image motion during the exposure below which the frame is not blurred [px]"""
@@ -254,14 +256,35 @@ class Renderer:
         R_C_I = R_I_C.T
         plane = np.column_stack([R_C_I[:, 0], R_C_I[:, 1], -R_C_I @ c_I])
         H = self._K_canvas @ plane @ A
-        canvas = cv2.warpPerspective(
-            self._texture,
-            H,
-            self._canvas_size,
-            flags=cv2.INTER_NEAREST,
-            borderMode=cv2.BORDER_WRAP,
+        canvas = cast(
+            Image,
+            cv2.warpPerspective(
+                self._texture,
+                H,
+                self._canvas_size,
+                flags=cv2.INTER_NEAREST,
+                borderMode=cv2.BORDER_WRAP,
+            ),
         )
-        return cast(Image, canvas)
+        self._paint_sky(canvas, c_I, R_I_C)
+        return canvas
+
+    def _paint_sky(self, canvas: Image, c_I: Vec, R_I_C: Vec) -> None:
+        """Cover the canvas where rays miss the ground (level or upwards) with sky."""
+        w, h = self._canvas_size
+        corners = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
+        if c_I[2] <= 0.0:
+            side = np.ones(4)
+        else:
+            # the ray of canvas pixel x rises when (R_I_C K^-1 x)_z >= 0, i.e. n . x >= 0
+            n = np.linalg.solve(self._K_canvas.T, R_I_C[2, :])
+            side = corners @ n[:2] + n[2]
+        if np.all(side < 0.0):
+            return
+        sky = _clip_to_half_plane(corners, side)
+        cv2.fillConvexPoly(
+            canvas, np.rint(sky * _SUB).astype(np.int32), SKY_BGR, cv2.LINE_AA, _SUBPIXEL_BITS
+        )
 
     def _to_canvas(self, pts_C: Vec) -> Vec:
         """Canvas pixels of camera-frame points with z_C > 0."""
@@ -468,6 +491,21 @@ def _paint(canvas: Image, prims: list[_Primitive], *, label: bool) -> None:
             a = (round(prim.a[0] * _SUB), round(prim.a[1] * _SUB))
             b = (round(prim.b[0] * _SUB), round(prim.b[1] * _SUB))
             cv2.line(canvas, a, b, colour, CABLE_THICKNESS_PX, line_type, _SUBPIXEL_BITS)
+
+
+def _clip_to_half_plane(polygon: Vec, side: Vec) -> Vec:
+    """The part of a convex polygon (k, 2) where the affine function with values ``side`` at its
+    vertices is >= 0 (one Sutherland-Hodgman step)."""
+    out = []
+    k = len(polygon)
+    for i in range(k):
+        j = (i + 1) % k
+        if side[i] >= 0.0:
+            out.append(polygon[i])
+        if (side[i] >= 0.0) != (side[j] >= 0.0):
+            f = side[i] / (side[i] - side[j])
+            out.append(polygon[i] + f * (polygon[j] - polygon[i]))
+    return np.array(out)
 
 
 def _pixel(uv: Vec) -> tuple[float, float]:
