@@ -30,7 +30,13 @@ TARGET_Z = 0.4  # box top [m], as config.toml's [target] height_m
 
 @pytest.fixture(scope="session")
 def cfg() -> Config:
-    return load_config()
+    """The repository's config with a time limit that never binds: results stay deterministic."""
+    base = load_config()
+    return dataclasses.replace(base, nmpc=dataclasses.replace(base.nmpc, time_limit_ms=1e4))
+
+
+def single_iteration(cfg: Config) -> Config:
+    return dataclasses.replace(cfg, nmpc=dataclasses.replace(cfg.nmpc, cold_start_iterations=1))
 
 
 @pytest.fixture(scope="session")
@@ -145,7 +151,7 @@ def test_rti_cost_is_close_to_the_converged_solve(compiled: NmpcController) -> N
 
 def test_warm_start_accumulates_iterations_to_the_optimum(cfg: Config) -> None:
     """Re-solving the same state without shifting continues the SQP: it reaches ipopt's plan."""
-    ctl = NmpcController(cfg, backend="auto")
+    ctl = NmpcController(single_iteration(cfg), backend="auto")
     spec = ctl.spec
     x0 = hover_at(TARGET_Z + spec.z_des_m + 1.5)
     p_t, v_t = targets(ctl, 0.0, (0.8, 0.0), (0, 0))
@@ -184,7 +190,12 @@ def test_sample_prediction_interpolates_and_extrapolates() -> None:
     assert vv == pytest.approx(np.tile(v, (41, 1)))
 
 
-def test_interpreted_matches_compiled(compiled: NmpcController, interpreted: NmpcController):
+def test_interpreted_matches_compiled(cfg: Config, cold_cache: Path) -> None:
+    """One QP step each, from the same cold guess: the same first input."""
+    if not nmpc_codegen.compiler_available():
+        pytest.skip("no C compiler")
+    compiled = NmpcController(single_iteration(cfg), backend="compiled")
+    interpreted = NmpcController(single_iteration(cfg), backend="interpreted")
     spec = compiled.spec
     z0 = TARGET_Z + spec.z_des_m + 1.5
     x_swing = hover_at(z0)
@@ -282,6 +293,16 @@ def test_qp_failure_without_a_plan_holds_level(cfg: Config) -> None:
     assert res.reason == "qp_max_iter"
     assert res.u == pytest.approx([0.0, 0.0, -3.0, 0.0])
     assert ctl.consecutive_failures == 1
+
+
+def test_cold_start_iterates_towards_convergence(cfg: Config) -> None:
+    ctl = NmpcController(cfg, backend="auto")
+    x0 = hover_at(TARGET_Z + ctl.spec.z_des_m + 1.5)
+    p_t, v_t = targets(ctl, 0.0, (0.8, 0.0), (0, 0))
+    cold = ctl.solve(x0, p_t, v_t)
+    assert 1 < cold.iterations <= cfg.nmpc.cold_start_iterations
+    warm = ctl.solve(x0, p_t, v_t)
+    assert warm.iterations == cfg.nmpc.max_iterations == 1
 
 
 def test_overrun_is_flagged_but_used(cfg: Config) -> None:

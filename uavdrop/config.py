@@ -184,6 +184,11 @@ class NmpcConfig:
         "SQP iterations per control step (1 = real-time iteration) [-]", ge=1, le=100
     )
     time_limit_ms: float = spec("solve time beyond which a step counts as an overrun [ms]", gt=0)
+    cold_start_iterations: int = spec(
+        "SQP iterations when no previous plan warm-starts the step (first, after a failure) [-]",
+        ge=1,
+        le=100,
+    )
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,9 @@ Each :meth:`NmpcController.solve` takes the state estimate x0 at the moment the 
 effect (the caller predicts it forward with :meth:`NmpcController.predict_state`) and the
 predicted target at the stage times ``t_k = t_0 + k dt`` (:func:`sample_prediction`), shifts the
 previous plan as the linearisation point, takes up to ``[nmpc] max_iterations`` QP steps
-(:mod:`uavdrop.control.nmpc_rti`) and returns the first input with the plan.
+(:mod:`uavdrop.control.nmpc_rti`) and returns the first input with the plan. Without a previous
+plan (the first step, after :meth:`NmpcController.reset` or a failure) it starts from a level
+hold and takes up to ``cold_start_iterations``, so the real-time iterations start converged.
 
 Health: a step fails when x0 or the targets are not finite, the QP solver does not report
 success, or the step is not finite. Then the result carries ``fallback=True`` and the previous
@@ -43,6 +45,9 @@ from uavdrop.state import TargetPrediction
 Vec = NDArray[np.float64]
 
 Backend = Literal["auto", "compiled", "interpreted"]
+
+CONVERGED_STEP = 1e-7
+"""largest QP step component (m, m/s, rad, rad/s) below which further iterations stop"""
 
 
 class NmpcStatus(StrEnum):
@@ -135,6 +140,7 @@ class NmpcController:
         self.spec = OcpSpec.from_config(cfg, stages)
         self.max_iterations = cfg.nmpc.max_iterations
         self.time_limit_ms = cfg.nmpc.time_limit_ms
+        self.cold_start_iterations = max(cfg.nmpc.cold_start_iterations, self.max_iterations)
         self._backend = _make_backend(self.spec, backend)
         self._lo, self._hi = self.spec.u_lower, self.spec.u_upper
         self._plan: tuple[Vec, Vec] | None = None
@@ -197,10 +203,11 @@ class NmpcController:
             )
         x0 = x0.copy()
         x0[IYAW] = self.spec.psi_des_rad + wrap_pi(float(x0[IYAW]) - self.spec.psi_des_rad)
+        cap = self.max_iterations if self._warm else self.cold_start_iterations
         xbar, ubar = self._initial_guess(x0, shift)
         iterations = qp_iterations = 0
         cost = math.nan
-        while iterations < self.max_iterations:
+        while iterations < cap:
             step = self._backend.iterate(xbar, ubar, par)
             iterations += 1
             qp_iterations += step.qp_iterations
@@ -225,7 +232,8 @@ class NmpcController:
                 )
             xbar += step.dx
             ubar = np.clip(ubar + step.du, self._lo, self._hi)
-            if (time.perf_counter() - start) * 1e3 > self.time_limit_ms:
+            converged = max(np.abs(step.dx).max(), np.abs(step.du).max()) < CONVERGED_STEP
+            if converged or (time.perf_counter() - start) * 1e3 > self.time_limit_ms:
                 break
         self._plan = (xbar, ubar)
         self._plan_age = 0.0
