@@ -296,6 +296,17 @@ def test_climb_rate_step_follows_with_lag(cfg: Config, load_kg: float) -> None:
     assert max(vz) < 1.15  # a little overshoot at most
 
 
+@pytest.mark.parametrize(
+    "thrust", [0.5, 0.6, 0.9, 0.4, 0.1], ids=["hold", "up", "up-fast", "down", "down-fast"]
+)
+def test_thrust_is_read_as_a_climb_rate(cfg: Config, thrust: float) -> None:
+    sim, gcs, _ = airborne(cfg, height=5.0)
+    run_for(sim, 3.0, lambda: gcs.attitude(0.0, 0.0, sim.rpy[2], thrust))
+    v = cfg.vehicle
+    speed = v.wpnav_speed_up_mps if thrust > 0.5 else v.wpnav_speed_dn_mps
+    assert sim.airframe.v_I[2] == pytest.approx((thrust - 0.5) * 2 * speed, abs=0.01)
+
+
 def test_guid_timeout_levels_keeps_yaw_and_drifts(cfg: Config) -> None:
     sim, gcs, _ = airborne(cfg)
     yaw = math.radians(60.0)
