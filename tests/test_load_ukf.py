@@ -485,3 +485,14 @@ def test_blown_up_covariance_is_unhealthy_and_recovers() -> None:
     est = ukf.estimate(3.0)
     assert est is not None
     assert est.n_I == pytest.approx(n, abs=1e-12)
+
+
+def test_a_long_silence_gives_no_estimate_until_the_next_frame() -> None:
+    ukf = _hanging_filter()  # its newest input is at t = 0
+    assert ukf.estimate(0.9 * UKF.max_gap_s) is not None
+    assert ukf.estimate(1.1 * UKF.max_gap_s) is None
+    ukf.add_input(2.0 * UKF.max_gap_s, M_KG * G, np.zeros(3))  # the inputs come back
+    assert not ukf.healthy
+    ukf.add_measurement(2.0 * UKF.max_gap_s, HANG)
+    assert ukf.healthy
+    assert ukf.counters.reinitialised == 1

@@ -46,6 +46,7 @@ import structlog
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
 from numpy.typing import ArrayLike, NDArray
 from scipy import constants
+from scipy.linalg.lapack import dpotrf
 
 from uavdrop.config import LoadConfig, UkfConfig
 from uavdrop.model import frames
@@ -66,6 +67,10 @@ _Q_B[:3, 3:] = np.eye(3)
 _Q_B[3:, :3] = np.eye(3)
 _Q_C = np.zeros((6, 6))
 _Q_C[3:, 3:] = np.eye(3)
+# Transition matrix blocks: F = cos(wh) I + sin(wh)/w UPPER - w sin(wh) LOWER.
+_EYE6 = np.eye(6)
+_UPPER = np.eye(6, k=3)
+_LOWER = np.eye(6, k=-3)
 # Below this w*h the closed-form coefficients use their Taylor series (no 0/0).
 _SMALL_PHASE = 1e-3
 # A measured n_I this far from unit norm is not a cable direction: rejected as a fault.
@@ -131,11 +136,9 @@ def _transition(
         cos_wt = math.cos(phase)
         sin_w = math.sin(phase) / w
         vers_w2 = (1.0 - cos_wt) / w2
-    n = sigmas[:, :3]
-    nd = sigmas[:, 3:]
-    out = np.empty_like(sigmas)
-    out[:, :3] = cos_wt * n + sin_w * nd + vers_w2 * c
-    out[:, 3:] = (-w2 * sin_w) * n + cos_wt * nd + sin_w * c
+    F = cos_wt * _EYE6 + sin_w * _UPPER - (w2 * sin_w) * _LOWER
+    b = np.concatenate((vers_w2 * c, sin_w * c))
+    out: Vec = sigmas @ F.T + b
     return out
 
 
@@ -144,8 +147,8 @@ def _measure(sigmas: Vec) -> Vec:
     n = sigmas[:, :3]
     out = np.empty((sigmas.shape[0], 5))
     out[:, :3] = n
-    out[:, 3] = np.sqrt(np.einsum("ij,ij->i", n, n))
-    out[:, 4] = np.einsum("ij,ij->i", n, sigmas[:, 3:])
+    out[:, 3] = np.sqrt((n * n).sum(axis=1))
+    out[:, 4] = (n * sigmas[:, 3:]).sum(axis=1)
     return out
 
 
@@ -154,8 +157,16 @@ class _MerwePoints(MerweScaledSigmaPoints):  # type: ignore[misc]
 
     def sigma_points(self, x: Vec, P: Vec) -> Vec:
         scale = self.alpha**2 * (self.n + self.kappa)  # lambda + n, as filterpy has it
-        U = np.linalg.cholesky(scale * P).T  # filterpy's upper factor: row k is its U[k]
-        return np.vstack((x, x + U, x - U))
+        # filterpy's upper factor U (U^T U = scale P); row k of U is its U[k]. LAPACK directly:
+        # numpy's cholesky costs 3x more in call overhead on a 6x6.
+        U, info = dpotrf(scale * P, lower=0, clean=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"covariance not positive definite (dpotrf info {info})")
+        sigmas = np.empty((2 * self.n + 1, self.n))
+        sigmas[0] = x
+        sigmas[1 : self.n + 1] = x + U
+        sigmas[self.n + 1 :] = x - U
+        return sigmas
 
 
 class _BatchedUKF(UnscentedKalmanFilter):  # type: ignore[misc]
@@ -228,8 +239,9 @@ class LoadUKF:
 
     @property
     def healthy(self) -> bool:
-        """False before initialisation, and while the covariance is non-finite, not positive
-        definite or wider than ``max_n_std`` (the next measurement then re-initialises)."""
+        """False before initialisation, while the covariance is non-finite, not positive
+        definite or wider than ``max_n_std``, and after a silence (no input or frame) longer than
+        ``max_gap_s``; the next measurement then re-initialises the filter."""
         head = self._head()
         return head is not None and head.healthy
 
@@ -289,8 +301,8 @@ class LoadUKF:
 
     def estimate(self, t: float) -> LoadEstimate | None:
         """The load state predicted to ``t`` [s]; ``LoadEstimate.t`` is the stamp of the newest
-        measurement behind it. None before initialisation, while unhealthy, or for a ``t``
-        before the history span."""
+        measurement behind it. None before initialisation, while unhealthy, for a ``t`` more
+        than ``max_gap_s`` after the newest input or frame, or before the history span."""
         if self._base is None:
             return None
         i = bisect.bisect_right(self._times, t)
@@ -394,8 +406,10 @@ class LoadUKF:
     def _predict(self, snap: _Snapshot, t: float) -> _Snapshot:
         """``snap`` carried forward to ``t`` with its inputs held (no-op if ``t`` <= its time)."""
         dt = t - snap.t
-        if dt <= 0.0 or not snap.healthy:
-            return snap if dt <= 0.0 else snap._replace(t=t)
+        if dt <= 0.0:
+            return snap
+        if not snap.healthy or dt > self._cfg.max_gap_s:
+            return snap._replace(t=t, healthy=False)
         steps = max(1, math.ceil(dt / self._cfg.max_step_s - 1e-9))
         h = dt / steps
         ukf = self._ukf
