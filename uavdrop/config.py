@@ -264,6 +264,11 @@ class UkfConfig:
         gt=0,
         le=10,
     )
+    max_gap_s: float = spec(
+        "longest silence (no input or frame) the filter predicts across, else no estimate [s]",
+        gt=0,
+        le=10,
+    )
 
 
 @dataclass(frozen=True)
