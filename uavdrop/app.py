@@ -46,6 +46,9 @@ class ArduinoLinkLike(Protocol):
     async def run(self) -> None:
         """Receive tension and acks forever."""
 
+    async def open_gripper(self) -> bool:
+        """Open the gripper; True once the board acknowledged."""
+
 
 @dataclass
 class FlightSummary:
@@ -98,7 +101,7 @@ class Application:
         self.failsafe_event = asyncio.Event()
         self.stop_event = asyncio.Event()
         self.supervisor = Supervisor(cfg.safety.stall_timeout_s, self._on_task_failure)
-        self._t0 = 0.0
+        self.t0 = 0.0
         self.extra_tasks: list[tuple[str, Callable[[], Any]]] = []
         """(name, coroutine factory) of further tasks to run beside the core ones"""
 
@@ -112,8 +115,8 @@ class Application:
         if phase == self.state.phase and self.state.phase_log:
             return
         self.state.phase = phase
-        self.state.phase_log.append((phase.value, self.now() - self._t0))
-        log.info("phase", phase=phase.value, why=why, t=round(self.now() - self._t0, 3))
+        self.state.phase_log.append((phase.value, self.now() - self.t0))
+        log.info("phase", phase=phase.value, why=why, t=round(self.now() - self.t0, 3))
 
     # -- failsafe ----------------------------------------------------------------------------
     def trigger_failsafe(self, reason: str) -> None:
@@ -179,7 +182,7 @@ class Application:
     async def run(self, mission: Mission) -> FlightSummary:
         """Start the tasks, fly ``mission``, stop the tasks and summarise."""
         loop = asyncio.get_running_loop()
-        self._t0 = loop.time()
+        self.t0 = loop.time()
         wall0 = time.perf_counter()
         sup = self.supervisor
         sup.spawn("autopilot_link", self.autopilot.run())
@@ -221,7 +224,7 @@ class Application:
         return FlightSummary(
             outcome=outcome,
             phases=list(self.state.phase_log),
-            sim_time_s=loop.time() - self._t0,
+            sim_time_s=loop.time() - self.t0,
             wall_time_s=time.perf_counter() - wall0,
             setpoints_sent=health.setpoints_sent,
             link_errors={

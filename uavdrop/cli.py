@@ -12,6 +12,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from uavdrop.config import Config, ConfigError, describe, load_config
 from uavdrop.log.console import configure_logging
@@ -38,6 +39,10 @@ def _parser() -> argparse.ArgumentParser:
     mission.add_argument("--sim", action="store_true", help="fly the simulated world")
     mission.add_argument("--fast", action="store_true", help="with --sim: virtual clock, no wait")
     mission.add_argument("--out", type=Path, help="folder for summary.json (default: [log] dir)")
+    mission.add_argument(
+        "--scenario", type=Path, help="with --sim: scenario TOML (docs/scenarios.md)"
+    )
+    mission.add_argument("--seed", type=int, help="with --sim: seed, overriding the scenario's")
 
     sim = sub.add_parser("sim", help="simulator components")
     sim_sub = sim.add_subparsers(dest="sim_command", required=True)
@@ -77,14 +82,25 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _fly(args: argparse.Namespace) -> int:
-    from uavdrop.flight import fly_mission
+    from uavdrop.flight import fly_real, fly_sim
+    from uavdrop.sim.scenario import load_scenario
 
-    cfg = _load(args.config)
-    if args.fast and not args.sim:
-        print("uavdrop: --fast needs --sim (a real vehicle flies in real time)", file=sys.stderr)
+    for flag in ("fast", "scenario", "seed"):
+        if getattr(args, flag) not in (None, False) and not args.sim:
+            print(
+                f"uavdrop: --{flag} needs --sim (it describes the simulated world)", file=sys.stderr
+            )
+            return EXIT_BAD_INPUT
+    if args.seed is not None and args.seed < 0:
+        print(f"uavdrop: --seed {args.seed}: must be a non-negative integer", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.sim:
+        scenario = load_scenario(args.scenario, args.config, seed=args.seed)
+        cfg = scenario.config
+    else:
+        cfg = _load(args.config)
     out = args.out or Path(cfg.log.dir)
-    summary = fly_mission(cfg, sim=args.sim, fast=args.fast)
+    summary = fly_sim(scenario, fast=args.fast) if args.sim else fly_real(cfg)
     out.mkdir(parents=True, exist_ok=True)
     data = summary.as_dict()
     (out / "summary.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
@@ -97,8 +113,30 @@ def _fly(args: argparse.Namespace) -> int:
     )
     if summary.failsafe_reason:
         print(f"failsafe: {summary.failsafe_reason}")
+    if "released" in data:
+        print(_release_line(data))
     print(f"summary: {out / 'summary.json'}")
     return EXIT_OK if summary.outcome == "landed" else EXIT_FLIGHT_FAILED
+
+
+def _release_line(data: dict[str, Any]) -> str:
+    """One line on the release, the touchdown and the swing, for the human summary."""
+    if data["released"]:
+        miss = data["miss_distance_m"]
+        where = "in" if data["landed_in_box"] else "outside"
+        touchdown = (
+            "no touchdown recorded"
+            if miss is None
+            else f"landed {miss:.2f} m from the box centre ({where} the box)"
+        )
+        release = f"released at {data['release_time_s']} s, {touchdown}"
+    else:
+        release = "no release"
+    return (
+        f"{release}; max load angle {data['max_load_angle_deg']:.1f} deg, tracking RMS "
+        f"{data['tracking_rms_m']} m, target peak {data['target_speed_max_mps']:.2f} m/s, "
+        f"slack events {data['slack_events']}"
+    )
 
 
 if __name__ == "__main__":

@@ -333,7 +333,9 @@ class MissionConfig:
     """The mission the application flies."""
 
     takeoff_alt_m: float = spec("take-off height above ground [m]", gt=0, le=100)
-    hold_s: float = spec("time to hold before landing in the spine mission [s]", ge=0, le=3600)
+    track_timeout_s: float = spec(
+        "longest tracking without a release before landing with the load [s]", gt=0, le=3600
+    )
     ready_timeout_s: float = spec("longest wait for the autopilot to be ready to arm [s]", gt=0)
 
 

@@ -10,10 +10,12 @@ from uavdrop import clock
 from uavdrop.app import Application, FlightSummary
 from uavdrop.config import Config
 from uavdrop.control.hold import HoldController
+from uavdrop.control.release import make_release_rule
 from uavdrop.links.arduino import ArduinoLink
 from uavdrop.links.mavlink import MavlinkLink
 from uavdrop.links.net import open_stream
-from uavdrop.mission import HoverMission
+from uavdrop.mission import TrackAndReleaseMission
+from uavdrop.sim.scenario import Scenario
 from uavdrop.sim.session import SimSession
 from uavdrop.state import SharedState
 
@@ -23,18 +25,27 @@ def _idle_controller(cfg: Config) -> HoldController:
     return HoldController(z_ref_m=cfg.mission.takeoff_alt_m, yaw=0.0)
 
 
-async def _fly_sim(cfg: Config, fast: bool, seed: int) -> FlightSummary:
+def _mission(cfg: Config, arduino: ArduinoLink, duration_s: float) -> TrackAndReleaseMission:
+    return TrackAndReleaseMission(make_release_rule(cfg), arduino, duration_s)
+
+
+async def _fly_sim(scenario: Scenario, fast: bool) -> FlightSummary:
+    cfg = scenario.config
     state = SharedState()
-    session = SimSession(cfg, fast=fast, seed=seed)
+    session = SimSession(cfg, fast=fast, seed=scenario.seed)
     mav_stream, arduino = await session.start(state)
     try:
         mav = MavlinkLink(mav_stream, cfg.links, cfg.vehicle, state)
         app = Application(cfg, state, mav, _idle_controller(cfg), arduino=arduino)
-        summary = await app.run(HoverMission())
+        mission = _mission(cfg, arduino, scenario.duration_s)
+        summary = await app.run(mission)
     finally:
         await session.stop()
-    summary.extra["seed"] = seed
-    summary.extra["fast"] = fast
+    summary.extra.update(session.summary())
+    summary.extra["release_time_s"] = (
+        None if mission.release_time is None else round(mission.release_time - app.t0, 3)
+    )
+    summary.extra.update({"seed": scenario.seed, "scenario": scenario.name, "fast": fast})
     return summary
 
 
@@ -45,13 +56,16 @@ async def _fly_real(cfg: Config) -> FlightSummary:
         mav = MavlinkLink(stream, cfg.links, cfg.vehicle, state)
         arduino = ArduinoLink(cfg.links, state)
         app = Application(cfg, state, mav, _idle_controller(cfg), arduino=arduino)
-        return await app.run(HoverMission())
+        return await app.run(_mission(cfg, arduino, cfg.mission.track_timeout_s))
     finally:
         stream.close()
 
 
-def fly_mission(cfg: Config, *, sim: bool, fast: bool = False, seed: int = 0) -> FlightSummary:
-    """Fly the mission; ``fast`` runs the simulated flight on a virtual clock."""
-    if sim:
-        return clock.run(_fly_sim(cfg, fast, seed), virtual=fast)
+def fly_sim(scenario: Scenario, *, fast: bool = False) -> FlightSummary:
+    """Fly ``scenario`` in the simulated world; ``fast`` runs it on a virtual clock."""
+    return clock.run(_fly_sim(scenario, fast), virtual=fast)
+
+
+def fly_real(cfg: Config) -> FlightSummary:
+    """Fly the real vehicle over the links of ``cfg``."""
     return clock.run(_fly_real(cfg))

@@ -1,18 +1,21 @@
 """Missions: the phases the application flies, each transition with its stated condition.
 
-:class:`HoverMission` is the spine's mission: preflight → arm → take off → hold → land. Any
-failsafe raised meanwhile (a failed task, link loss, a pilot taking over) ends it through
+:class:`TrackAndReleaseMission`: preflight → arm → take off → track → release → egress → land.
+Any failsafe raised meanwhile (a failed task, link loss, a pilot taking over) ends it through
 :func:`failsafe_land`: hold level, then land — except when a pilot took over, whom we never fight.
 """
 
 from __future__ import annotations
 
 import asyncio
+from typing import Protocol
 
 import structlog
 
 from uavdrop.app import Application
 from uavdrop.control.hold import HoldController
+from uavdrop.control.release import ReleaseRule
+from uavdrop.control.tracking import make_tracker
 from uavdrop.links.autopilot import CommandError
 from uavdrop.state import Phase
 
@@ -120,23 +123,90 @@ async def failsafe_land(app: Application) -> str:
     return "failsafe_landed" if landed else "failsafe_land_timeout"
 
 
-class HoverMission:
-    """The spine's mission: preflight → arm → take off → hold for ``mission.hold_s`` → land."""
+EGRESS_CLIMB_M = 2.0
+"""how far the vehicle climbs away after the release [m]"""
+EGRESS_HOLD_S = 2.0
+"""how long it holds there before landing [s]"""
+
+
+class TrackAndReleaseMission:
+    """Preflight → arm → take off → track → release → egress → land.
+
+    While tracking, each control step asks the release rule whether the load, let go now,
+    would land on the target (Eq. 17-18 or the baseline's simple rule); when it fires the gripper
+    opens, the vehicle climbs away and lands. Without a release within ``duration_s`` of
+    tracking, it lands with the load.
+    """
+
+    def __init__(self, rule: ReleaseRule, gripper: Gripper, duration_s: float) -> None:
+        self.rule = rule
+        self.gripper = gripper
+        self.duration_s = duration_s
+        """longest tracking time [s]"""
+        self.release_time: float | None = None
+        """loop time the gripper was commanded open [s], None without a release"""
 
     async def fly(self, app: Application) -> str:
-        """Fly it; returns "landed" on a normal end."""
+        """Fly it; "landed" on a normal end, whether or not the load was released."""
         try:
             await preflight_arm_takeoff(app)
-            app.set_phase(Phase.HOLD, "reached take-off height")
-            app.controller = hold_here(app)
-            app.streaming = True
-            await app.wait_until(lambda: False, timeout=app.cfg.mission.hold_s)
-            if app.failsafe_event.is_set():
-                return await failsafe_land(app)
-            landed = await land_and_wait(app, "hold time elapsed")
-            return "landed" if landed else "land_timeout"
         except MissionAborted as abort:
             if app.failsafe_event.is_set():
                 return await failsafe_land(app)
             app.set_phase(Phase.ABORTED, abort.why)
             return abort.outcome
+        if not await app.wait_until(lambda: app.state.target is not None, timeout=10.0):
+            return await self._give_up(app, "no target estimate within 10 s of take-off")
+        app.set_phase(Phase.TRACK, "at height with a target estimate")
+        app.controller = make_tracker(app.cfg)
+        app.streaming = True
+        if not await self._track_until_release(app):
+            if app.failsafe_event.is_set():
+                return await failsafe_land(app)
+            return await self._give_up(app, f"no release within {self.duration_s:.0f} s")
+        app.set_phase(Phase.EGRESS, "gripper open: climbing away")
+        v = app.state.vehicle
+        app.controller = HoldController(
+            z_ref_m=float(v.p_I[2]) + EGRESS_CLIMB_M,
+            yaw=v.rpy[2],
+            max_climb_mps=app.cfg.vehicle.max_climb_mps,
+            max_descent_mps=app.cfg.vehicle.max_descent_mps,
+        )
+        await app.wait_until(lambda: False, timeout=EGRESS_HOLD_S)
+        if app.failsafe_event.is_set():
+            return await failsafe_land(app)
+        landed = await land_and_wait(app, "egress complete")
+        return "landed" if landed else "land_timeout"
+
+    async def _track_until_release(self, app: Application) -> bool:
+        period = 1.0 / app.cfg.control.rate_hz
+        deadline = app.now() + self.duration_s
+        while app.now() < deadline:
+            if app.failsafe_event.is_set():
+                return False
+            s = app.state
+            check = self.rule.check(app.now(), s.vehicle, s.load, s.prediction)
+            s.release = check
+            if check.fire:
+                app.set_phase(
+                    Phase.RELEASE,
+                    f"release rule held {check.count} times, predicted miss {check.miss_m:.3f} m",
+                )
+                self.release_time = app.now()
+                if not await self.gripper.open_gripper():
+                    log.error("gripper did not acknowledge the open command")
+                return True
+            await asyncio.sleep(period)
+        return False
+
+    async def _give_up(self, app: Application, why: str) -> str:
+        log.warning("landing with the load", why=why)
+        landed = await land_and_wait(app, why)
+        return "landed" if landed else "land_timeout"
+
+
+class Gripper(Protocol):
+    """Whatever opens the gripper (the Arduino's servo, or the autopilot's gripper)."""
+
+    async def open_gripper(self) -> bool:
+        """Open; True once acknowledged."""

@@ -11,9 +11,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from uavdrop.control.release import ReleaseCheck
 
 Vec = NDArray[np.float64]
 
@@ -203,6 +207,8 @@ class SharedState:
     """writer: the prediction task"""
     setpoint: Setpoint | None = None
     """writer: the control task"""
+    release: ReleaseCheck | None = None
+    """the newest release check (Eq. 17-18); writer: the mission task"""
     phase: Phase = Phase.PREFLIGHT
     """writer: the mission task"""
     phase_log: list[tuple[str, float]] = field(default_factory=list)

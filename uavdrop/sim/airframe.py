@@ -22,12 +22,17 @@ E3: Vec = np.array([0.0, 0.0, 1.0])
 class Airframe(Protocol):
     """A body flown by thrust along its z axis; ``step`` advances it by ``dt``."""
 
-    p_I: Vec
-    """position of the centre of mass, ENU [m]"""
-    v_I: Vec
-    """velocity, ENU [m/s]"""
-    a_I: Vec
-    """acceleration, ENU [m/s^2] (what an accelerometer reads, with gravity added back)"""
+    @property
+    def p_I(self) -> Vec:
+        """Position of the centre of mass, ENU [m]."""
+
+    @property
+    def v_I(self) -> Vec:
+        """Velocity, ENU [m/s]."""
+
+    @property
+    def a_I(self) -> Vec:
+        """Acceleration, ENU [m/s^2] (what an accelerometer reads, with gravity added back)."""
 
     def step(self, dt: float, R_I_B: Vec, thrust_accel_mps2: float) -> None:
         """Advance ``dt`` [s] with attitude ``R_I_B`` and thrust F = thrust / mass [m/s^2]."""

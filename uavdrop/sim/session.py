@@ -10,21 +10,39 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from scipy.constants import g
+import structlog
 
 from uavdrop.config import Config
 from uavdrop.links.arduino import ArduinoLink
 from uavdrop.links.net import open_stream
 from uavdrop.links.transport import ByteStream, memory_pipe
-from uavdrop.sim.airframe import PointMassAirframe
 from uavdrop.sim.arduino import SimArduino
 from uavdrop.sim.autopilot import SimAutopilot
-from uavdrop.state import SharedState
+from uavdrop.sim.truth import provide_truth
+from uavdrop.sim.world import World
+from uavdrop.state import Phase, SharedState
+
+log = structlog.get_logger("uavdrop.sim")
+
+MONITOR_HZ = 20.0
+"""rate at which the session samples the truth for the summary's figures [Hz]"""
+
+
+@dataclass
+class Metrics:
+    """Figures of merit sampled from the truth during a flight."""
+
+    max_load_angle_rad: float = 0.0
+    """largest cable angle from the vertical while the load hung taut in the air [rad]"""
+    tracking_sq_sum_m2: float = 0.0
+    tracking_samples: int = 0
+    target_speed_max_mps: float = 0.0
 
 
 @dataclass
@@ -34,8 +52,12 @@ class SimSession:
     cfg: Config
     fast: bool
     seed: int = 0
+    world: World | None = None
     autopilot: SimAutopilot | None = None
     arduino: SimArduino | None = None
+    metrics: Metrics = field(default_factory=Metrics)
+    errors: list[str] = field(default_factory=list)
+    """simulated components that raised or stopped (a bug in the simulator, never expected)"""
     _tasks: list[asyncio.Task[Any]] = field(default_factory=list)
     _streams: list[ByteStream] = field(default_factory=list)
     _tmp: tempfile.TemporaryDirectory[str] | None = None
@@ -55,9 +77,12 @@ class SimSession:
             ap_end = server
             app_end = await open_stream(f"udpout:127.0.0.1:{address[1]}")
         self._streams += [ap_end, app_end]
-        airframe = PointMassAirframe(cfg.vehicle.mass_kg, cfg.sim.drag_vehicle_nspm)
-        self.autopilot = SimAutopilot(ap_end, cfg, airframe)
-        self.arduino = SimArduino(cfg.sim, lambda: cfg.load.mass_kg * g, seed=self.seed)
+        world = World.from_config(cfg)
+        self.world = world
+        self.autopilot = SimAutopilot(ap_end, cfg, world)
+        self.arduino = SimArduino(
+            cfg.sim, lambda: world.tension_n, seed=self.seed, on_release=world.release
+        )
         if self.fast:
             board_end, link_end = memory_pipe()
             self._streams += [board_end, link_end]
@@ -71,8 +96,58 @@ class SimSession:
         self._tasks = [
             loop.create_task(self.autopilot.run(), name="sim_autopilot"),
             loop.create_task(self.arduino.run(), name="sim_arduino"),
+            loop.create_task(self._monitor(state), name="sim_monitor"),
         ]
+        if cfg.estimation.source == "truth":
+            self._tasks.append(loop.create_task(provide_truth(world, state, cfg), name="truth"))
+        for task in self._tasks:
+            task.add_done_callback(self._task_done)
         return app_end, link
+
+    def _task_done(self, task: asyncio.Task[Any]) -> None:
+        if task.cancelled():
+            return
+        exc = task.exception()
+        why = f"raised {exc!r}" if exc is not None else "stopped"
+        self.errors.append(f"{task.get_name()} {why}")
+        log.error("simulated component failed", task=task.get_name(), why=why, exc_info=exc)
+
+    async def _monitor(self, state: SharedState) -> None:
+        assert self.world is not None
+        world, m = self.world, self.metrics
+        cable_m = self.cfg.load.cable_length_m
+        while True:
+            if not world.released and world.tension_n > 0 and world.p_I[2] > cable_m + 0.5:
+                n_I = world.n_I
+                m.max_load_angle_rad = max(
+                    m.max_load_angle_rad, math.acos(min(1.0, -float(n_I[2])))
+                )
+            if state.phase == Phase.TRACK:
+                d = world.p_L_I[:2] - world.target.p_I[:2]
+                m.tracking_sq_sum_m2 += float(d @ d)
+                m.tracking_samples += 1
+            m.target_speed_max_mps = max(m.target_speed_max_mps, world.target.speed_mps)
+            await asyncio.sleep(1.0 / MONITOR_HZ)
+
+    def summary(self) -> dict[str, Any]:
+        """The world's figures for ``summary.json`` (issue 3's keys)."""
+        assert self.world is not None
+        world, m = self.world, self.metrics
+        landing = world.landing
+        return {
+            "released": world.released,
+            "miss_distance_m": None if landing is None else round(landing.miss_distance_m, 4),
+            "landed_in_box": bool(landing is not None and landing.in_box),
+            "max_load_angle_deg": round(math.degrees(m.max_load_angle_rad), 3),
+            "tracking_rms_m": (
+                round(math.sqrt(m.tracking_sq_sum_m2 / m.tracking_samples), 4)
+                if m.tracking_samples
+                else None
+            ),
+            "target_speed_max_mps": round(m.target_speed_max_mps, 3),
+            "slack_events": world.slack_events,
+            "sim_errors": list(self.errors),
+        }
 
     async def stop(self) -> None:
         """Stop the simulated components and release sockets, pipes and the pty."""
