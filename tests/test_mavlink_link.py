@@ -12,6 +12,7 @@ import contextlib
 import math
 import os
 import random
+import socket
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 
@@ -26,7 +27,7 @@ from uavdrop.links.net import TcpStream, UdpStream, open_stream, parse_url
 from uavdrop.links.transport import ByteStream, memory_pipe
 from uavdrop.model.frames import euler_from_quaternion
 from uavdrop.sim.airframe import PointMassAirframe
-from uavdrop.sim.autopilot import SimAutopilot
+from uavdrop.sim.autopilot import SimAutopilot, serve_autopilot
 from uavdrop.state import Setpoint, SharedState, VehicleState
 
 in_module_loop = pytest.mark.asyncio(loop_scope="module")
@@ -182,6 +183,59 @@ async def test_setpoint_message_is_type_mask_7_with_a_ned_quaternion() -> None:
     assert state.health.setpoints_sent == 1
 
 
+def test_decodes_ned_frd_telemetry_into_enu_flu() -> None:
+    cfg = config()
+    link = MavlinkLink(memory_pipe()[0], cfg.links, cfg.vehicle, state := SharedState())
+    ap = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    gimbal = mavlink2.MAVLink(None, srcSystem=1, srcComponent=154)
+    gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+
+    def feed(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message, t: float) -> None:
+        link.feed(msg.pack(mav), t)
+
+    roll = math.radians(30.0)
+    # NED roll 30 deg (right wing down), yaw 0 (north); booted 10 s before our clock's zero.
+    feed(ap, ap.attitude_encode(1000, roll, 0.0, 0.0, 0.0, 0.0, 0.0), 11.002)
+    assert state.vehicle.rpy == pytest.approx((roll, 0.0, math.pi / 2))
+    assert state.vehicle.t_attitude == pytest.approx(11.002)
+    feed(gimbal, gimbal.attitude_encode(1005, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0), 11.006)
+    assert state.vehicle.rpy[0] == pytest.approx(roll)  # other components are not the vehicle
+    # 3 m north, 1 m east, 2 m up; moving 1 m/s north and 0.5 m/s down.
+    feed(ap, ap.local_position_ned_encode(1010, 3.0, 1.0, -2.0, 1.0, 0.0, 0.5), 11.013)
+    v = state.vehicle
+    assert v.p_I == pytest.approx([1.0, 3.0, 2.0]) and v.v_I == pytest.approx([0.0, 1.0, -0.5])
+    assert v.t_position == pytest.approx(1.010 + 10.002) and v.has_position  # least delay
+    # Level turn rolled 30 deg: the accelerometer reads g / cos(30 deg) along body -z (FRD);
+    # the vehicle accelerates g tan(30 deg) to its right, east.
+    f_z = -9.80665 / math.cos(roll)
+    feed(ap, ap.highres_imu_encode(1_020_000, 0, 0, f_z, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), 11.021)
+    assert state.vehicle.a_I == pytest.approx([9.80665 * math.tan(roll), 0.0, 0.0], abs=1e-6)
+    feed(ap, ap.scaled_imu_encode(1030, 0, 0, 0, 0, 0, 0, 0, 0, 0), 11.031)
+    assert state.vehicle.a_I[0] == pytest.approx(9.80665 * math.tan(roll))  # HIGHRES preferred
+    feed(ap, ap.scaled_imu_encode(3000, 0, 0, round(1000 * f_z / 9.80665), 0, 0, 0, 0, 0, 0), 13.0)
+    assert state.vehicle.a_I == pytest.approx([9.80665 * math.tan(roll), 0.0, 0.0], abs=0.02)
+    assert not state.vehicle.has_position  # no LOCAL_POSITION_NED for 2 s
+    feed(gcs, gcs.heartbeat_encode(6, 8, 0, 0, 4), 13.1)
+    feed(ap, ap.heartbeat_encode(18, 8, 0, 0, 4), 13.1)  # a companion on the autopilot's id
+    assert state.vehicle.mode == "UNKNOWN"
+    feed(ap, ap.heartbeat_encode(2, 3, 128 | 1, 4, 4), 13.2)
+    assert (state.vehicle.mode, state.vehicle.armed) == ("GUIDED", True)
+    feed(ap, ap.sys_status_encode(0, 0, 0, 0, 15800, -1, -1, 0, 0, 0, 0, 0, 0), 13.3)
+    assert state.vehicle.battery_v == pytest.approx(15.8)
+    feed(ap, ap.statustext_encode(4, b"EKF variance"), 13.4)
+    assert link.last_statustext == "EKF variance"
+    assert state.health.mavlink_errors == 0
+    link.feed(b"\x00\x01 not mavlink", 13.5)
+    assert state.health.mavlink_errors == 1
+
+
+def test_non_finite_setpoint_is_refused() -> None:
+    cfg = config()
+    link = MavlinkLink(memory_pipe()[0], cfg.links, cfg.vehicle, SharedState())
+    with pytest.raises(ValueError, match="setpoint pitch = nan: must be finite"):
+        link.send_setpoint(Setpoint(0.0, 0.0, math.nan, 0.0, 0.0))
+
+
 def test_clock_offset_takes_the_least_delayed_sample() -> None:
     clock = ClockOffset(window_s=10.0)
     # Autopilot booted 100 s before the companion's clock zero; latencies 5, 1 and 3 ms.
@@ -241,6 +295,26 @@ async def test_connects_over_tcp() -> None:
         assert s.vehicle.mode == "STABILIZE" and not s.vehicle.armed
     finally:
         await s.close()
+
+
+async def test_serve_autopilot_answers_on_its_url() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    cfg = config()
+    server = asyncio.create_task(serve_autopilot(f"udpin:127.0.0.1:{port}", cfg))
+    await asyncio.sleep(0.05)
+    client = await open_stream(f"udpout:127.0.0.1:{port}")
+    link = MavlinkLink(client, cfg.links, cfg.vehicle, state := SharedState())
+    task = asyncio.create_task(link.run())
+    try:
+        await link.wait_heartbeat(2.0)
+        assert state.vehicle.mode == "STABILIZE"
+    finally:
+        for t in (task, server):
+            t.cancel()
+        await asyncio.gather(task, server, return_exceptions=True)
+        client.close()
 
 
 async def test_connects_over_a_serial_port() -> None:

@@ -221,7 +221,13 @@ class MavlinkLink:
         )
 
     def send_setpoint(self, sp: Setpoint) -> None:
-        """Send ``sp`` (ENU/FLU angles, climb rate up) as ArduPilot GUIDED's SET_ATTITUDE_TARGET."""
+        """Send ``sp`` (ENU/FLU angles, climb rate up) as ArduPilot GUIDED's SET_ATTITUDE_TARGET.
+
+        Raises ValueError, sending nothing, when a value is not finite.
+        """
+        for name in ("roll", "pitch", "yaw", "climb_mps"):
+            if not math.isfinite(getattr(sp, name)):
+                raise ValueError(f"setpoint {name} = {getattr(sp, name)!r}: must be finite")
         roll, pitch, yaw = euler_enu_to_ned(sp.roll, sp.pitch, sp.yaw)
         q = quaternion_from_euler(roll, pitch, yaw)
         thrust = climb_to_thrust(

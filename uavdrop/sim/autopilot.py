@@ -433,7 +433,8 @@ class SimAutopilot:
             why = f"quaternion norm {norm:.4f}"
         if why:
             self.rejected_setpoints += 1
-            log.debug("sim autopilot: setpoint dropped", why=why)
+            if self._guidance is not Guidance.LEVEL:  # log once per run of bad setpoints
+                log.info("sim autopilot: setpoint dropped, levelling", why=why)
             self._level()
             return
         roll, pitch, yaw = euler_ned_to_enu(*euler_from_quaternion(q))
