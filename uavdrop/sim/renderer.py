@@ -59,6 +59,8 @@ _SUBPIXEL_BITS = 4
 _SUB = float(1 << _SUBPIXEL_BITS)
 _NOISE_BANK = 4
 _NOISE_PAD = 32
+# canvas pixel -> pixel of the half-resolution canvas (pixel centres at integers in both)
+_HALF = np.array([[0.5, 0.0, -0.25], [0.0, 0.5, -0.25], [0.0, 0.0, 1.0]])
 _SUN_I = np.array([0.5, -0.3, 0.0]) / math.hypot(0.5, 0.3)  # horizontal direction towards the sun
 
 
@@ -195,8 +197,8 @@ class Renderer:
         u_ideal, v_ideal = fx * xy[:, 0] + cx, fy * xy[:, 1] + cy
         ox = math.ceil(max(0.0, -float(u_ideal.min()))) + 2
         oy = math.ceil(max(0.0, -float(v_ideal.min()))) + 2
-        w = math.ceil(float(u_ideal.max())) + ox + 3
-        h = math.ceil(float(v_ideal.max())) + oy + 3
+        w = 2 * math.ceil((math.ceil(float(u_ideal.max())) + ox + 3) / 2)  # even: see _ground
+        h = 2 * math.ceil((math.ceil(float(v_ideal.max())) + oy + 3) / 2)
         if w > 3 * self.width or h > 3 * self.height:
             raise ValueError(
                 "[camera] distortion: the lens model maps the image onto an implausibly large "
@@ -245,7 +247,12 @@ class Renderer:
         )
 
     def _ground(self, c_I: Vec, R_I_C: Vec) -> Image:
-        """The textured plane z = 0 on the canvas, through the plane's homography."""
+        """The textured plane z = 0 on the canvas, through the plane's homography.
+
+        Sampled at half the canvas resolution and enlarged bilinearly: a quarter of the cost of
+        sampling every pixel, and no loss, since a texel is no smaller than a pixel's footprint
+        at tracking heights (2 cm against 1.2 cm at 5 m).
+        """
         tile = TEXTURE_SIZE_PX * TEXTURE_M_PER_PX
         # Texel (col, row) is ground point (X0 + s col, Y0 - s row); the texture tiles, so X0, Y0
         # only keep the numbers small.
@@ -255,17 +262,12 @@ class Renderer:
         A = np.array([[s, 0.0, X0], [0.0, -s, Y0], [0.0, 0.0, 1.0]])
         R_C_I = R_I_C.T
         plane = np.column_stack([R_C_I[:, 0], R_C_I[:, 1], -R_C_I @ c_I])
-        H = self._K_canvas @ plane @ A
-        canvas = cast(
-            Image,
-            cv2.warpPerspective(
-                self._texture,
-                H,
-                self._canvas_size,
-                flags=cv2.INTER_NEAREST,
-                borderMode=cv2.BORDER_WRAP,
-            ),
+        H = _HALF @ self._K_canvas @ plane @ A
+        w, h = self._canvas_size
+        half = cv2.warpPerspective(
+            self._texture, H, (w // 2, h // 2), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_WRAP
         )
+        canvas = cast(Image, cv2.resize(half, (w, h), interpolation=cv2.INTER_LINEAR))
         self._paint_sky(canvas, c_I, R_I_C)
         return canvas
 
@@ -528,6 +530,11 @@ def _line_kernel(bx: float, by: float) -> NDArray[np.float32]:
     np.add.at(kernel, (y0, x0 + 1), fx * (1 - fy))
     np.add.at(kernel, (y0 + 1, x0), (1 - fx) * fy)
     np.add.at(kernel, (y0 + 1, x0 + 1), fx * fy)
+    # crop to the taps in use (the cost is per tap); the splat is symmetric, so is the crop
+    rows, cols = np.nonzero(kernel > 1e-9)
+    dy = min(int(rows.min()), 2 * half_h - int(rows.max()))
+    dx = min(int(cols.min()), 2 * half_w - int(cols.max()))
+    kernel = kernel[dy : 2 * half_h + 1 - dy, dx : 2 * half_w + 1 - dx]
     out: NDArray[np.float32] = (kernel / kernel.sum()).astype(np.float32)
     return out
 
