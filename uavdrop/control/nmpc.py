@@ -46,6 +46,9 @@ Vec = NDArray[np.float64]
 
 Backend = Literal["auto", "compiled", "interpreted"]
 
+COLD_START_STEP = 0.7
+"""step length of the cold-start iterations: full Gauss-Newton steps can cycle far from the
+optimum (seen at N = 40 from a 2 m offset); damped ones converge there in ~10 iterations"""
 CONVERGED_STEP = 1e-7
 """largest QP step component (m, m/s, rad, rad/s) below which further iterations stop"""
 
@@ -204,6 +207,7 @@ class NmpcController:
         x0 = x0.copy()
         x0[IYAW] = self.spec.psi_des_rad + wrap_pi(float(x0[IYAW]) - self.spec.psi_des_rad)
         cap = self.max_iterations if self._warm else self.cold_start_iterations
+        alpha = 1.0 if self._warm else COLD_START_STEP
         xbar, ubar = self._initial_guess(x0, shift)
         iterations = qp_iterations = 0
         cost = math.nan
@@ -230,8 +234,8 @@ class NmpcController:
                     iterations=iterations,
                     qp_iter=qp_iterations,
                 )
-            xbar += step.dx
-            ubar = np.clip(ubar + step.du, self._lo, self._hi)
+            xbar += alpha * step.dx
+            ubar = np.clip(ubar + alpha * step.du, self._lo, self._hi)
             converged = max(np.abs(step.dx).max(), np.abs(step.du).max()) < CONVERGED_STEP
             if converged or (time.perf_counter() - start) * 1e3 > self.time_limit_ms:
                 break

@@ -1,8 +1,10 @@
 """Benchmark of the real-time NMPC in a closed loop, and its cost against the converged solve.
 
 The plant is the controller's own model (NumPy twin, RK4), flown for ``n_steps`` control steps of
-dt after one untimed warm-up step; the target drives a circle at 2 m/s starting 2 m off the load,
-so the bounds are hit in the transient and idle in the steady state. Only
+dt after one untimed solve at the start state (the cold start, which iterates towards
+convergence; the timed steps are the real-time iterations that follow); the target drives a
+circle at 2 m/s starting 2 m off the load, so the bounds are hit in the transient and idle in
+the steady state. Only
 :meth:`NmpcController.solve` is timed. Run it with ``OMP_NUM_THREADS=1`` and on an idle machine;
 the numbers are wall time.
 """
@@ -25,6 +27,8 @@ Vec = NDArray[np.float64]
 TARGET_SPEED_MPS = 2.0
 TARGET_RADIUS_M = 5.0
 GAP_SAMPLES = 20
+SETTLE_SOLVES = 1
+"""untimed solves at the start state before the flight: the one cold start"""
 
 
 def _circle(times: Vec, height: float) -> tuple[Vec, Vec]:
@@ -70,8 +74,8 @@ def bench_nmpc_steps(
     height = cfg.target.height_m
     start = np.array([-2.0, 0.0, height + spec.z_des_m + spec.model.cable_length_m])
     x = dynamics.hover_state(start, spec.psi_des_rad)
-    ctl.solve(x, *_circle(ctl.stage_times(0.0), height))
-    ctl.reset()
+    for _ in range(SETTLE_SOLVES):
+        ctl.solve(x, *_circle(ctl.stage_times(0.0), height), shift_s=0.0)
     times_ms, samples = [], []
     limit_hits = fallbacks = bounded = 0
     every = max(1, n_steps // GAP_SAMPLES)

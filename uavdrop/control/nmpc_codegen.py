@@ -40,7 +40,9 @@ DRIVER_SOURCE = r"""
 /* One Gauss-Newton real-time iteration: linearise every stage, fill HPIPM's OCP QP, solve.
    Two QPs share the data: without the input bounds (one Riccati pass) and with them (the
    interior point iterations). When the unbounded solution satisfies the bounds it solves the
-   bounded QP too (every multiplier zero), and the interior point method is skipped. */
+   bounded QP too (every multiplier zero), and the interior point method is skipped. After a
+   step with an active bound the next one goes straight to the bounded QP (bounds tend to stay
+   active for a while), until a bounded solution leaves every bound inactive again. */
 #include <stdlib.h>
 #include <string.h>
 
@@ -54,7 +56,7 @@ DRIVER_SOURCE = r"""
 #define NU 4
 #define NP 6
 #define NB @NB@
-#define BOUND_TOL 1e-9
+#define BOUND_TOL 1e-6
 static int IDXBU[NB] = {@IDXBU@};
 
 typedef struct {
@@ -68,6 +70,7 @@ typedef struct {
 
 typedef struct {
     int n;
+    int last_active; /* the previous step had an active bound */
     qp_t qp[2]; /* 0: without input bounds, 1: with them */
     double A[NX * NX], B[NX * NU], xn[NX], Q[NX * NX], S[NU * NX], R[NU * NU];
     double q[NX], r[NU], c, b[NX];
@@ -171,7 +174,8 @@ static void set_stage(struct d_ocp_qp *qp, rti_t *h, int k) {
 int rti_solve(void *handle, const double *xbar, const double *ubar, const double *par,
               const double *ulo, const double *uhi, double *dx, double *du, double *info) {
     rti_t *h = (rti_t *)handle;
-    int n = h->n, k, i, status = 0, iter = 0, active = 0, which = 0;
+    int n = h->n, k, i, status = 0, iter = 0, active = 0, which = h->last_active ? 1 : 0;
+    int first = which;
     double cost = 0.0, v;
     for (k = 0; k < n; k++) {
         h->argp[0] = xbar + k * NX;
@@ -187,7 +191,7 @@ int rti_solve(void *handle, const double *xbar, const double *ubar, const double
             h->ub[k * NB + i] = uhi[IDXBU[i]] - ubar[k * NU + IDXBU[i]];
         }
         cost += h->c;
-        set_stage(&h->qp[0].qp, h, k);
+        if (first == 0) set_stage(&h->qp[0].qp, h, k);
         set_stage(&h->qp[1].qp, h, k);
         d_ocp_qp_set_lbu(k, h->lb + k * NB, &h->qp[1].qp);
         d_ocp_qp_set_ubu(k, h->ub + k * NB, &h->qp[1].qp);
@@ -197,28 +201,30 @@ int rti_solve(void *handle, const double *xbar, const double *ubar, const double
     h->resp[0] = h->Q; h->resp[1] = h->q; h->resp[2] = &h->c;
     if (uavdrop_term(h->argp, h->resp, h->iw, h->w, 0)) return 1;
     cost += h->c;
-    for (which = 0; which < 2; which++) {
-        d_ocp_qp_set_Q(n, h->Q, &h->qp[which].qp);
-        d_ocp_qp_set_q(n, h->q, &h->qp[which].qp);
+    for (i = first; i < 2; i++) {
+        d_ocp_qp_set_Q(n, h->Q, &h->qp[i].qp);
+        d_ocp_qp_set_q(n, h->q, &h->qp[i].qp);
     }
-    for (which = 0; which < 2; which++) {
+    for (; which < 2; which++) {
         qp_t *q = &h->qp[which];
         d_ocp_qp_ipm_solve(&q->qp, &q->sol, &q->arg, &q->ws);
         d_ocp_qp_ipm_get_status(&q->ws, &status);
         d_ocp_qp_ipm_get_iter(&q->ws, &iter);
         for (k = 0; k < n; k++) d_ocp_qp_sol_get_u(k, &q->sol, du + k * NU);
-        if (which == 1) break;
+        /* Unbounded: is a bound violated? Bounded: is one active (within BOUND_TOL)? */
         active = 0;
         for (k = 0; k < n && !active; k++)
             for (i = 0; i < NB; i++) {
                 v = du[k * NU + IDXBU[i]];
-                if (!(v >= h->lb[k * NB + i] - BOUND_TOL && v <= h->ub[k * NB + i] + BOUND_TOL)) {
+                if (!(v > h->lb[k * NB + i] + (which ? BOUND_TOL : -BOUND_TOL) &&
+                      v < h->ub[k * NB + i] - (which ? BOUND_TOL : -BOUND_TOL))) {
                     active = 1;
                     break;
                 }
             }
-        if (!active) break;
+        if (which == 1 || !active) break;
     }
+    h->last_active = active;
     memset(dx, 0, sizeof(double) * NX);
     for (k = 1; k <= n; k++) d_ocp_qp_sol_get_x(k, &h->qp[which].sol, dx + k * NX);
     info[0] = status;
