@@ -232,7 +232,7 @@ def test_takeoff_climbs_to_the_height_at_most_wpnav_speed_up(cfg: Config) -> Non
         if math.isnan(t95) and sim.airframe.p_I[2] >= 9.5:
             t95 = i * DT
     assert sim.airframe.p_I[2] == pytest.approx(10.0, abs=0.05)
-    assert max(climbs) <= cfg.vehicle.wpnav_speed_up_mps * 1.05
+    assert max(climbs) <= cfg.vehicle.wpnav_speed_up_mps * 1.1  # 7 % overshoot at most
     # At most WPNAV_SPEED_UP the whole way; SITL took about 7.5 s, spool-up included.
     assert 9.5 / cfg.vehicle.wpnav_speed_up_mps < t95 < 9.0
     assert np.hypot(*sim.airframe.p_I[:2]) < 0.01
@@ -293,7 +293,7 @@ def test_climb_rate_step_follows_with_lag(cfg: Config, load_kg: float) -> None:
     t63 = np.argmax(np.array(vz) >= 0.632) * DT
     assert t63 == pytest.approx(SITL_DELAY_CLIMB_S + SITL_TAU_CLIMB_S, abs=0.1)
     assert vz[-1] == pytest.approx(1.0, abs=0.03)
-    assert max(vz) < 1.15  # a little overshoot at most
+    assert 1.02 < max(vz) < 1.12  # a little overshoot: SITL showed 7 %
 
 
 @pytest.mark.parametrize(

@@ -8,7 +8,8 @@ SITL (``shared/notes/ardupilot-and-px4.md``), for the messages the application u
   attitude and thrust used, a unit quaternion (within 1e-3), thrust read as a climb rate (0.5
   holds; (t - 0.5) 2 WPNAV_SPEED_UP above, (t - 0.5) 2 WPNAV_SPEED_DN below). Roll and pitch
   follow like a first-order lag (``tau_tilt_s``) after ``delay_tilt_s``; yaw turns to the
-  setpoint at most ``yaw_rate_max_dps``; the climb rate follows a lag (``tau_climb_s``) after
+  setpoint at most ``yaw_rate_max_dps``; the climb rate follows a lightly underdamped second
+  order (63 % at ``tau_climb_s``, 7 % overshoot, as measured) after
   ``delay_climb_s``, flown by a vertical-speed loop with a hover-thrust integrator (so a load's
   weight is learnt). Anything else is dropped and the vehicle levels with zero climb, as after
   GUID_TIMEOUT without setpoints (level within ``level_tau_s``, yaw kept, drifting, still
@@ -85,6 +86,11 @@ LANDED_HEIGHT_M = 0.02
 LANDED_SPEED_MPS = 0.1
 BATTERY_V = 16.8
 """reported battery voltage: a full 4S pack, not drained [V]"""
+
+CLIMB_ZETA = 0.65
+"""damping of the climb-rate reference: 7 % overshoot, as SITL's +1 m/s step showed"""
+CLIMB_T63_WN = 1.6894
+"""63 % rise time of that second-order step times its natural frequency [-]: wn = this / tau"""
 
 # Vertical-speed loop (a = vdot_ref + KP (v_ref - v) + hover integrator) and the position
 # controller of the position-holding modes; design values of this simulation, not ArduPilot's.
@@ -173,6 +179,7 @@ class SimAutopilot:
         self._p_target: Vec = np.zeros(3)
         self._setpoints: collections.deque[_Attitude] = collections.deque()
         self._v_ref = 0.0
+        self._a_ref = 0.0
         self._hover = G
         self._thrust = 0.0
         self._intervals = dict(DEFAULT_INTERVALS_S)
@@ -292,7 +299,7 @@ class SimAutopilot:
         R_I_B = euler_to_matrix(*self.rpy)
         self._thrust = self._vertical(dt, climb_c, R_I_B) if fly else 0.0
         if not fly:
-            self._v_ref = 0.0
+            self._v_ref = self._a_ref = 0.0
         af.step(dt, R_I_B, self._thrust)
         self._t += dt
         if self._armed and self._guidance is Guidance.LAND and self.landed:
@@ -360,15 +367,16 @@ class SimAutopilot:
 
     def _vertical(self, dt: float, climb_c: float, R_I_B: Vec) -> float:
         """Thrust per mass [m/s^2] from the vertical-speed loop following ``climb_c`` [m/s]."""
-        alpha = 1.0 - math.exp(-dt / self.ap.tau_climb_s)
-        v_ref = self._v_ref + (climb_c - self._v_ref) * alpha
-        vdot_ref = (v_ref - self._v_ref) / dt
-        self._v_ref = v_ref
-        err = v_ref - float(self._airframe.v_I[2])
+        wn = CLIMB_T63_WN / self.ap.tau_climb_s
+        self._a_ref += (
+            wn * wn * (climb_c - self._v_ref) - 2.0 * CLIMB_ZETA * wn * self._a_ref
+        ) * dt
+        self._v_ref += self._a_ref * dt
+        err = self._v_ref - float(self._airframe.v_I[2])
         f_max = self.ap.thrust_to_weight * G
         self._hover = _clamp(self._hover + KI_CLIMB * err * dt, 0.3 * G, f_max)
         tilt_cos = max(float(R_I_B[2, 2]), 0.5)
-        return _clamp((self._hover + vdot_ref + KP_CLIMB * err) / tilt_cos, 0.0, f_max)
+        return _clamp((self._hover + self._a_ref + KP_CLIMB * err) / tilt_cos, 0.0, f_max)
 
     def _level(self) -> None:
         self._guidance = Guidance.LEVEL
