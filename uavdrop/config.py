@@ -245,10 +245,6 @@ class UkfConfig:
     meas_std: float = spec(
         "std of the camera's noise omega on each component of n_I (Eq. 10) [-]", gt=0, le=1
     )
-    norm_std: float = spec("std of the soft pseudo-measurement |n_I| = 1 [-]", gt=0, le=1)
-    ortho_std_ps: float = spec(
-        "std of the soft pseudo-measurement n_I . n_dot_I = 0 [1/s]", gt=0, le=10
-    )
     init_n_std: float = spec("initial std of each component of n_I [-]", gt=0, le=2)
     init_ndot_std_ps: float = spec("initial std of each component of n_dot_I [1/s]", gt=0, le=20)
     max_step_s: float = spec(
