@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -19,6 +19,7 @@ import structlog
 
 from uavdrop.config import Config
 from uavdrop.links.autopilot import AutopilotLink, CommandError
+from uavdrop.perception.camera import Frame, FrameSource
 from uavdrop.service import sd_notify, watchdog_interval_s
 from uavdrop.state import Phase, Setpoint, SharedState
 from uavdrop.supervisor import Supervisor
@@ -88,12 +89,22 @@ class Application:
         autopilot: AutopilotLink,
         controller: Controller,
         arduino: ArduinoLinkLike | None = None,
+        *,
+        camera: FrameSource | None = None,
+        fast: bool = False,
     ) -> None:
         self.cfg = cfg
         self.state = state
         self.autopilot = autopilot
         self.arduino = arduino
         self.controller = controller
+        self.camera = camera
+        self.on_frame: Callable[[Frame], Awaitable[None]] | None = None
+        """the perception stage, called with each camera frame (None: frames are only counted)"""
+        self.frames_received = 0
+        """camera frames that reached the application (writer: the camera task)"""
+        self.control_charge_s = cfg.sim.fast_control_ms / 1e3 if fast else 0.0
+        """virtual time a control step costs in fast mode, where computing takes none [s]"""
         self.streaming = False
         """whether the control task sends setpoints (set by the mission)"""
         self.failsafe_reason = ""
@@ -146,10 +157,19 @@ class Application:
                     self.trigger_failsafe(f"mode changed to {vehicle.mode}: pilot took over")
                 else:
                     sp = self.controller.update(now, self.state)
+                    if self.control_charge_s:
+                        await asyncio.sleep(self.control_charge_s)
                     self.state.setpoint = sp
                     self.autopilot.send_setpoint(sp)
             next_t += period
             await asyncio.sleep(max(0.0, next_t - loop.time()))
+
+    async def _camera_task(self, camera: FrameSource) -> None:
+        while True:
+            frame = await camera.next_frame()
+            self.frames_received += 1
+            if self.on_frame is not None:
+                await self.on_frame(frame)
 
     async def _link_watch_task(self) -> None:
         """MAVLink link loss while flying becomes a failsafe."""
@@ -191,6 +211,8 @@ class Application:
         sup.spawn("control", self._control_task(), watched=True)
         sup.spawn("link_watch", self._link_watch_task(), watched=True)
         sup.spawn("supervisor", sup.watch())
+        if self.camera is not None:
+            sup.spawn("camera", self._camera_task(self.camera))
         for name, factory in self.extra_tasks:
             sup.spawn(name, factory())
         interval = watchdog_interval_s()
@@ -233,6 +255,7 @@ class Application:
                 "arduino_reconnects": health.arduino_reconnects,
             },
             failsafe_reason=self.failsafe_reason,
+            extra={"frames_received": self.frames_received},
         )
 
     async def wait_until(

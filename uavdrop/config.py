@@ -429,6 +429,13 @@ class SimConfig:
     tension_rate_hz: float = spec("load-cell sample rate (HX711: 80) [Hz]", gt=0, le=1000)
     home_lat_deg: float = spec("latitude reported for home [deg]", ge=-90, le=90)
     home_lon_deg: float = spec("longitude reported for home [deg]", ge=-180, le=180)
+    render_camera: bool = spec("render the downward camera's frames (perception needs them)")
+    fast_control_ms: float = spec(
+        "in fast mode, virtual time charged per control step for its computation [ms]", ge=0, le=100
+    )
+    fast_perception_ms: float = spec(
+        "in fast mode, virtual time charged per frame for perception [ms]", ge=0, le=500
+    )
     autopilot: SimAutopilotConfig = spec("simulated autopilot")
     wind: SimWindConfig = spec("simulated wind")
     target: SimTargetConfig = spec("simulated ground target's motion")

@@ -36,7 +36,9 @@ async def _fly_sim(scenario: Scenario, fast: bool) -> FlightSummary:
     mav_stream, arduino = await session.start(state)
     try:
         mav = MavlinkLink(mav_stream, cfg.links, cfg.vehicle, state)
-        app = Application(cfg, state, mav, _idle_controller(cfg), arduino=arduino)
+        app = Application(
+            cfg, state, mav, _idle_controller(cfg), arduino, camera=session.camera, fast=fast
+        )
         mission = _mission(cfg, arduino, scenario.duration_s)
         summary = await app.run(mission)
     finally:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import structlog
 
 from uavdrop.config import Config
@@ -24,6 +25,8 @@ from uavdrop.links.net import open_stream
 from uavdrop.links.transport import ByteStream, memory_pipe
 from uavdrop.sim.arduino import SimArduino
 from uavdrop.sim.autopilot import SimAutopilot
+from uavdrop.sim.camera_source import SimCameraSource
+from uavdrop.sim.renderer import SceneSnapshot
 from uavdrop.sim.truth import provide_truth
 from uavdrop.sim.world import World
 from uavdrop.state import Phase, SharedState
@@ -45,6 +48,28 @@ class Metrics:
     target_speed_max_mps: float = 0.0
 
 
+def scene_snapshot(world: World, cfg: Config) -> SceneSnapshot:
+    """What the camera photographs now: the world's truth at this loop time."""
+    target = world.target
+    # after the release the empty gripper hangs at the cable's end, taken as straight below
+    cable_end_I = (
+        world.p_I - np.array([0.0, 0.0, cfg.load.cable_length_m]) if world.released else world.p_L_I
+    )
+    return SceneSnapshot(
+        t=asyncio.get_running_loop().time(),
+        p_I=world.p_I,
+        R_I_B=world.R_I_B,
+        target_xy_I=target.p_I[:2],
+        target_heading=target.heading_rad,
+        box_size_m=cfg.target.box_size_m,
+        box_height_m=cfg.target.height_m,
+        target_colour_bgr=cfg.sim.camera.target_colour_bgr,
+        p_L_I=world.p_L_I,
+        cable_end_I=cable_end_I,
+        v_I=world.v_I,
+    )
+
+
 @dataclass
 class SimSession:
     """The simulated autopilot and Arduino of one flight; ``start()`` then ``stop()``."""
@@ -55,6 +80,8 @@ class SimSession:
     world: World | None = None
     autopilot: SimAutopilot | None = None
     arduino: SimArduino | None = None
+    camera: SimCameraSource | None = None
+    """the rendered downward camera, once started (None with render_camera = false)"""
     metrics: Metrics = field(default_factory=Metrics)
     errors: list[str] = field(default_factory=list)
     """simulated components that raised or stopped (a bug in the simulator, never expected)"""
@@ -63,7 +90,10 @@ class SimSession:
     _tmp: tempfile.TemporaryDirectory[str] | None = None
 
     async def start(self, state: SharedState) -> tuple[ByteStream, ArduinoLink]:
-        """Start the world; returns the application's MAVLink stream and its Arduino link."""
+        """Start the world; returns the application's MAVLink stream and its Arduino link.
+
+        With ``[sim] render_camera``, :attr:`camera` is then the camera the application reads.
+        """
         cfg = self.cfg
         ap_end: ByteStream
         app_end: ByteStream
@@ -92,6 +122,8 @@ class SimSession:
             self._tmp = tempfile.TemporaryDirectory(prefix="uavdrop-sim-")
             port_path = self.arduino.open_pty(Path(self._tmp.name), "ttyACM0")
             link = ArduinoLink(replace(cfg.links, arduino_port=port_path), state)
+        if cfg.sim.render_camera:
+            self.camera = SimCameraSource.from_config(cfg, lambda: scene_snapshot(world, cfg))
         loop = asyncio.get_running_loop()
         self._tasks = [
             loop.create_task(self.autopilot.run(), name="sim_autopilot"),
@@ -151,6 +183,8 @@ class SimSession:
 
     async def stop(self) -> None:
         """Stop the simulated components and release sockets, pipes and the pty."""
+        if self.camera is not None:
+            self.camera.close()
         for task in self._tasks:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
