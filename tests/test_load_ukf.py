@@ -485,6 +485,9 @@ def test_blown_up_covariance_is_unhealthy_and_recovers() -> None:
     est = ukf.estimate(3.0)
     assert est is not None
     assert est.n_I == pytest.approx(n, abs=1e-12)
+    ukf.add_input(2.995, 0.0, np.zeros(3))  # out of order: the restart is replayed, not recounted
+    assert ukf.counters.reinitialised == 1
+    assert ukf.healthy
 
 
 def test_a_long_silence_gives_no_estimate_until_the_next_frame() -> None:

@@ -293,9 +293,9 @@ class LoadUKF:
                 "load_ukf.measurement_rejected", self._rejected_measurements, t=t, norm=norm
             )
             return
-        event = _Measurement(float(t), n)
+        event = _Measurement(float(t), n / norm)
         if self._base is None:
-            self._start(event.t, n, np.zeros(3), event.t)
+            self._start(event.t, event.n_I, np.zeros(3), event.t)
             return
         self._add_event(event)
 
@@ -355,14 +355,15 @@ class LoadUKF:
         self._times.insert(i, event.t)
         self._events.insert(i, event)
         del self._after[i:]
-        self._replay(i)
+        self._replay(i, new=event)
         self._trim()
 
-    def _replay(self, start: int) -> None:
+    def _replay(self, start: int, new: _Event | None = None) -> None:
+        """Re-apply the events from index ``start`` on; ``new`` is the one applied first."""
         snap = self._base if start == 0 else self._after[start - 1]
         assert snap is not None
         for event in self._events[start:]:
-            snap = self._apply(snap, event)
+            snap = self._apply(snap, event, first_time=event is new)
             self._after.append(snap)
 
     def _trim(self) -> None:
@@ -391,16 +392,18 @@ class LoadUKF:
 
     # -- filter steps ------------------------------------------------------------------------
 
-    def _apply(self, snap: _Snapshot, event: _Event) -> _Snapshot:
+    def _apply(self, snap: _Snapshot, event: _Event, first_time: bool) -> _Snapshot:
+        """``snap`` after ``event``; ``first_time`` is False when replaying (no re-counting)."""
         snap = self._predict(snap, event.t)
         if isinstance(event, _Input):
             return snap._replace(tension_n=event.tension_n, a_I=event.a_I)
         if not snap.healthy:
-            self._reinitialised += 1
-            _warn_counted("load_ukf.reinitialised", self._reinitialised, t=event.t)
+            if first_time:
+                self._reinitialised += 1
+                _warn_counted("load_ukf.reinitialised", self._reinitialised, t=event.t)
             return _Snapshot(
                 t=event.t,
-                x=np.concatenate([event.n_I / np.linalg.norm(event.n_I), np.zeros(3)]),
+                x=np.concatenate([event.n_I, np.zeros(3)]),
                 P=self._P0.copy(),
                 tension_n=snap.tension_n,
                 a_I=snap.a_I,
