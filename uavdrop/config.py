@@ -184,6 +184,11 @@ class NmpcConfig:
         "SQP iterations per control step (1 = real-time iteration) [-]", ge=1, le=100
     )
     time_limit_ms: float = spec("solve time beyond which a step counts as an overrun [ms]", gt=0)
+    setpoint_latency_s: float = spec(
+        "compute plus link delay until a setpoint takes effect; x0 is predicted over it [s]",
+        ge=0,
+        le=0.5,
+    )
     cold_start_iterations: int = spec(
         "SQP iterations when no previous plan warm-starts the step (first, after a failure) [-]",
         ge=1,
@@ -343,6 +348,46 @@ class LogConfig:
 
 
 @dataclass(frozen=True)
+class CampaignConfig:
+    """Monte Carlo campaigns (``uavdrop campaign``): what counts as a success, what is randomized.
+
+    Each range is ``[low, high]``; every run draws each value uniformly within it.
+    """
+
+    success_radius_m: float = spec(
+        "a run succeeds when its load lands this close to the box centre [m]", gt=0, le=10
+    )
+    worst_runs: int = spec("worst runs listed in the table and the report [-]", ge=1, le=1000)
+    target_peak_share: tuple[float, float] = spec(
+        "target peak speed as a share of [sim.target] peak_speed_mps [-]", gt=0, le=1
+    )
+    target_mean_share: tuple[float, float] = spec(
+        "target mean speed as a share of the drawn peak speed [-]", ge=0, le=1
+    )
+    target_turn_rate_dps: tuple[float, float] = spec(
+        "target's largest turn rate [deg/s]", gt=0, le=360
+    )
+    target_start_distance_m: tuple[float, float] = spec(
+        "target start distance from home, at a uniform bearing and heading [m]", ge=0, le=1000
+    )
+    wind_speed_mps: tuple[float, float] = spec(
+        "mean horizontal wind speed, from a uniform direction [m/s]", ge=0, le=30
+    )
+    gust_intensity_mps: tuple[float, float] = spec(
+        "gust standard deviation per horizontal axis [m/s]", ge=0, le=10
+    )
+    tension_noise_n: tuple[float, float] = spec(
+        "load-cell noise standard deviation [N]", ge=0, le=100
+    )
+    camera_noise_std_dn: tuple[float, float] = spec(
+        "camera sensor noise standard deviation [DN of 255]", ge=0, le=50
+    )
+    camera_latency_s: tuple[float, float] = spec(
+        "camera capture-to-application latency [s]", ge=0, le=1
+    )
+
+
+@dataclass(frozen=True)
 class SimAutopilotConfig:
     """The simulated ArduPilot's true inner loops (measured on ArduCopter SITL), not the model's."""
 
@@ -459,6 +504,7 @@ class Config:
     safety: SafetyConfig = spec("safety")
     mission: MissionConfig = spec("mission")
     log: LogConfig = spec("log")
+    campaign: CampaignConfig = spec("campaign")
     sim: SimConfig = spec("sim")
 
 
