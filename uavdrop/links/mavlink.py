@@ -177,6 +177,8 @@ class MavlinkLink:
         """the newest STATUSTEXT from the autopilot (e.g. why arming was refused)"""
         self.imu_message = ""
         """the acceleration source request_intervals() obtained: HIGHRES_IMU, SCALED_IMU or ''"""
+        self.received: collections.Counter[str] = collections.Counter()
+        """messages decoded, by type (preflight measures the telemetry rates with it)"""
         self._mav = mavlink2.MAVLink(
             None, srcSystem=links.source_system, srcComponent=links.source_component
         )
@@ -446,6 +448,7 @@ class MavlinkLink:
 
     def _handle(self, msg: mavlink2.MAVLink_message, t_rx: float) -> None:
         kind = msg.get_type()
+        self.received[kind] += 1
         v = self.state.vehicle
         new: VehicleState | None = None
         if kind == "HEARTBEAT":
