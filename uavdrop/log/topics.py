@@ -1,0 +1,125 @@
+"""The flight log's topics and the few record types that are not shared-state snapshots.
+
+Every topic carries one JSON object per message whose ``t`` is the datum's own time [s, loop
+clock]. Shared-state snapshots (``uavdrop.state``, ``ReleaseCheck``, ``NmpcResult``) are logged
+as they are; the types below cover events and the simulator's truth. Frames: ENU inertial I.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from uavdrop.state import Vec
+
+VEHICLE = "/vehicle"
+"""VehicleState: the autopilot's view of the vehicle"""
+TENSION = "/tension"
+"""TensionSample: each load-cell sample"""
+LOAD = "/load"
+"""LoadEstimate: the load-state estimate"""
+LOAD_MEASUREMENT = "/load_measurement"
+"""LoadMeasurement: the camera's measured cable direction n_I (the UKF's measurement, Eq. 10)"""
+TARGET = "/target"
+"""TargetTrack: each target measurement"""
+PREDICTION = "/prediction"
+"""TargetPrediction: the Bezier (or constant-velocity) prediction over the horizon"""
+SETPOINT = "/setpoint"
+"""Setpoint: each attitude/climb setpoint sent"""
+RELEASE_CHECK = "/release_check"
+"""ReleaseCheck with its inputs (see ``recorder.RecordedReleaseRule``)"""
+PHASE = "/phase"
+"""PhaseChange: each mission phase transition"""
+FAILSAFE = "/failsafe"
+"""FailsafeEvent: the failsafe and its reason"""
+NMPC = "/nmpc"
+"""NmpcResult: each NMPC step (plan, status, solve time)"""
+GRIPPER = "/gripper"
+"""Gripper: the gripper's acknowledged state"""
+TRUTH_VEHICLE = "/truth/vehicle"
+"""VehicleTruth: the simulated vehicle's true state"""
+TRUTH_LOAD = "/truth/load"
+"""LoadTruth: the simulated load's true state"""
+TRUTH_TARGET = "/truth/target"
+"""TargetTruth: the simulated target's true state"""
+TRUTH_LANDING = "/truth/landing"
+"""Landing (``uavdrop.sim.world``): where the released load touched down, once"""
+FRAMES = "/frames"
+"""foxglove.CompressedImage: camera frames as JPEG (only when frames are recorded)"""
+
+
+@dataclass(frozen=True)
+class PhaseChange:
+    """A mission phase transition."""
+
+    t: float
+    """time of the transition [s]"""
+    phase: str
+    """the phase entered (``uavdrop.state.Phase`` value)"""
+    why: str = ""
+    """the condition that was met"""
+
+
+@dataclass(frozen=True)
+class FailsafeEvent:
+    """The application took over."""
+
+    t: float
+    """time it was noticed [s]"""
+    reason: str
+    """why"""
+
+
+@dataclass(frozen=True)
+class LoadMeasurement:
+    """One camera measurement of the cable direction (the load UKF's z, Eq. 10)."""
+
+    t: float
+    """capture time of the frame [s]"""
+    n_I: Vec
+    """measured cable unit vector from the vehicle to the load in I [-]"""
+
+
+@dataclass(frozen=True)
+class VehicleTruth:
+    """The simulated vehicle's true state."""
+
+    t: float
+    """loop time of the sample [s]"""
+    p_I: Vec
+    """position in I [m]"""
+    v_I: Vec
+    """velocity in I [m/s]"""
+    a_I: Vec
+    """acceleration in I, gravity removed [m/s^2]"""
+
+
+@dataclass(frozen=True)
+class LoadTruth:
+    """The simulated load's true state."""
+
+    t: float
+    """loop time of the sample [s]"""
+    p_L_I: Vec
+    """load position in I [m]"""
+    v_L_I: Vec
+    """load velocity in I [m/s]"""
+    n_I: Vec
+    """cable unit vector from the vehicle to the load in I [-] (meaningless when not taut)"""
+    eta_L: tuple[float, float]
+    """load angles phi_L, theta_L of Eq. 2 [rad]"""
+    tension_n: float
+    """cable tension [N]"""
+    mode: str
+    """taut, slack, released or landed"""
+
+
+@dataclass(frozen=True)
+class TargetTruth:
+    """The simulated target's true state."""
+
+    t: float
+    """loop time of the sample [s]"""
+    p_I: Vec
+    """box-top centre in I [m]"""
+    v_I: Vec
+    """velocity in I [m/s]"""
