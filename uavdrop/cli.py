@@ -49,6 +49,21 @@ def _parser() -> argparse.ArgumentParser:
     ap = sim_sub.add_parser("autopilot", help="serve the simulated ArduPilot over MAVLink")
     ap.add_argument("--listen", default="udpin:127.0.0.1:14550", help="URL to serve on")
     ap.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
+
+    campaign = sub.add_parser(
+        "campaign", help="Monte Carlo campaign of randomized simulated flights (fast mode)"
+    )
+    campaign.add_argument("--runs", type=int, default=20, help="number of randomized flights")
+    campaign.add_argument("--seed", type=int, default=0, help="campaign seed (runs' seeds derive)")
+    campaign.add_argument("--controller", choices=("nmpc", "pid"), help="overrides [control] kind")
+    campaign.add_argument("--scenario", type=Path, help="base scenario TOML (docs/scenarios.md)")
+    campaign.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
+    campaign.add_argument("--jobs", type=int, help="worker processes (default: all cores)")
+    campaign.add_argument("--json", action="store_true", help="print campaign.json on stdout")
+    campaign.add_argument(
+        "--out", type=Path, help="result folder (default: [log] dir/campaign-<controller>-seed<S>)"
+    )
+    campaign.add_argument("--logs", action="store_true", help="write DIR/runs/<seed>/summary.json")
     return p
 
 
@@ -73,6 +88,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             asyncio.run(serve_autopilot(args.listen, _load(args.config)))
             return EXIT_OK
+        if args.command == "campaign":
+            from uavdrop.sim.campaign import main as campaign_main
+
+            return campaign_main(args)
     except ConfigError as exc:
         print(f"uavdrop: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -1,0 +1,567 @@
+"""Monte Carlo campaigns: many randomized simulated flights, flown in parallel, summarized.
+
+``uavdrop campaign --runs R --seed S`` derives R per-run seeds from S (NumPy ``SeedSequence``
+children, so run i's seed depends on S and i only), draws each run's world from its seed within
+the ``[campaign]`` ranges of ``config.toml`` (target speeds, turn rate, start; wind and gusts;
+load-cell and camera noise; camera latency) and writes it as a scenario file
+``DIR/scenarios/<seed>.toml``: the base scenario (``--scenario``, its faults and duration) with the
+drawn values, the chosen controller and the run's seed. Each run flies that file in fast mode in a
+worker process, exactly as ``uavdrop fly mission --sim --fast --scenario DIR/scenarios/<seed>.toml
+--seed <seed>`` would, so any run can be re-flown alone and a seed's result does not depend on the
+number of jobs. A run that raises is recorded with its error; the campaign goes on.
+
+Results land in ``DIR/campaign.json`` (see :func:`uavdrop.sim.campaign_report.summarize`),
+``DIR/report.md`` with its histograms, and with ``logs`` each run's
+``DIR/runs/<seed>/summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+import tomllib
+import traceback
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Literal, TextIO
+
+import numpy as np
+import structlog
+
+from uavdrop.config import CampaignConfig, Config, ConfigError, merge
+from uavdrop.log.console import configure_logging
+from uavdrop.sim.campaign_report import format_table, summarize, write_report
+from uavdrop.sim.scenario import Scenario, load_scenario
+
+Controller = Literal["nmpc", "pid"]
+FlyFunction = Callable[[Scenario], Mapping[str, Any]]
+"""flies one scenario and returns its summary.json object"""
+
+RUN_LOG_LEVEL = "error"
+"""log level of the flights themselves: their info lines would bury the progress bar"""
+_RANDOMIZE_KEY = 0xCA3
+"""spawn key of a run's randomization stream, apart from the world's own seeds of the same seed"""
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """What to fly: ``runs`` scenarios drawn from ``seed`` around a base scenario."""
+
+    runs: int
+    """number of randomized flights [-]"""
+    seed: int
+    """campaign seed; per-run seeds derive from it and the run index"""
+    controller: Controller | None = None
+    """overrides ``[control] kind`` (None: the configuration's)"""
+    scenario: Path | None = None
+    """base scenario TOML (None: the plain configuration); the drawn values override it"""
+    base_config: Path | None = None
+    """config.toml (None: the default lookup of :func:`uavdrop.config.load_config`)"""
+    jobs: int | None = None
+    """worker processes (None: all cores); 1 flies in this process"""
+    out: Path | None = None
+    """result folder (None: ``[log] dir``/campaign-<controller>-seed<seed>)"""
+    logs: bool = False
+    """write each run's summary.json under ``out/runs/<seed>/``"""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.runs, bool) or not isinstance(self.runs, int) or self.runs < 1:
+            raise ConfigError(f"--runs {self.runs!r}: must be a whole number of runs >= 1")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"--seed {self.seed!r}: must be a non-negative integer")
+        if self.jobs is not None and (
+            isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1
+        ):
+            raise ConfigError(
+                f"--jobs {self.jobs!r}: must be a number of processes >= 1 (omit it for all cores)"
+            )
+        if self.controller not in (None, "nmpc", "pid"):
+            raise ConfigError(f"--controller {self.controller!r}: must be 'nmpc' or 'pid'")
+
+
+@dataclass(frozen=True)
+class RunParams:
+    """One run's drawn world, in the units of config.toml (ENU, degrees at this edge)."""
+
+    target_peak_speed_mps: float
+    target_mean_speed_mps: float
+    target_turn_rate_dps: float
+    target_start_m: tuple[float, float]
+    """east, north [m]"""
+    target_start_heading_deg: float
+    """ENU heading, 0 = east [deg]"""
+    wind_mean_mps: tuple[float, float, float]
+    """east, north, up [m/s]"""
+    gust_intensity_mps: float
+    tension_noise_n: float
+    camera_noise_std_dn: float
+    camera_latency_s: float
+
+    def as_dict(self) -> dict[str, Any]:
+        """The values as a JSON object (vectors as lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    def overrides(self) -> dict[str, Any]:
+        """These values as config.toml overrides (a scenario's ``[config]`` table)."""
+        return {
+            "camera": {"latency_s": self.camera_latency_s},
+            "sim": {
+                "tension_noise_n": self.tension_noise_n,
+                "target": {
+                    "mean_speed_mps": self.target_mean_speed_mps,
+                    "peak_speed_mps": self.target_peak_speed_mps,
+                    "max_turn_rate_dps": self.target_turn_rate_dps,
+                    "start_m": list(self.target_start_m),
+                    "start_heading_deg": self.target_start_heading_deg,
+                },
+                "wind": {
+                    "mean_mps": list(self.wind_mean_mps),
+                    "gust_intensity_mps": self.gust_intensity_mps,
+                },
+                "camera": {"noise_std_dn": self.camera_noise_std_dn},
+            },
+        }
+
+
+def check_ranges(cfg: CampaignConfig) -> None:
+    """Refuse a ``[campaign]`` range whose low end exceeds its high end (naming the key)."""
+    bad = [
+        f"[campaign] {name} = {list(value)}: the low end exceeds the high end; write [low, high]"
+        for name, value in asdict(cfg).items()
+        if isinstance(value, tuple) and value[0] > value[1]
+    ]
+    if bad:
+        raise ConfigError("invalid configuration:\n  " + "\n  ".join(bad))
+
+
+def run_seeds(seed: int, runs: int) -> list[int]:
+    """The per-run seeds of campaign ``seed``: distinct 32-bit integers, run i's from (seed, i).
+
+    A drawn seed equal to an earlier run's (rare) is replaced by one from that child's own child,
+    so the list is the same whoever computes it.
+    """
+    seeds: list[int] = []
+    used: set[int] = set()
+    for child in np.random.SeedSequence(seed).spawn(runs):
+        source = child
+        candidate = int(source.generate_state(1)[0])
+        while candidate in used:
+            source = source.spawn(1)[0]
+            candidate = int(source.generate_state(1)[0])
+        used.add(candidate)
+        seeds.append(candidate)
+    return seeds
+
+
+def draw_params(seed: int, cfg: Config) -> RunParams:
+    """Run ``seed``'s world within ``cfg.campaign``'s ranges (speeds: shares of the config's peak).
+
+    Values are rounded to the precision a scenario file shows, so the file holds what was flown.
+    """
+    c = cfg.campaign
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_RANDOMIZE_KEY,)))
+
+    def uniform(bounds: tuple[float, float]) -> float:
+        return float(rng.uniform(*bounds))
+
+    peak = round(uniform(c.target_peak_share) * cfg.sim.target.peak_speed_mps, 3)
+    mean = round(uniform(c.target_mean_share) * peak, 3)
+    turn = round(uniform(c.target_turn_rate_dps), 1)
+    distance = uniform(c.target_start_distance_m)
+    bearing = rng.uniform(0.0, 2.0 * math.pi)
+    heading = round(float(rng.uniform(0.0, 360.0)), 1)
+    wind = uniform(c.wind_speed_mps)
+    wind_dir = rng.uniform(0.0, 2.0 * math.pi)
+    return RunParams(
+        target_peak_speed_mps=peak,
+        target_mean_speed_mps=mean,
+        target_turn_rate_dps=turn,
+        target_start_m=(
+            round(distance * math.cos(bearing), 2),
+            round(distance * math.sin(bearing), 2),
+        ),
+        target_start_heading_deg=heading,
+        wind_mean_mps=(
+            round(wind * math.cos(wind_dir), 3),
+            round(wind * math.sin(wind_dir), 3),
+            0.0,
+        ),
+        gust_intensity_mps=round(uniform(c.gust_intensity_mps), 3),
+        tension_noise_n=round(uniform(c.tension_noise_n), 4),
+        camera_noise_std_dn=round(uniform(c.camera_noise_std_dn), 2),
+        camera_latency_s=round(uniform(c.camera_latency_s), 4),
+    )
+
+
+def run_scenario_table(
+    base_raw: Mapping[str, Any],
+    *,
+    base_name: str,
+    params: RunParams,
+    seed: int,
+    controller: Controller,
+    where: str,
+) -> dict[str, Any]:
+    """The scenario file of one run: the base scenario's table with the drawn values on top."""
+    table = dict(base_raw)
+    description = f"{where}; drawn from {base_name}"
+    if base_raw.get("description"):
+        description += f": {base_raw['description']}"
+    table.update(name=f"{base_name}-{seed}", description=description, seed=seed)
+    overrides = merge(params.overrides(), {"control": {"kind": controller}})
+    table["config"] = merge(base_raw.get("config", {}), overrides)
+    return table
+
+
+def to_toml(table: Mapping[str, Any]) -> str:
+    """Write a scenario table as TOML (tables, arrays of tables, strings, numbers, booleans)."""
+    lines: list[str] = []
+    _emit_table(table, (), lines)
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _emit_table(table: Mapping[str, Any], path: tuple[str, ...], lines: list[str]) -> None:
+    subtables = {k: v for k, v in table.items() if isinstance(v, Mapping)}
+    arrays = {
+        k: v
+        for k, v in table.items()
+        if isinstance(v, list) and v and all(isinstance(i, Mapping) for i in v)
+    }
+    scalars = {k: v for k, v in table.items() if k not in subtables and k not in arrays}
+    if path and (scalars or not subtables):
+        lines.append(f"\n[{'.'.join(path)}]")
+    lines.extend(f"{key} = {_toml_value(value)}" for key, value in scalars.items())
+    for key, sub in subtables.items():
+        _emit_table(sub, (*path, key), lines)
+    for key, items in arrays.items():
+        for item in items:
+            lines.append(f"\n[[{'.'.join((*path, key))}]]")
+            lines.extend(f"{k} = {_toml_value(v)}" for k, v in item.items())
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"{value!r}: a scenario file holds finite numbers only")
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"{value!r}: no TOML form for {type(value).__name__}")
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """One run to fly: everything a worker process needs, picklable."""
+
+    index: int
+    seed: int
+    scenario_path: Path
+    base_config: Path | None
+    fly: FlyFunction
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """What a worker brings back: the summary, or the error the run raised."""
+
+    summary: Mapping[str, Any] | None
+    error: str | None
+    wall_time_s: float
+
+
+def fly_fast(scenario: Scenario) -> Mapping[str, Any]:
+    """The campaign's flight: ``scenario`` in fast mode, its summary.json object."""
+    from uavdrop.flight import fly_sim
+
+    return fly_sim(scenario, fast=True).as_dict()
+
+
+def fly_task(task: RunTask) -> RunOutcome:
+    """Fly one run from its scenario file; an exception becomes the recorded error."""
+    start = time.perf_counter()
+    try:
+        scenario = load_scenario(task.scenario_path, task.base_config, seed=task.seed)
+        summary: Mapping[str, Any] | None = task.fly(scenario)
+        error = None
+    except Exception as exc:
+        summary = None
+        error = f"{type(exc).__name__}: {exc}"
+        frame = traceback.extract_tb(exc.__traceback__)[-1]
+        structlog.get_logger("uavdrop.campaign").error(
+            "run raised", seed=task.seed, error=error, where=f"{frame.filename}:{frame.lineno}"
+        )
+    return RunOutcome(summary, error, time.perf_counter() - start)
+
+
+def make_record(
+    task: RunTask, params: RunParams, outcome: RunOutcome, success_radius_m: float, d_m: float
+) -> dict[str, Any]:
+    """One run's entry of ``results``: its seed, scenario, drawn world and figures.
+
+    ``miss_m`` is the touchdown's distance from the box centre, ``success`` whether it is within
+    ``success_radius_m``; ``time_to_release_s`` counts from the start of tracking;
+    ``false_release`` compares the predicted miss at the release (``release_predicted_miss_m`` of
+    the summary, None where the summary lacks it) with the release radius ``d_m``.
+    """
+    s = outcome.summary or {}
+    miss = _number(s.get("miss_distance_m"))
+    released = bool(s.get("released", False))
+    predicted = _number(s.get("release_predicted_miss_m"))
+    release_t = _number(s.get("release_time_s"))
+    track_t = next((float(t) for name, t in s.get("phases", []) if name == "track"), None)
+    return {
+        "index": task.index,
+        "seed": task.seed,
+        "scenario": str(task.scenario_path),
+        "error": outcome.error,
+        "outcome": s.get("outcome"),
+        "failsafe_reason": s.get("failsafe_reason") or None,
+        "released": released,
+        "time_to_release_s": (
+            None if release_t is None or track_t is None else round(release_t - track_t, 3)
+        ),
+        "miss_m": miss,
+        "landed_in_box": bool(s.get("landed_in_box", False)),
+        "success": miss is not None and miss <= success_radius_m,
+        "predicted_miss_m": predicted,
+        "false_release": None if not released or predicted is None else predicted > d_m,
+        "max_swing_deg": _number(s.get("max_load_angle_deg")),
+        "tracking_rms_m": _number(s.get("tracking_rms_m")),
+        "target_speed_max_mps": _number(s.get("target_speed_max_mps")),
+        "sim_time_s": _number(s.get("sim_time_s")),
+        "wall_time_s": round(outcome.wall_time_s, 3),
+        "params": params.as_dict(),
+    }
+
+
+def _number(value: object) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value)
+
+
+class Progress:
+    """done/total, the running success rate and an ETA on ``stream``.
+
+    On a terminal one line is rewritten in place; otherwise each finished run prints a line.
+    """
+
+    def __init__(self, total: int, stream: TextIO, tty: bool | None = None) -> None:
+        self.total = total
+        self.stream = stream
+        self.tty = stream.isatty() if tty is None else tty
+        self.done = 0
+        self.successes = 0
+        self._start = time.perf_counter()
+
+    def update(self, record: Mapping[str, Any]) -> None:
+        """Count one finished run and show the state."""
+        self.done += 1
+        self.successes += bool(record["success"])
+        elapsed = time.perf_counter() - self._start
+        eta = elapsed / self.done * (self.total - self.done)
+        width = len(str(self.total))
+        head = (
+            f"campaign {self.done:>{width}}/{self.total}  success {self.successes / self.done:6.1%}"
+            f"  ETA {_duration(eta)}"
+        )
+        if self.tty:
+            filled = round(20 * self.done / self.total)
+            bar = "#" * filled + "." * (20 - filled)
+            self.stream.write(f"\r[{bar}] {head}")
+            if self.done == self.total:
+                self.stream.write("\n")
+        else:
+            self.stream.write(f"{head}  (seed {record['seed']}: {_run_result(record)})\n")
+        self.stream.flush()
+
+
+def _duration(seconds: float) -> str:
+    minutes, secs = divmod(round(seconds), 60)
+    return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
+
+
+def _run_result(record: Mapping[str, Any]) -> str:
+    if record["error"]:
+        return f"error {record['error']}"
+    if record["miss_m"] is not None:
+        return f"miss {record['miss_m']:.2f} m"
+    return "released, no touchdown" if record["released"] else "no release"
+
+
+@contextlib.contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """One BLAS/OpenMP thread in the workers (set before they start, restored after)."""
+    saved = {name: os.environ.get(name) for name in _THREAD_VARS}
+    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+@contextlib.contextmanager
+def _quiet_flights() -> Iterator[None]:
+    """Log flights flown in this process at RUN_LOG_LEVEL, restoring the logging after."""
+    saved = structlog.get_config()
+    configure_logging(RUN_LOG_LEVEL)
+    try:
+        yield
+    finally:
+        structlog.configure(**saved)
+
+
+def _init_worker() -> None:
+    configure_logging(RUN_LOG_LEVEL)
+
+
+def _fly_all(
+    tasks: Sequence[RunTask], jobs: int, on_done: Callable[[RunTask, RunOutcome], None]
+) -> None:
+    """Fly ``tasks`` on ``jobs`` processes (1: in this process), reporting each as it ends."""
+    if jobs == 1:
+        with _quiet_flights():
+            for task in tasks:
+                on_done(task, fly_task(task))
+        return
+    with (
+        _single_threaded_children(),
+        ProcessPoolExecutor(
+            max_workers=jobs,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+        ) as pool,
+    ):
+        futures: dict[Future[RunOutcome], RunTask] = {pool.submit(fly_task, t): t for t in tasks}
+        try:
+            for future in as_completed(futures):
+                task = futures[future]
+                try:
+                    outcome = future.result()
+                except Exception as exc:  # the worker process itself died
+                    outcome = RunOutcome(None, f"worker failed: {type(exc).__name__}: {exc}", 0.0)
+                on_done(task, outcome)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def default_jobs() -> int:
+    """All cores this process may use."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def run_campaign(
+    spec: CampaignSpec, *, progress: TextIO | None = None, fly: FlyFunction | None = None
+) -> dict[str, Any]:
+    """Fly the campaign of ``spec``; returns the campaign.json object, also written to its folder.
+
+    Writes ``out/scenarios/<seed>.toml`` for every run before flying any, ``out/campaign.json``
+    at the end and, with ``spec.logs``, ``out/runs/<seed>/summary.json``. ``progress``: a stream
+    for the progress bar (None: silent). ``fly`` flies one scenario (None: :func:`fly_fast`; a
+    module-level function, so that worker processes can import it). Raises
+    :class:`ConfigError` on a bad scenario or range before anything flies.
+    """
+    base = load_scenario(spec.scenario, spec.base_config)
+    cfg = base.config
+    check_ranges(cfg.campaign)
+    controller: Controller = spec.controller or cfg.control.kind
+    out = spec.out or Path(cfg.log.dir) / f"campaign-{controller}-seed{spec.seed}"
+    base_raw: dict[str, Any] = (
+        tomllib.loads(spec.scenario.read_text(encoding="utf-8")) if spec.scenario else {}
+    )
+    seeds = run_seeds(spec.seed, spec.runs)
+    (out / "scenarios").mkdir(parents=True, exist_ok=True)
+    tasks: list[RunTask] = []
+    params: dict[int, RunParams] = {}
+    for index, seed in enumerate(seeds):
+        params[seed] = draw_params(seed, cfg)
+        where = f"uavdrop campaign --seed {spec.seed}, run {index + 1} of {spec.runs}"
+        table = run_scenario_table(
+            base_raw,
+            base_name=base.name,
+            params=params[seed],
+            seed=seed,
+            controller=controller,
+            where=where,
+        )
+        path = out / "scenarios" / f"{seed}.toml"
+        path.write_text(to_toml(table), encoding="utf-8")
+        load_scenario(path, spec.base_config, seed=seed)  # refuse a bad draw before flying
+        tasks.append(RunTask(index, seed, path, spec.base_config, fly or fly_fast))
+
+    jobs = min(spec.jobs or default_jobs(), spec.runs)
+    bar = Progress(spec.runs, progress) if progress is not None else None
+    records: dict[int, dict[str, Any]] = {}
+
+    def on_done(task: RunTask, outcome: RunOutcome) -> None:
+        record = make_record(
+            task, params[task.seed], outcome, cfg.campaign.success_radius_m, cfg.release.d_m
+        )
+        records[task.index] = record
+        if spec.logs and outcome.summary is not None:
+            run_dir = out / "runs" / str(task.seed)
+            run_dir.mkdir(parents=True, exist_ok=True)
+            text = json.dumps(outcome.summary, indent=2) + "\n"
+            (run_dir / "summary.json").write_text(text, encoding="utf-8")
+        if bar is not None:
+            bar.update(record)
+
+    start = time.perf_counter()
+    _fly_all(tasks, jobs, on_done)
+    results = [records[i] for i in range(spec.runs)]
+    campaign: dict[str, Any] = {
+        "seed": spec.seed,
+        "controller": controller,
+        "scenario": str(spec.scenario) if spec.scenario else None,
+        "config": str(spec.base_config) if spec.base_config else None,
+        "jobs": jobs,
+        "wall_time_s": round(time.perf_counter() - start, 3),
+        **summarize(results, cfg.campaign.success_radius_m, cfg.release.d_m),
+        "worst_runs": cfg.campaign.worst_runs,
+        "out": str(out),
+        "results": results,
+    }
+    (out / "campaign.json").write_text(json.dumps(campaign, indent=2) + "\n", encoding="utf-8")
+    return campaign
+
+
+def main(args: argparse.Namespace) -> int:
+    """``uavdrop campaign``: 0 when every run flew, 1 when some run raised (ConfigError: exit 2)."""
+    spec = CampaignSpec(
+        runs=args.runs,
+        seed=args.seed,
+        controller=args.controller,
+        scenario=args.scenario,
+        base_config=args.config,
+        jobs=args.jobs,
+        out=args.out,
+        logs=args.logs,
+    )
+    campaign = run_campaign(spec, progress=sys.stderr)
+    report = write_report(campaign, Path(campaign["out"]))
+    if args.json:
+        print(json.dumps(campaign, indent=2))
+    else:
+        print(format_table(campaign))
+        print(f"\nresults: {Path(campaign['out']) / 'campaign.json'}\nreport: {report}")
+    return 1 if campaign["errors"] else 0
