@@ -42,6 +42,18 @@ class LogError(ValueError):
     """A flight log that cannot be read; the message names the file and what is wrong."""
 
 
+_MISSING = object()
+
+
+def _dig(message: dict[str, Any], name: str) -> Any:
+    value: Any = message
+    for key in name.split("."):
+        if not isinstance(value, dict) or key not in value:
+            return _MISSING
+        value = value[key]
+    return value
+
+
 @dataclass
 class Series:
     """The messages of one topic, in log-time order."""
@@ -64,19 +76,21 @@ class Series:
         return self.log_t
 
     def has(self, name: str) -> bool:
-        """Whether the messages have a field ``name``."""
-        return bool(self.messages) and name in self.messages[0]
+        """Whether the messages have a field ``name`` (dots reach into objects: "check.miss_m")."""
+        return bool(self.messages) and _dig(self.messages[0], name) is not _MISSING
 
     def field(self, name: str) -> NDArray[Any]:
-        """Field ``name`` of every message stacked: a float array (null as NaN) of shape
-        (len, ...) when the values are numbers of one shape, else an object array of values."""
+        """Field ``name`` (dots reach into objects) of every message stacked: a float array (null
+        as NaN) of shape (len, ...) when the values are numbers of one shape, else an object array
+        of the values (None where a message lacks it)."""
         cached = self._cache.get(name)
         if cached is not None:
             return cached
-        if self.messages and name not in self.messages[0]:
+        if self.messages and not self.has(name):
             known = ", ".join(self.messages[0])
             raise KeyError(f"topic {self.topic} has no field {name!r}; its fields are {known}")
-        values = [m.get(name) for m in self.messages]
+        values = [_dig(m, name) for m in self.messages]
+        values = [None if v is _MISSING else v for v in values]
         try:
             out: NDArray[Any] = np.array(values, dtype=np.float64)
         except (TypeError, ValueError):

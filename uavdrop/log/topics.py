@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from uavdrop.state import Vec
+from uavdrop.control.release import ReleaseCheck
+from uavdrop.state import LoadEstimate, Vec
 
 VEHICLE = "/vehicle"
 """VehicleState: the autopilot's view of the vehicle"""
@@ -26,7 +27,7 @@ PREDICTION = "/prediction"
 SETPOINT = "/setpoint"
 """Setpoint: each attitude/climb setpoint sent"""
 RELEASE_CHECK = "/release_check"
-"""ReleaseCheck with its inputs (see ``recorder.RecordedReleaseRule``)"""
+"""ReleaseDecision: each release check with the estimates it was made on"""
 PHASE = "/phase"
 """PhaseChange: each mission phase transition"""
 FAILSAFE = "/failsafe"
@@ -90,7 +91,7 @@ class VehicleTruth:
     v_I: Vec
     """velocity in I [m/s]"""
     a_I: Vec
-    """acceleration in I, gravity removed [m/s^2]"""
+    """acceleration v_dot in I [m/s^2]"""
 
 
 @dataclass(frozen=True)
@@ -123,3 +124,31 @@ class TargetTruth:
     """box-top centre in I [m]"""
     v_I: Vec
     """velocity in I [m/s]"""
+
+
+@dataclass(frozen=True)
+class ReleaseInputs:
+    """The estimates a release check was made on, enough to make it again (replay)."""
+
+    vehicle_t_position: float
+    """time of the vehicle's position and velocity [s]"""
+    vehicle_p_I: Vec
+    """vehicle position in I [m]"""
+    vehicle_v_I: Vec
+    """vehicle velocity in I [m/s]"""
+    load: LoadEstimate | None
+    """the load estimate, None when there was none"""
+    prediction_t: float | None
+    """``t`` of the target prediction used (the /prediction message with that t), None: none"""
+
+
+@dataclass(frozen=True)
+class ReleaseDecision:
+    """A release check (Eq. 17-18) and, when the rule was wrapped for logging, its inputs."""
+
+    t: float
+    """time of the check [s]"""
+    check: ReleaseCheck
+    """the check"""
+    inputs: ReleaseInputs | None
+    """what it was computed from, None when only the outcome was seen"""
