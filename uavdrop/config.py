@@ -299,6 +299,53 @@ class LinksConfig:
     heartbeat_hz: float = spec("companion heartbeat rate [Hz]", gt=0, le=50)
     arduino_port: str = spec("Arduino serial device")
     arduino_baud: int = spec("Arduino baud rate [bit/s]", gt=0)
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """Load and target detection in the camera images (Sections IV-A and V-A).
+
+    The colour thresholds match the simulated renderer's colours; a real camera, load and box
+    need them tuned on recorded frames.
+    """
+
+    detector: Literal["classical"] = spec("detector models: colour/contrast rules")
+    redetect_every_frames: int = spec(
+        "the target detector re-checks the whole frame every K tracked frames [-]", ge=1, le=1000
+    )
+    drift_px: float = spec(
+        "a detection this far from the KCF track counts as drift and re-seeds KCF [px]", gt=0
+    )
+    roi_check: bool = spec("run the target detector inside the tracked ROI on every frame")
+    kcf_max_patch_px: int = spec(
+        "KCF works on its patch resized to at most this area (cost grows with it) [px^2]",
+        ge=256,
+        le=100000,
+    )
+    max_load_angle_deg: float = spec(
+        "a detected cable further than this from the vertical is rejected [deg]", gt=0, lt=90
+    )
+    cable_contrast_dn: int = spec(
+        "cable pixels are at least this much darker than their 7x7 surroundings [DN]",
+        ge=1,
+        le=255,
+    )
+    cable_max_value_dn: int = spec(
+        "cable pixels are at most this bright, HSV value [DN]", ge=0, le=255
+    )
+    load_hsv_min: tuple[int, int, int] = spec(
+        "load colour lower bound, OpenCV HSV (H 0-179, S, V 0-255)", ge=0, le=255
+    )
+    load_hsv_max: tuple[int, int, int] = spec("load colour upper bound, OpenCV HSV", ge=0, le=255)
+    target_hsv_min: tuple[int, int, int] = spec(
+        "box colour (top and sides) lower bound, OpenCV HSV", ge=0, le=255
+    )
+    target_hsv_max: tuple[int, int, int] = spec("box colour upper bound, OpenCV HSV", ge=0, le=255)
+    target_top_value_ratio: float = spec(
+        "box-top pixels are at least this fraction as bright as the box's brightest [-]",
+        gt=0,
+        le=1,
+    )
+
+
     arduino_heartbeat_hz: float = spec("heartbeat rate to the Arduino [Hz]", gt=0, le=50)
     arduino_failsafe_s: float = spec(
         "heartbeat silence after which the board holds the gripper closed [s]", ge=0.1, le=60
@@ -575,6 +622,7 @@ def _build(cls: type[Any], raw: object, where: str, errors: list[str]) -> object
         errors.append(f"{section}: expected a table, got {raw!r}")
         return None
     hints = typing.get_type_hints(cls)
+    perception: PerceptionConfig = spec("perception")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key in raw:
         if key not in fields:

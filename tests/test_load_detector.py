@@ -1,0 +1,202 @@
+"""The load detector (perception/load_detector.py) on rendered frames, scored against the
+renderer's labels and against the cable vector the scene was built from (Eq. 1)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from uavdrop.config import load_config
+from uavdrop.model.frames import euler_to_matrix
+from uavdrop.perception.detection import CableSegmentation, Image, NotFound
+from uavdrop.perception.geometry import CameraModel
+from uavdrop.perception.load_detector import LoadDetection, LoadDetector
+from uavdrop.sim.renderer import RenderedFrame, Renderer, SceneSnapshot, Segment
+
+CONFIG = load_config()
+LENGTH = CONFIG.load.cable_length_m
+HEIGHT = CONFIG.target.height_m + 5.0  # vehicle 5 m above the box top
+
+
+@pytest.fixture(scope="module")
+def camera() -> CameraModel:
+    return CameraModel.from_config(CONFIG.camera)  # offset mount, barrel distortion
+
+
+@pytest.fixture(scope="module")
+def renderer(camera: CameraModel) -> Renderer:
+    # the shipped image formation: noise, exposure drift, motion blur
+    return Renderer(camera, CONFIG.sim.camera, seed=11)
+
+
+@pytest.fixture(scope="module")
+def detector(camera: CameraModel) -> LoadDetector:
+    return LoadDetector(camera, LENGTH, CONFIG.perception)
+
+
+def swing(east: float, north: float) -> np.ndarray:
+    """Cable unit vector with horizontal components (east, north), hanging downwards."""
+    return np.array([east, north, -math.sqrt(1.0 - east * east - north * north)])
+
+
+def scene(
+    n_I: np.ndarray | None,
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    v_I: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    target: tuple[float, float] = (0.8, 0.6),
+    t: float = 0.0,
+) -> SceneSnapshot:
+    p_I = np.array([0.0, 0.0, HEIGHT])
+    p_L = None if n_I is None else p_I + LENGTH * n_I
+    return SceneSnapshot(
+        t=t,
+        p_I=p_I,
+        R_I_B=euler_to_matrix(*rpy),
+        target_xy_I=np.array(target),
+        target_heading=0.4,
+        box_size_m=CONFIG.target.box_size_m,
+        box_height_m=CONFIG.target.height_m,
+        target_colour_bgr=CONFIG.sim.camera.target_colour_bgr,
+        p_L_I=p_L,
+        cable_end_I=p_L,
+        v_I=np.array(v_I),
+    )
+
+
+POSES = [
+    ((0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+    ((0.25, 0.15), (0.0, 0.0, 0.0), (1.5, 0.5, 0.0)),
+    ((-0.2, 0.3), (0.05, -0.08, 0.3), (0.0, 2.0, 0.0)),
+    ((0.35, -0.2), (-0.1, 0.1, -0.5), (2.0, -1.0, 0.2)),
+    ((0.1, -0.3), (0.0, 0.0, 1.2), (0.0, 0.0, 0.0)),
+    ((0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+]
+POSE_IDS = ["hanging", "swing-ne", "swing-nw-tilted", "swing-se-fast", "swing-s-yawed", "over-box"]
+
+
+def render(renderer: Renderer, sc: SceneSnapshot) -> RenderedFrame:
+    frame = renderer.render(sc, labels=True)
+    assert frame.labels is not None
+    return frame
+
+
+@pytest.mark.parametrize(("swing_en", "rpy", "v_I"), POSES, ids=POSE_IDS)
+def test_load_pixel_and_cable_vector_match_the_truth(
+    renderer: Renderer,
+    detector: LoadDetector,
+    swing_en: tuple[float, float],
+    rpy: tuple[float, float, float],
+    v_I: tuple[float, float, float],
+) -> None:
+    n_true = swing(*swing_en)
+    target = (0.0, 0.15) if swing_en == (0.0, 0.0) and v_I == (0.0, 0.0, 0.0) else (0.8, 0.6)
+    sc = scene(n_true, rpy, v_I, target=target, t=1.3)
+    frame = render(renderer, sc)
+    assert frame.labels is not None and frame.labels.load_px is not None
+    u, v = frame.labels.load_px
+    assert 0 < u < CONFIG.camera.width_px and 0 < v < CONFIG.camera.height_px, "pose: load in view"
+    found = detector.detect(frame.image, sc.R_I_B)
+    assert isinstance(found, LoadDetection), found
+    assert math.dist(found.load_px, frame.labels.load_px) <= 3.0
+    angle = math.degrees(math.acos(min(1.0, float(found.n_I @ n_true))))
+    assert angle <= 1.0
+    truth = frame.labels.cable_mask
+    iou = np.count_nonzero(truth & found.cable_mask) / np.count_nonzero(truth | found.cable_mask)
+    assert iou >= 0.7
+    assert 0.0 < found.confidence <= 1.0
+
+
+def test_load_cut_by_the_image_border_is_centred_by_its_free_rim(
+    camera: CameraModel, renderer: Renderer, detector: LoadDetector
+) -> None:
+    # swing forward until the load disc crosses the image's top edge (image top = nose)
+    for east in np.arange(0.5, 0.8, 0.01):
+        sc = scene(swing(float(east), 0.0))
+        frame = render(renderer, sc)
+        assert frame.labels is not None and frame.labels.load_px is not None
+        v_centre, radius = frame.labels.load_px[1], frame.labels.load_radius_px
+        if 0.3 * radius < v_centre < 0.7 * radius:
+            break
+    else:
+        pytest.fail("no swing puts the load across the image border")
+    found = detector.detect(frame.image, sc.R_I_B)
+    assert isinstance(found, LoadDetection), found
+    assert math.dist(found.load_px, frame.labels.load_px) <= 3.0
+
+
+def test_no_cable_in_the_frame_is_a_clear_not_found(
+    renderer: Renderer, detector: LoadDetector
+) -> None:
+    frame = render(renderer, scene(None))
+    found = detector.detect(frame.image, np.eye(3))
+    assert isinstance(found, NotFound)
+    assert "no cable in view" in found.reason
+
+
+def test_load_out_of_view_is_a_clear_not_found(renderer: Renderer, detector: LoadDetector) -> None:
+    # swinging backwards: the load passes below the image's bottom edge, the cable with it
+    sc = scene(swing(-0.45, 0.1))
+    frame = render(renderer, sc)
+    assert frame.labels is not None and frame.labels.load_px is not None
+    assert frame.labels.load_px[1] > CONFIG.camera.height_px  # the truth: out of the image
+    found = detector.detect(frame.image, sc.R_I_B)
+    assert isinstance(found, NotFound)
+
+
+def test_cable_vector_beyond_the_angle_limit_is_rejected(
+    camera: CameraModel, renderer: Renderer
+) -> None:
+    strict = dataclasses.replace(CONFIG.perception, max_load_angle_deg=10.0)
+    sc = scene(swing(0.3, 0.2))  # 21 deg from the vertical
+    found = LoadDetector(camera, LENGTH, strict).detect(render(renderer, sc).image, sc.R_I_B)
+    assert isinstance(found, NotFound)
+    assert "max_load_angle_deg" in found.reason
+
+
+class TruthSegmenter:
+    """A perfect segmentation model (the renderer's labels): stands in for a learned one."""
+
+    def __init__(self, frame: RenderedFrame) -> None:
+        assert frame.labels is not None
+        self.seg = frame.labels.segmentation
+
+    def segment(self, image: Image) -> CableSegmentation:
+        cable = np.where(self.seg == Segment.CABLE, 255, 0).astype(np.uint8)
+        load = np.where(self.seg == Segment.LOAD, 255, 0).astype(np.uint8)
+        return CableSegmentation(cable=cable, load=load)
+
+
+def test_any_segmentation_model_plugs_in(camera: CameraModel, renderer: Renderer) -> None:
+    sc = scene(swing(0.2, -0.3), v_I=(1.0, 0.0, 0.0))
+    frame = render(renderer, sc)
+    assert frame.labels is not None and frame.labels.load_px is not None
+    detector = LoadDetector(camera, LENGTH, CONFIG.perception, segmenter=TruthSegmenter(frame))
+    found = detector.detect(frame.image, sc.R_I_B)
+    assert isinstance(found, LoadDetection), found
+    assert math.dist(found.load_px, frame.labels.load_px) <= 1.0
+
+
+def test_wrong_image_size_is_refused(detector: LoadDetector) -> None:
+    with pytest.raises(ValueError, match="width_px/height_px"):
+        detector.detect(np.zeros((240, 320, 3), dtype=np.uint8), np.eye(3))
+
+
+def test_camera_on_the_cable_anchor_is_refused(camera: CameraModel) -> None:
+    on_anchor = CameraModel(
+        camera.K,
+        camera.distortion,
+        camera.R_B_C,
+        np.zeros(3),
+        width_px=camera.width_px,
+        height_px=camera.height_px,
+    )
+    with pytest.raises(ValueError, match="p_C_B_m"):
+        LoadDetector(on_anchor, LENGTH, CONFIG.perception)
+
+
+def test_non_positive_cable_length_is_refused(camera: CameraModel) -> None:
+    with pytest.raises(ValueError, match="cable_length_m"):
+        LoadDetector(camera, 0.0, CONFIG.perception)

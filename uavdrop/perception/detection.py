@@ -1,0 +1,89 @@
+"""What the detectors exchange: the model protocols that a learned model can implement, and results.
+
+Two pluggable models sit behind the perception pipeline:
+
+- a :class:`CableSegmenter` turns a camera image into per-pixel scores of *cable* and *load*
+  (Fig. 3a); the load detector (``load_detector.py``) then finds the cable's far end in them;
+- a :class:`TargetDetectorModel` finds the box on the target in a whole image and gives the ROI
+  that seeds and re-checks the KCF tracker (``target_detector.py``, Section V-A).
+
+The classical, colour-based implementations live next to their pipelines; a CNN (issue 8) only
+has to implement the same protocol. Images are OpenCV's uint8 BGR, pixels ``(u, v)`` as in
+``geometry.py`` (the centre of the top-left pixel is ``(0, 0)``).
+
+A detector that finds nothing returns :class:`NotFound` with a human-readable reason rather than
+raising: not seeing the load or the target is a normal state of flight, not an error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+Image = NDArray[np.uint8]
+"""(H, W, 3) uint8 BGR camera image"""
+ScoreMap = NDArray[np.uint8]
+"""(H, W) uint8 per-pixel score: probability x 255; >= ``SCORE_THRESHOLD`` counts as the class"""
+Pixel = tuple[float, float]
+"""(u, v) [px]"""
+Rect = tuple[int, int, int, int]
+"""(x, y, w, h) [px] of an axis-aligned box, OpenCV style"""
+
+SCORE_THRESHOLD = 128
+"""a pixel whose score is at least this belongs to the class (probability >= 0.5)"""
+
+
+@dataclass(frozen=True)
+class NotFound:
+    """A detector's clear "nothing here"; ``reason`` says what was missing."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
+class CableSegmentation:
+    """Per-pixel scores of the cable and of the load, both at the image's full resolution."""
+
+    cable: ScoreMap
+    """(H, W) cable score [0-255]"""
+    load: ScoreMap
+    """(H, W) load score [0-255]"""
+
+
+class CableSegmenter(Protocol):
+    """Any model that segments the cable and the load in a camera image (classical or a CNN)."""
+
+    def segment(self, image: Image) -> CableSegmentation:
+        """Cable and load scores of ``image``, each (H, W) at the image's resolution."""
+        ...
+
+
+@dataclass(frozen=True)
+class TargetDetection:
+    """One detection of the box top in an image."""
+
+    centre_px: Pixel
+    """centre (u_T, v_T) of the box top [px]"""
+    box: Rect
+    """axis-aligned box around the box top, clipped to the image: the tracker's ROI [px]"""
+    confidence: float
+    """model confidence in [0, 1]"""
+
+
+class TargetDetectorModel(Protocol):
+    """Any model that finds the target's box top in a whole image (classical or a CNN)."""
+
+    def detect(
+        self, image: Image, expected_size_px: tuple[float, float], roi: Rect | None = None
+    ) -> TargetDetection | None:
+        """The most likely box top in ``image`` (within ``roi`` if given), or None when none.
+
+        ``expected_size_px`` is the box top's (length, width) in pixels at the current height,
+        from the camera model and the vehicle pose; a model may use it to reject blobs of the
+        wrong size, or ignore it. ``roi`` is the tracked box: a model that cannot search a
+        region cheaply may search the whole image.
+        """
+        ...

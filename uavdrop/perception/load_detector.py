@@ -1,0 +1,342 @@
+"""The load in the image (Section IV-A, Fig. 3a): the cable's far end, refined on the load blob.
+
+Pipeline, for any :class:`~uavdrop.perception.detection.CableSegmenter`:
+
+1. segment the image into cable and load scores (the classical segmenter here: a dark, thin line
+   by black-hat contrast and brightness; the load by its colour in HSV);
+2. the cable is a straight segment from the vehicle's body origin B (its upper end) to the load.
+   Seen from the camera centre, every such segment lies in a plane through the camera centre and
+   B, whatever the attitude and swing, so in the image it lies on a line through B's projection
+   (a projective point that may sit behind the camera, as with the shipped mount). Each pixel's
+   ray is given, once at start-up, an angle ``phi`` about the camera->B axis; cable pixels share
+   one ``phi``. A histogram of ``phi`` over the segmented pixels finds the cable's plane, a
+   least-squares fit refines it, and the pixels within ``CABLE_BAND_PX`` of it are the cable;
+3. along the cable, pixels are ordered by their angle from B's direction: the segment runs from
+   B's side to the far end, so the contiguous run with the most pixels ends at the load;
+4. the load blob that touches that far end gives the load pixel: its centroid, or a circle fit
+   to its free rim when the image border cuts it;
+5. the pixel's ray meets the sphere of radius l around B (``CameraModel.cable_vector_from_pixel``)
+   in the load position, hence n_I (Eq. 1).
+
+Working in undistorted ray directions makes the straight-line model exact through the lens.
+Only the attitude R_I_B matters for n_I (the cable's upper end is the body origin and the camera
+is body-fixed), so the detector takes no position.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import cast
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uavdrop.config import PerceptionConfig
+from uavdrop.perception.detection import (
+    SCORE_THRESHOLD,
+    CableSegmentation,
+    CableSegmenter,
+    Image,
+    NotFound,
+    Pixel,
+    ScoreMap,
+)
+from uavdrop.perception.geometry import CameraModel, NoIntersection
+
+Vec = NDArray[np.float64]
+
+CABLE_BAND_PX = 2.5
+"""largest distance of a cable pixel from the fitted cable line [px] (2 px line, anti-aliased)"""
+MIN_CABLE_PX = 15
+"""fewer cable pixels on the line than this: no cable [px]"""
+MAX_GAP_PX = 12.0
+"""a larger gap between cable pixels along the line splits the cable into separate runs [px]"""
+TOUCH_PX = 5.0
+"""the load blob must come this close to the cable's far end [px]"""
+LOAD_SEARCH_PX = 110
+"""half-size of the window around the cable's far end searched for the load blob [px]"""
+MIN_LOAD_PX = 12
+"""smallest load blob [px]"""
+BORDER_PX = 2
+"""blob pixels this close to the image border are cut by it [px]"""
+_PHI_BIN = 0.002  # histogram bin of the cable-plane angle [rad]
+_BLACKHAT_KERNEL = cv2.getStructuringElement(cv2.MORPH_RECT, (7, 7))  # wider than the cable
+
+
+class ClassicalCableSegmenter:
+    """Colour and contrast rules: a dark thin cable, a load of a known colour.
+
+    Cable: the black-hat (closing minus image) of the brightness V = max(B, G, R) is at least
+    ``cable_contrast_dn`` (darker than its 7x7 neighbourhood: thin and dark) and V itself is at
+    most ``cable_max_value_dn``. Load: HSV within ``load_hsv_min`` .. ``load_hsv_max``.
+    Scores are 0 or 255.
+    """
+
+    def __init__(self, cfg: PerceptionConfig) -> None:
+        self.cfg = cfg
+        self._load_lo = np.array(cfg.load_hsv_min, dtype=np.uint8)
+        self._load_hi = np.array(cfg.load_hsv_max, dtype=np.uint8)
+
+    def segment(self, image: Image) -> CableSegmentation:
+        """Cable and load masks (0/255) of a BGR image."""
+        hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+        value = hsv[:, :, 2]
+        blackhat = cv2.morphologyEx(value, cv2.MORPH_BLACKHAT, _BLACKHAT_KERNEL)
+        contrast = cv2.threshold(blackhat, self.cfg.cable_contrast_dn - 1, 255, cv2.THRESH_BINARY)[
+            1
+        ]
+        dark = cv2.threshold(value, self.cfg.cable_max_value_dn, 255, cv2.THRESH_BINARY_INV)[1]
+        cable = cast(ScoreMap, cv2.bitwise_and(contrast, dark))
+        load = cast(ScoreMap, cv2.inRange(hsv, self._load_lo, self._load_hi))
+        return CableSegmentation(cable=cable, load=load)
+
+
+@dataclass(frozen=True)
+class LoadDetection:
+    """The load found in one frame."""
+
+    load_px: Pixel
+    """load centre (u_L, v_L) in the distorted image [px]"""
+    n_I: Vec
+    """cable unit vector in I from the anchor towards the load (Eq. 1) [-]"""
+    confidence: float
+    """in [0, 1]: how many pixels support the cable (1 from ``4 * MIN_CABLE_PX`` on)"""
+    cable_end_px: Pixel
+    """the cable's visible far end (where it enters the load) [px]"""
+    cable_pixels: int
+    """segmented pixels on the cable's run [px]"""
+    cable_mask: NDArray[np.bool_]
+    """(H, W) the pixels taken as the cable (the run on the fitted line)"""
+
+
+class LoadDetector:
+    """Finds the load at the lower end of the cable in camera images; see the module doc."""
+
+    def __init__(
+        self,
+        camera: CameraModel,
+        cable_length_m: float,
+        cfg: PerceptionConfig,
+        segmenter: CableSegmenter | None = None,
+    ) -> None:
+        """``segmenter`` defaults to :class:`ClassicalCableSegmenter` with ``cfg``'s thresholds."""
+        if not math.isfinite(cable_length_m) or cable_length_m <= 0.0:
+            raise ValueError(f"cable_length_m must be a length > 0 m, got {cable_length_m!r}")
+        self.camera = camera
+        self.cable_length_m = float(cable_length_m)
+        self.cfg = cfg
+        self.segmenter: CableSegmenter = segmenter or ClassicalCableSegmenter(cfg)
+        self._min_n_z = -math.cos(math.radians(cfg.max_load_angle_deg))
+        self._setup_rays()
+
+    def _setup_rays(self) -> None:
+        """Per-pixel undistorted rays, their angle phi about the camera->anchor axis and their
+        cosine to that axis."""
+        cam = self.camera
+        w, h = cam.width_px, cam.height_px
+        anchor_C = -cam.R_B_C.T @ cam.p_C_B
+        dist = float(np.linalg.norm(anchor_C))
+        if dist < 0.01:
+            raise ValueError(
+                "[camera] p_C_B_m: the camera sits on the cable's upper end (|p_C_B| < 1 cm), "
+                "so the cable is seen end-on and cannot be followed; mount it off the anchor"
+            )
+        a = anchor_C / dist
+        helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        e1 = np.cross(a, helper)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(a, e1)
+        us, vs = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        xy = cam.normalized_from_pixels(np.stack([us.ravel(), vs.ravel()], axis=1))
+        rays = np.column_stack([xy, np.ones(len(xy))])
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        self._rays = rays  # (H*W, 3) unit rays in C
+        self._phi = np.arctan2(rays @ e2, rays @ e1)
+        self._cos_anchor = rays @ a
+        self._axes = (a, e1, e2)
+        self._focal_px = 0.5 * float(cam.K[0, 0] + cam.K[1, 1])
+        self._n_bins = math.ceil(2.0 * math.pi / _PHI_BIN)
+
+    def detect(self, image: Image, R_I_B: ArrayLike) -> LoadDetection | NotFound:
+        """The load in ``image`` taken with attitude ``R_I_B`` (body to I), or why not."""
+        cam = self.camera
+        if image.shape[:2] != (cam.height_px, cam.width_px):
+            raise ValueError(
+                f"image is {image.shape[1]}x{image.shape[0]} px but [camera] says "
+                f"{cam.width_px}x{cam.height_px}; set width_px/height_px to the camera's"
+            )
+        seg = self.segmenter.segment(image)
+        runs = self._cable_runs(seg.cable)
+        if isinstance(runs, NotFound):
+            return runs
+        w, h = cam.width_px, cam.height_px
+        ends = [_far_end(run, w) for run in runs]
+        found = ((i, self._load_blob(seg.load, end)) for i, end in enumerate(ends))
+        best, load_px = next(((i, px) for i, px in found if px is not None), (-1, None))
+        if load_px is None:
+            where = (
+                "it leaves the image: the load is out of view"
+                if _at_border(ends[0], w, h)
+                else f"it ends at {_fmt(ends[0])}"
+            )
+            return NotFound(f"no load blob at the far end of the cable ({where})")
+        run, end_px = runs[best], ends[best]
+        n_I = cam.cable_vector_from_pixel(load_px, np.zeros(3), R_I_B, self.cable_length_m)
+        if isinstance(n_I, NoIntersection):
+            return NotFound(f"load pixel {_fmt(load_px)} gives no cable vector: {n_I.reason}")
+        if n_I[2] > self._min_n_z:
+            angle = math.degrees(math.acos(max(-1.0, min(1.0, -float(n_I[2])))))
+            return NotFound(
+                f"load pixel {_fmt(load_px)} means a cable {angle:.0f} deg from the vertical, "
+                f"beyond [perception] max_load_angle_deg = {self.cfg.max_load_angle_deg}"
+            )
+        mask = np.zeros(w * h, dtype=np.bool_)
+        mask[run] = True
+        return LoadDetection(
+            load_px=load_px,
+            n_I=n_I,
+            confidence=min(1.0, len(run) / (4.0 * MIN_CABLE_PX)),
+            cable_end_px=end_px,
+            cable_pixels=len(run),
+            cable_mask=mask.reshape(h, w),
+        )
+
+    # --- the cable -------------------------------------------------------------------------
+
+    def _cable_runs(self, cable: ScoreMap) -> list[NDArray[np.intp]] | NotFound:
+        """Unbroken runs of pixels on the cable's line (flat indices, anchor side first), the
+        longest first."""
+        idx = np.flatnonzero(cable.ravel() >= SCORE_THRESHOLD)
+        if len(idx) < MIN_CABLE_PX:
+            return NotFound(f"no cable in view ({len(idx)} cable pixels, need {MIN_CABLE_PX})")
+        phi = self._phi[idx]
+        bins = ((phi + math.pi) / _PHI_BIN).astype(np.intp) % self._n_bins
+        hist = np.bincount(bins, minlength=self._n_bins).astype(np.float64)
+        hist = hist + 0.5 * (np.roll(hist, 1) + np.roll(hist, -1))
+        phi0 = (int(np.argmax(hist)) + 0.5) * _PHI_BIN - math.pi
+        _, e1, e2 = self._axes
+        normal = math.sin(phi0) * e1 - math.cos(phi0) * e2  # of the plane through B's axis at phi0
+        rays = self._rays[idx]
+        for _ in range(2):
+            on_line = self._line_distance_px(rays, normal) <= 2.0 * CABLE_BAND_PX
+            if np.count_nonzero(on_line) < MIN_CABLE_PX:
+                break
+            normal = _plane_normal_fit(rays[on_line], e1, e2)
+        on_line = self._line_distance_px(rays, normal) <= CABLE_BAND_PX
+        line_idx = idx[on_line]
+        if len(line_idx) < MIN_CABLE_PX:
+            return NotFound(
+                f"no cable in view (the longest straight dark line through the cable's anchor "
+                f"has {len(line_idx)} pixels, need {MIN_CABLE_PX})"
+            )
+        order = np.argsort(-self._cos_anchor[line_idx], kind="stable")
+        line_idx = line_idx[order]
+        w = self.camera.width_px
+        u = (line_idx % w).astype(np.float64)
+        v = (line_idx // w).astype(np.float64)
+        gaps = np.flatnonzero(np.hypot(np.diff(u), np.diff(v)) > MAX_GAP_PX)
+        starts = np.concatenate([[0], gaps + 1])
+        stops = np.concatenate([gaps + 1, [len(line_idx)]])
+        runs = [line_idx[i:j] for i, j in zip(starts, stops, strict=True) if j - i >= MIN_CABLE_PX]
+        if not runs:
+            return NotFound(
+                f"no cable in view (no unbroken piece of the line has {MIN_CABLE_PX} pixels)"
+            )
+        runs.sort(key=len, reverse=True)
+        return runs
+
+    def _line_distance_px(self, rays: Vec, normal: Vec) -> Vec:
+        """Image distance [px] (undistorted) of rays from the line of the plane with ``normal``."""
+        # On the plane z = 1 the line is m . (x, y, 1) = 0 and a ray r is (x, y, 1) r_z.
+        scale = self._focal_px / max(math.hypot(normal[0], normal[1]), 1e-9)
+        out: Vec = scale * np.abs(rays @ normal) / rays[:, 2]
+        return out
+
+    # --- the load --------------------------------------------------------------------------
+
+    def _load_blob(self, load: ScoreMap, end_px: Pixel) -> Pixel | None:
+        """Centre [px] of the load blob that touches the cable's far end, or None."""
+        w, h = self.camera.width_px, self.camera.height_px
+        x0 = max(0, round(end_px[0]) - LOAD_SEARCH_PX)
+        y0 = max(0, round(end_px[1]) - LOAD_SEARCH_PX)
+        x1 = min(w, round(end_px[0]) + LOAD_SEARCH_PX + 1)
+        y1 = min(h, round(end_px[1]) + LOAD_SEARCH_PX + 1)
+        window = cast(ScoreMap, cv2.threshold(load[y0:y1, x0:x1], SCORE_THRESHOLD - 1, 255, 0)[1])
+        n, labels, stats, centroids = cv2.connectedComponentsWithStats(window, connectivity=8)
+        if n <= 1:
+            return None
+        # the blob with a pixel nearest to the end, within TOUCH_PX of it
+        eu, ev = end_px[0] - x0, end_px[1] - y0
+        t = math.ceil(TOUCH_PX)
+        px0, py0 = max(0, round(eu) - t), max(0, round(ev) - t)
+        near = labels[py0 : round(ev) + t + 1, px0 : round(eu) + t + 1]
+        ys, xs = np.nonzero(near)
+        if len(ys) == 0:
+            return None
+        d = np.hypot(xs + px0 - eu, ys + py0 - ev)
+        nearest = int(np.argmin(d))
+        if d[nearest] > TOUCH_PX:
+            return None
+        label = int(near[ys[nearest], xs[nearest]])
+        if stats[label, cv2.CC_STAT_AREA] < MIN_LOAD_PX:
+            return None
+        bx, by, bw, bh = (int(stats[label, k]) for k in range(4))
+        cut = (
+            bx + x0 <= BORDER_PX
+            or by + y0 <= BORDER_PX
+            or bx + x0 + bw >= w - BORDER_PX
+            or by + y0 + bh >= h - BORDER_PX
+        )
+        if not cut:
+            cx, cy = centroids[label]
+            return (float(cx) + x0, float(cy) + y0)
+        return _circle_centre_from_free_rim(labels == label, (x0, y0), (w, h))
+
+
+def _plane_normal_fit(rays: Vec, e1: Vec, e2: Vec) -> Vec:
+    """Unit normal, in span(e1, e2), of the plane through the anchor axis nearest to ``rays``."""
+    basis = np.column_stack([e1, e2])
+    proj = rays @ basis
+    _, vecs = np.linalg.eigh(proj.T @ proj)
+    out: Vec = basis @ vecs[:, 0]
+    return out
+
+
+def _circle_centre_from_free_rim(
+    blob: NDArray[np.bool_], offset: tuple[int, int], size: tuple[int, int]
+) -> Pixel | None:
+    """Centre of a disc cut by the image border: a least-squares circle through its rim pixels
+    that are not on the border (Kasa fit)."""
+    contours, _ = cv2.findContours(blob.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    pts = np.vstack([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    pts += np.array(offset, dtype=np.float64)
+    w, h = size
+    free = (
+        (pts[:, 0] > BORDER_PX)
+        & (pts[:, 0] < w - 1 - BORDER_PX)
+        & (pts[:, 1] > BORDER_PX)
+        & (pts[:, 1] < h - 1 - BORDER_PX)
+    )
+    pts = pts[free]
+    if len(pts) < 8:
+        return None
+    A = np.column_stack([2.0 * pts, np.ones(len(pts))])
+    b = np.sum(pts * pts, axis=1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    return (float(sol[0]), float(sol[1]))
+
+
+def _far_end(run: NDArray[np.intp], w: int) -> Pixel:
+    """The far end of a run: the mean of its last pixels, across the line's width [px]."""
+    tail = run[-4:]
+    return (float(np.mean(tail % w)), float(np.mean(tail // w)))
+
+
+def _at_border(px: Pixel, w: int, h: int) -> bool:
+    return not (BORDER_PX <= px[0] < w - 1 - BORDER_PX and BORDER_PX <= px[1] < h - 1 - BORDER_PX)
+
+
+def _fmt(px: Pixel) -> str:
+    return f"({px[0]:.1f}, {px[1]:.1f})"

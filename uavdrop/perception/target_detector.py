@@ -1,0 +1,439 @@
+"""The target's box in the image (Section V-A): a detector seeds KCF, which tracks between checks.
+
+Pipeline (:class:`TargetTracker`), one call per frame with the vehicle pose at capture time:
+
+1. no track: the detector model searches the whole frame; a detection seeds OpenCV's KCF tracker;
+2. otherwise KCF updates the track. The detector re-checks the whole frame every
+   ``redetect_every_frames`` frames, and at once when KCF reports a failure or its box leaves the
+   image. A re-detection that disagrees with the track by more than ``drift_px`` counts as drift;
+   every re-detection re-seeds KCF (it resets the accumulated error, as in the paper);
+3. with ``roi_check`` the detector also looks inside the tracked ROI on every frame (cheap for
+   the classical model, ~0.3 ms): KCF alone drifts onto the load, which hangs over the box and
+   moves with the camera, not with the target. A ROI detection is the frame's measurement; when
+   it disagrees with KCF by more than ``drift_px`` it re-seeds KCF. When the load hides too much
+   of the box for the detector, KCF's box carries the track (partial occlusion).
+
+The box-top centre pixel (u_T, v_T) meets the plane z = h (``ground_point_from_pixel``) in p_T_I.
+
+The classical model (:class:`ClassicalTargetDetector`) finds the box top by its colour in HSV,
+then fits a rectangle of the expected size (from the pose, the camera and ``[target]``) to the
+visible top, counting load- and cable-coloured pixels and the outside of the image as unknown,
+not as background: the load bites into the box, and the fit must not follow the bite.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, cast
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uavdrop.config import PerceptionConfig, TargetConfig
+from uavdrop.perception.detection import (
+    Image,
+    NotFound,
+    Pixel,
+    Rect,
+    TargetDetection,
+    TargetDetectorModel,
+)
+from uavdrop.perception.geometry import CameraModel, NoIntersection
+
+Vec = NDArray[np.float64]
+
+MIN_VISIBLE = 0.2
+"""a candidate shows at least this fraction of the expected box-top area [-]"""
+MAX_AREA = 2.5
+"""a candidate blob is at most this multiple of the expected box-top area (sides included) [-]"""
+MIN_CONFIDENCE = 0.3
+"""weaker rectangle fits are no detection in a whole-frame search [-]"""
+MIN_CONFIDENCE_ROI = 0.15
+"""inside a tracked ROI a weaker fit still counts: the box is there, the load hides most of it"""
+_CLOSE = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+
+
+class ClassicalTargetDetector:
+    """Box-top colour in HSV, contours, and an occlusion-aware rectangle fit (see the module doc).
+
+    Blue pixels (``target_hsv_min`` .. ``target_hsv_max``) are the box, top and sides; the top is
+    the part at least ``target_top_value_ratio`` as bright as the brightest decile (the sides are
+    the same hue, shaded darker). Occluders: load-coloured pixels and dark (cable) pixels.
+    """
+
+    def __init__(self, cfg: PerceptionConfig) -> None:
+        self.cfg = cfg
+        self._lo = np.array(cfg.target_hsv_min, dtype=np.uint8)
+        self._hi = np.array(cfg.target_hsv_max, dtype=np.uint8)
+        self._load_lo = np.array(cfg.load_hsv_min, dtype=np.uint8)
+        self._load_hi = np.array(cfg.load_hsv_max, dtype=np.uint8)
+
+    def detect(
+        self, image: Image, expected_size_px: tuple[float, float], roi: Rect | None = None
+    ) -> TargetDetection | None:
+        """The best box top in ``image`` (or only within ``roi``), or None."""
+        h_img, w_img = image.shape[:2]
+        length, width = expected_size_px
+        area = length * width
+        if roi is None:
+            # candidates on a half-size image: the box is tens of pixels, a quarter of the work
+            small = cast(
+                Image, cv2.resize(image, (w_img // 2, h_img // 2), interpolation=cv2.INTER_AREA)
+            )
+            blobs = self._blobs(small, 0.25 * area, scale=2.0)
+        else:
+            x, y, w, h = _clip(roi, w_img, h_img)
+            if w <= 0 or h <= 0:
+                return None
+            blobs = [(x, y, w, h)]
+        best: TargetDetection | None = None
+        min_confidence = MIN_CONFIDENCE if roi is None else MIN_CONFIDENCE_ROI
+        for rect in blobs:
+            found = self._fit(image, rect, length, width, min_confidence)
+            if found is not None and (best is None or found.confidence > best.confidence):
+                best = found
+        return best
+
+    def _blobs(self, image: Image, area: float, scale: float) -> list[Rect]:
+        """Bounding boxes (in full-image pixels) of plausibly sized box-coloured blobs."""
+        mask = cv2.inRange(cv2.cvtColor(image, cv2.COLOR_BGR2HSV), self._lo, self._hi)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _CLOSE)  # heal the cable across the top
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        rects: list[Rect] = []
+        for c in contours:
+            a = cv2.contourArea(c)
+            if MIN_VISIBLE * area <= a <= MAX_AREA * area:
+                x, y, w, h = cv2.boundingRect(c)
+                rects.append(
+                    (round(x * scale), round(y * scale), round(w * scale), round(h * scale))
+                )
+        return rects
+
+    def _fit(
+        self, image: Image, rect: Rect, length: float, width: float, min_confidence: float
+    ) -> TargetDetection | None:
+        """Fit the expected rectangle to the box top near ``rect``."""
+        h_img, w_img = image.shape[:2]
+        pad = math.ceil(0.75 * math.hypot(length, width)) + 4
+        x0, y0 = rect[0] - pad, rect[1] - pad
+        x1, y1 = rect[0] + rect[2] + pad, rect[1] + rect[3] + pad
+        cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(w_img, x1), min(h_img, y1)
+        if cx1 - cx0 < 4 or cy1 - cy0 < 4:
+            return None
+        hsv = cv2.cvtColor(image[cy0:cy1, cx0:cx1], cv2.COLOR_BGR2HSV)
+        blue = cv2.inRange(hsv, self._lo, self._hi)
+        value = hsv[:, :, 2]
+        blue_values = value[blue > 0]
+        if len(blue_values) < min_confidence * length * width:
+            return None
+        v_ref = float(np.percentile(blue_values, 90))
+        top = (blue > 0) & (value >= self.cfg.target_top_value_ratio * v_ref)
+        n_top = int(np.count_nonzero(top))
+        if n_top < min_confidence * length * width:
+            return None
+        occluder = (cv2.inRange(hsv, self._load_lo, self._load_hi) > 0) | (
+            value <= self.cfg.cable_max_value_dn
+        )
+        # +1 box top, 0 unknown (occluded or beyond the image), -1 anything else
+        score = np.where(top, 1.0, np.where(occluder, 0.0, -1.0)).astype(np.float32)
+        score = cast(
+            NDArray[np.float32],
+            cv2.copyMakeBorder(
+                score, cy0 - y0, y1 - cy1, cx0 - x0, x1 - cx1, cv2.BORDER_CONSTANT, value=0.0
+            ),
+        )
+        ys, xs = np.nonzero(top)
+        pts = np.column_stack([xs + (cx0 - x0), ys + (cy0 - y0)]).astype(np.float32)
+        angle = float(cv2.minAreaRect(pts)[2])
+        best: tuple[float, float, float, float] | None = None
+        for theta in (angle, angle + 90.0):
+            fit = _best_rectangle(score, theta, length, width)
+            if best is None or fit[0] > best[0]:
+                best = (*fit, theta)
+        assert best is not None
+        value_best, cu, cv, theta = best
+        confidence = max(0.0, min(1.0, value_best / (length * width)))
+        if confidence < min_confidence:
+            return None
+        centre = (cu + x0, cv + y0)
+        corners = cv2.boxPoints((centre, (length, width), theta))
+        bx0 = max(0, math.floor(float(corners[:, 0].min())))
+        by0 = max(0, math.floor(float(corners[:, 1].min())))
+        bx1 = min(w_img, math.ceil(float(corners[:, 0].max())) + 1)
+        by1 = min(h_img, math.ceil(float(corners[:, 1].max())) + 1)
+        if bx1 <= bx0 or by1 <= by0:
+            return None
+        return TargetDetection(
+            centre_px=centre, box=(bx0, by0, bx1 - bx0, by1 - by0), confidence=confidence
+        )
+
+
+def _best_rectangle(
+    score: NDArray[np.float32], theta_deg: float, length: float, width: float
+) -> tuple[float, float, float]:
+    """Sum of ``score`` in the best placed ``length`` x ``width`` rectangle turned by ``theta``,
+    and its centre in ``score``'s pixels (sub-pixel by parabolic peak interpolation)."""
+    h, w = score.shape
+    centre = (0.5 * (w - 1), 0.5 * (h - 1))
+    A = cv2.getRotationMatrix2D(centre, theta_deg, 1.0)  # image -> frame aligned with the rect
+    rotated = cv2.warpAffine(
+        score, A, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0
+    )
+    kw, kh = max(1, round(length)), max(1, round(width))
+    summed = cast(
+        NDArray[np.float32], cv2.boxFilter(rotated, cv2.CV_32F, (kw, kh), normalize=False)
+    )
+    # the box filter centres an even kernel half a pixel off: shift back to the true centre
+    off_x = 0.5 if kw % 2 == 0 else 0.0
+    off_y = 0.5 if kh % 2 == 0 else 0.0
+    peak_flat = int(np.argmax(summed))
+    py, px = divmod(peak_flat, w)
+    value = float(summed[py, px])
+    du = _parabola(summed, py, px, axis=1)
+    dv = _parabola(summed, py, px, axis=0)
+    u_rot, v_rot = px + du - off_x, py + dv - off_y
+    inverse = cv2.invertAffineTransform(A)
+    u = inverse[0, 0] * u_rot + inverse[0, 1] * v_rot + inverse[0, 2]
+    v = inverse[1, 0] * u_rot + inverse[1, 1] * v_rot + inverse[1, 2]
+    return value, float(u), float(v)
+
+
+def _parabola(a: NDArray[np.float32], y: int, x: int, *, axis: int) -> float:
+    """Sub-pixel offset of a peak of ``a`` at (y, x) along ``axis``; 0 at an edge or a plateau.
+
+    On a plateau (the rectangle slides freely where the box is hidden on both sides) the offset
+    is the plateau's middle.
+    """
+    line = a[y, :] if axis == 1 else a[:, x]
+    i = x if axis == 1 else y
+    peak = line[i]
+    lo, hi = i, i
+    while lo > 0 and line[lo - 1] >= peak:
+        lo -= 1
+    while hi < len(line) - 1 and line[hi + 1] >= peak:
+        hi += 1
+    if hi > lo:
+        return 0.5 * (lo + hi) - i
+    if i == 0 or i == len(line) - 1:
+        return 0.0
+    left, right = float(line[i - 1]), float(line[i + 1])
+    denom = left - 2.0 * float(peak) + right
+    return 0.0 if denom >= 0.0 else 0.5 * (left - right) / denom
+
+
+def _clip(rect: Rect, w: int, h: int) -> Rect:
+    x0, y0 = max(0, rect[0]), max(0, rect[1])
+    x1, y1 = min(w, rect[0] + rect[2]), min(h, rect[1] + rect[3])
+    return (x0, y0, x1 - x0, y1 - y0)
+
+
+@dataclass(frozen=True)
+class TargetObservation:
+    """The target in one frame."""
+
+    centre_px: Pixel
+    """box-top centre (u_T, v_T) [px]"""
+    p_T_I: Vec
+    """box-top centre in I on the plane z = h [m]"""
+    box: Rect
+    """tracked ROI [px]"""
+    confidence: float
+    """in [0, 1]: the detection's, or the last detection's decayed while only KCF tracks"""
+    source: Literal["detector", "tracker"]
+    """whether the centre came from a detection in this frame or from KCF"""
+
+
+@dataclass
+class TrackerStats:
+    """Counters since start."""
+
+    frames: int = 0
+    detections: int = 0
+    """frames whose measurement came from the detector"""
+    redetections: int = 0
+    """whole-frame detector runs while a track existed (scheduled, failure, drift, left image)"""
+    reseeds: int = 0
+    """times KCF was (re-)initialised"""
+    drifts: int = 0
+    """detections that disagreed with KCF by more than ``drift_px``"""
+    failures: int = 0
+    """KCF failures and boxes that left the image"""
+    lost: int = 0
+    """frames with no target"""
+
+
+class TargetTracker:
+    """The detector + KCF pipeline of Section V-A; see the module doc."""
+
+    def __init__(
+        self,
+        camera: CameraModel,
+        target: TargetConfig,
+        cfg: PerceptionConfig,
+        detector: TargetDetectorModel | None = None,
+    ) -> None:
+        """``detector`` defaults to :class:`ClassicalTargetDetector` with ``cfg``'s thresholds."""
+        self.camera = camera
+        self.target = target
+        self.cfg = cfg
+        self.detector: TargetDetectorModel = detector or ClassicalTargetDetector(cfg)
+        self.stats = TrackerStats()
+        self._kcf: cv2.Tracker | None = None
+        self._since_check = 0
+        self._confidence = 0.0
+        self._offset = (0.0, 0.0)
+        self._focal_px = 0.5 * float(camera.K[0, 0] + camera.K[1, 1])
+
+    def reset(self) -> None:
+        """Forget the track; the next frame is searched whole."""
+        self._kcf = None
+
+    def update(
+        self, image: Image, p_I: ArrayLike, R_I_B: ArrayLike
+    ) -> TargetObservation | NotFound:
+        """The target in ``image``, taken with the vehicle at ``p_I`` [m] and ``R_I_B``."""
+        cam = self.camera
+        if image.shape[:2] != (cam.height_px, cam.width_px):
+            raise ValueError(
+                f"image is {image.shape[1]}x{image.shape[0]} px but [camera] says "
+                f"{cam.width_px}x{cam.height_px}; set width_px/height_px to the camera's"
+            )
+        self.stats.frames += 1
+        size = self._expected_size_px(p_I, R_I_B)
+        if isinstance(size, NotFound):
+            self._kcf = None
+            return self._lost(size)
+        result = self._measure(image, size)
+        if isinstance(result, NotFound):
+            return self._lost(result)
+        centre, box, source = result
+        p_T_I = cam.ground_point_from_pixel(centre, p_I, R_I_B, self.target.height_m)
+        if isinstance(p_T_I, NoIntersection):
+            return self._lost(NotFound(f"target pixel gives no ground point: {p_T_I.reason}"))
+        if source == "detector":
+            self.stats.detections += 1
+        return TargetObservation(
+            centre_px=centre, p_T_I=p_T_I, box=box, confidence=self._confidence, source=source
+        )
+
+    def _measure(
+        self, image: Image, size: tuple[float, float]
+    ) -> tuple[Pixel, Rect, Literal["detector", "tracker"]] | NotFound:
+        if self._kcf is None:
+            return self._search(image, size, reason="no track")
+        self._since_check += 1
+        tracked = self._kcf_update(image)
+        if tracked is None:
+            self.stats.failures += 1
+            self.stats.redetections += 1
+            return self._search(image, size, reason="the tracker lost the target")
+        if self._since_check >= self.cfg.redetect_every_frames:
+            self.stats.redetections += 1
+            det = self.detector.detect(image, size)
+            if det is not None:
+                return self._accept(image, det, tracked)
+            self._since_check = 0  # the box is hidden; check again after another period
+        if self.cfg.roi_check:
+            det = self.detector.detect(image, size, tracked)
+            if det is not None:
+                return self._accept(image, det, tracked)
+        self._confidence *= 0.5 ** (1.0 / (2.0 * self.cfg.redetect_every_frames))
+        return self._tracked_centre(tracked), tracked, "tracker"
+
+    def _search(
+        self, image: Image, size: tuple[float, float], reason: str
+    ) -> tuple[Pixel, Rect, Literal["detector", "tracker"]] | NotFound:
+        self._kcf = None
+        det = self.detector.detect(image, size)
+        if det is None:
+            return NotFound(f"{reason}, and the detector finds no target in the frame")
+        self._seed(image, det)
+        return det.centre_px, det.box, "detector"
+
+    def _accept(
+        self, image: Image, det: TargetDetection, tracked: Rect
+    ) -> tuple[Pixel, Rect, Literal["detector", "tracker"]]:
+        """A detection while tracking: re-seed KCF when it disagrees (drift) or is due."""
+        kcf_centre = self._tracked_centre(tracked)
+        drift = math.dist(kcf_centre, det.centre_px) > self.cfg.drift_px
+        if drift:
+            self.stats.drifts += 1
+        if drift or self._since_check >= self.cfg.redetect_every_frames:
+            self._seed(image, det)
+        else:
+            self._confidence = det.confidence
+        return det.centre_px, det.box, "detector"
+
+    def _seed(self, image: Image, det: TargetDetection) -> None:
+        self._kcf = _create_kcf(self.cfg.kcf_max_patch_px)
+        self._kcf.init(image, det.box)
+        # the box is clipped to the image and whole pixels: keep where the centre sits in it
+        box_u, box_v = _centre(det.box)
+        self._offset = (det.centre_px[0] - box_u, det.centre_px[1] - box_v)
+        self.stats.reseeds += 1
+        self._since_check = 0
+        self._confidence = det.confidence
+
+    def _tracked_centre(self, tracked: Rect) -> Pixel:
+        u, v = _centre(tracked)
+        return (u + self._offset[0], v + self._offset[1])
+
+    def _kcf_update(self, image: Image) -> Rect | None:
+        """KCF's box, or None when it fails or its centre leaves the image."""
+        assert self._kcf is not None
+        try:
+            ok, box = self._kcf.update(image)
+        except cv2.error:  # OpenCV's KCF can raise on degenerate patches after losing a target
+            ok = False
+        if not ok:
+            return None
+        rect = cast(Rect, tuple(int(b) for b in box))
+        u, v = _centre(rect)
+        if not (0.0 <= u < self.camera.width_px and 0.0 <= v < self.camera.height_px):
+            return None
+        return rect
+
+    def _expected_size_px(self, p_I: ArrayLike, R_I_B: ArrayLike) -> tuple[float, float] | NotFound:
+        """The box top's (length, width) in pixels as seen along the optical axis."""
+        c_I, R_I_C = self.camera.camera_pose_I(p_I, R_I_B)
+        height = float(c_I[2]) - self.target.height_m
+        down = -float(R_I_C[2, 2])  # cosine between the optical axis and straight down
+        if height <= 0.05 or down <= 0.1:
+            return NotFound(
+                f"the camera does not look down on the box-top plane (height {height:.2f} m "
+                f"above it, optical axis {math.degrees(math.acos(max(-1.0, min(1.0, down)))):.0f}"
+                " deg from the vertical)"
+            )
+        distance = height / down
+        length, width = self.target.box_size_m
+        return (self._focal_px * length / distance, self._focal_px * width / distance)
+
+    def _lost(self, why: NotFound) -> NotFound:
+        self.stats.lost += 1
+        return why
+
+
+def _centre(rect: Rect) -> Pixel:
+    """Centre of an OpenCV (x, y, w, h) box in pixel-centre coordinates [px]."""
+    x, y, w, h = rect
+    return (x + 0.5 * (w - 1), y + 0.5 * (h - 1))
+
+
+def _create_kcf(max_patch_px: int) -> cv2.Tracker:
+    """OpenCV's KCF tracker (opencv-contrib): ``cv2.TrackerKCF.create`` (OpenCV 5) or
+    ``cv2.TrackerKCF_create`` / ``cv2.legacy`` (4.x)."""
+    params = cv2.TrackerKCF_Params() if hasattr(cv2, "TrackerKCF_Params") else None
+    if params is not None:
+        params.max_patch_size = max_patch_px
+    for factory in (
+        getattr(getattr(cv2, "TrackerKCF", None), "create", None),
+        getattr(cv2, "TrackerKCF_create", None),
+    ):
+        if factory is not None:
+            return cast(cv2.Tracker, factory(params) if params is not None else factory())
+    raise RuntimeError(
+        "OpenCV has no KCF tracker: install opencv-contrib-python-headless alone (not beside "
+        "opencv-python, which shadows the contrib modules)"
+    )
