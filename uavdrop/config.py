@@ -194,6 +194,23 @@ class NmpcConfig:
         ge=1,
         le=100,
     )
+    approach_omega_rps: float = spec(
+        "approach reference: natural frequency of the load-target offset's decay [rad/s]", gt=0
+    )
+    approach_accel_mps2: float = spec(
+        "approach reference: largest acceleration relative to the target [m/s^2]", gt=0
+    )
+    approach_speed_mps: float = spec(
+        "approach reference: largest closing speed towards the target [m/s]", gt=0
+    )
+    approach_max_lag_m: float = spec(
+        "approach reference: kept within this distance of the load [m]", gt=0
+    )
+    max_consecutive_failures: int = spec(
+        "failed NMPC steps in a row beyond which the application's failsafe takes over [-]",
+        ge=1,
+        le=1000,
+    )
 
 
 @dataclass(frozen=True)
@@ -283,23 +300,6 @@ class EstimationConfig:
 
 
 @dataclass(frozen=True)
-class LinksConfig:
-    """The companion's links to the autopilot and the Arduino."""
-
-    autopilot: Literal["ardupilot", "px4"] = spec("autopilot firmware family")
-    mavlink_url: str = spec("pymavlink connection URL (udpin:, udpout:, tcp:, serial device)")
-    mavlink_baud: int = spec("baud rate when mavlink_url is a serial device [bit/s]", gt=0)
-    source_system: int = spec("our MAVLink system id (the autopilot's) [-]", ge=1, le=255)
-    source_component: int = spec(
-        "our MAVLink component id (191 = onboard computer) [-]", ge=1, le=255
-    )
-    telemetry_hz: float = spec(
-        "requested ATTITUDE / LOCAL_POSITION_NED / IMU rate [Hz]", gt=0, le=400
-    )
-    heartbeat_hz: float = spec("companion heartbeat rate [Hz]", gt=0, le=50)
-    arduino_port: str = spec("Arduino serial device")
-    arduino_baud: int = spec("Arduino baud rate [bit/s]", gt=0)
-@dataclass(frozen=True)
 class PerceptionConfig:
     """Load and target detection in the camera images (Sections IV-A and V-A).
 
@@ -346,6 +346,23 @@ class PerceptionConfig:
     )
 
 
+@dataclass(frozen=True)
+class LinksConfig:
+    """The companion's links to the autopilot and the Arduino."""
+
+    autopilot: Literal["ardupilot", "px4"] = spec("autopilot firmware family")
+    mavlink_url: str = spec("pymavlink connection URL (udpin:, udpout:, tcp:, serial device)")
+    mavlink_baud: int = spec("baud rate when mavlink_url is a serial device [bit/s]", gt=0)
+    source_system: int = spec("our MAVLink system id (the autopilot's) [-]", ge=1, le=255)
+    source_component: int = spec(
+        "our MAVLink component id (191 = onboard computer) [-]", ge=1, le=255
+    )
+    telemetry_hz: float = spec(
+        "requested ATTITUDE / LOCAL_POSITION_NED / IMU rate [Hz]", gt=0, le=400
+    )
+    heartbeat_hz: float = spec("companion heartbeat rate [Hz]", gt=0, le=50)
+    arduino_port: str = spec("Arduino serial device")
+    arduino_baud: int = spec("Arduino baud rate [bit/s]", gt=0)
     arduino_heartbeat_hz: float = spec("heartbeat rate to the Arduino [Hz]", gt=0, le=50)
     arduino_failsafe_s: float = spec(
         "heartbeat silence after which the board holds the gripper closed [s]", ge=0.1, le=60
@@ -355,6 +372,40 @@ class PerceptionConfig:
     )
     arduino_attempts: int = spec("sends of an Arduino command before giving up [-]", ge=1, le=20)
     arduino_reopen_s: float = spec("period of re-open attempts of a lost Arduino port [s]", gt=0)
+    gripper: Literal["arduino", "autopilot"] = spec(
+        "what opens the gripper: the Arduino's servo or the autopilot's gripper/servo output"
+    )
+    gripper_method: Literal["do_gripper", "do_set_servo"] = spec(
+        "autopilot gripper command: MAV_CMD_DO_GRIPPER (GRIP_* params) or MAV_CMD_DO_SET_SERVO"
+    )
+    gripper_instance: int = spec("MAV_CMD_DO_GRIPPER gripper instance (param1) [-]", ge=1, le=8)
+    gripper_servo: int = spec(
+        "MAV_CMD_DO_SET_SERVO output channel, SERVOn with SERVOn_FUNCTION = 0 [-]", ge=1, le=32
+    )
+    gripper_release_pwm: int = spec("MAV_CMD_DO_SET_SERVO pulse that opens [us]", ge=800, le=2200)
+    gripper_grab_pwm: int = spec("MAV_CMD_DO_SET_SERVO pulse that closes [us]", ge=800, le=2200)
+    signing_key_file: str = spec(
+        "MAVLink 2 signing key file (64 hex digits or base64, not world-readable); '' = off"
+    )
+    signing_required: bool = spec(
+        "refuse to fly unsigned when signing_key_file is set but missing [-]"
+    )
+    gcs_figures_hz: float = spec(
+        "rate of the key figures sent to the GCS as NAMED_VALUE_FLOAT [Hz]", gt=0, le=10
+    )
+    px4_hover_thrust: float = spec(
+        "PX4: initial hover-thrust estimate (MPC_THR_HOVER), adapted in flight [0-1]",
+        ge=0.05,
+        le=0.95,
+    )
+    px4_stream_hz: float = spec(
+        "PX4: least rate of the offboard setpoint stream (PX4 needs > 2) [Hz]", gt=2, le=100
+    )
+    px4_setpoint_timeout_s: float = spec(
+        "PX4: application setpoint silence after which the stream stops (PX4 then holds) [s]",
+        gt=0,
+        le=5,
+    )
 
 
 @dataclass(frozen=True)
@@ -373,6 +424,12 @@ class SafetyConfig:
         "horizontal distance from home beyond which we return [m]", gt=0
     )
     max_tilt_deg: float = spec("measured tilt beyond which we level and hold [deg]", gt=0, le=60)
+    estimate_timeout_s: float = spec(
+        "load or vehicle estimate older than this, or non-finite, counts as lost [s]", gt=0, le=10
+    )
+    max_consecutive_overruns: int = spec(
+        "control steps in a row over [nmpc] time_limit_ms before the failsafe [-]", ge=1
+    )
     stall_timeout_s: float = spec("a task silent this long is treated as failed [s]", gt=0, le=30)
 
 
@@ -385,6 +442,24 @@ class MissionConfig:
         "longest tracking without a release before landing with the load [s]", gt=0, le=3600
     )
     ready_timeout_s: float = spec("longest wait for the autopilot to be ready to arm [s]", gt=0)
+    search_timeout_s: float = spec(
+        "longest search for a target before giving up and returning home [s]", gt=0, le=3600
+    )
+    search_leg_m: float = spec("growth of each leg of the expanding-square search [m]", gt=0)
+    target_lost_s: float = spec(
+        "target estimate older than this counts as lost: back to searching [s]", gt=0, le=60
+    )
+    approach_radius_m: float = spec(
+        "load within this horizontal distance of the target: approach becomes track [m]", gt=0
+    )
+    egress_climb_m: float = spec("climb after the release before returning [m]", ge=0, le=50)
+    egress_s: float = spec("time spent climbing away after the release [s]", ge=0, le=60)
+    home_radius_m: float = spec("within this of home the return ends and landing starts [m]", gt=0)
+    load_tension_tolerance: float = spec(
+        "after take-off the tension must be within this fraction of m_L g (load present) [-]",
+        gt=0,
+        lt=1,
+    )
 
 
 @dataclass(frozen=True)
@@ -547,6 +622,7 @@ class Config:
     control: ControlConfig = spec("control")
     release: ReleaseConfig = spec("release")
     estimation: EstimationConfig = spec("estimation")
+    perception: PerceptionConfig = spec("perception")
     links: LinksConfig = spec("links")
     safety: SafetyConfig = spec("safety")
     mission: MissionConfig = spec("mission")
@@ -622,7 +698,6 @@ def _build(cls: type[Any], raw: object, where: str, errors: list[str]) -> object
         errors.append(f"{section}: expected a table, got {raw!r}")
         return None
     hints = typing.get_type_hints(cls)
-    perception: PerceptionConfig = spec("perception")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key in raw:
         if key not in fields:

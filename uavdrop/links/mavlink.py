@@ -26,6 +26,8 @@ import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from uavdrop.config import LinksConfig, VehicleConfig
+from uavdrop.links.autopilot import CommandError
+from uavdrop.links.signing import enable_signing
 from uavdrop.links.transport import ByteStream, StreamClosedError
 from uavdrop.model.frames import (
     T_FLU_FRD,
@@ -80,6 +82,10 @@ COMMAND_TRIES = 3
 """COMMAND_LONG sends (first one included) before a command counts as unanswered"""
 ARM_RETRY_S = 1.0
 """pause between arming attempts while pre-arm checks fail [s]"""
+STATUSTEXT_CHARS = 50
+"""longest STATUSTEXT text (one chunk) [characters]"""
+NAMED_VALUE_CHARS = 10
+"""longest NAMED_VALUE_FLOAT name [characters]"""
 
 
 def mode_name(custom_mode: int) -> str:
@@ -100,14 +106,11 @@ def climb_to_thrust(climb_mps: float, speed_up_mps: float, speed_dn_mps: float) 
     return min(1.0, max(0.0, 0.5 + climb_mps / (2.0 * speed)))
 
 
-class CommandError(RuntimeError):
-    """A MAVLink command the autopilot refused or did not answer."""
-
-    def __init__(self, message: str, command: int, result: int | None) -> None:
-        super().__init__(message)
-        self.command = command
-        self.result = result
-        """MAV_RESULT of the last COMMAND_ACK, or None when none came"""
+def check_setpoint(sp: Setpoint) -> None:
+    """Raise ValueError naming the field when a setpoint value is not finite."""
+    for name in ("roll", "pitch", "yaw", "climb_mps"):
+        if not math.isfinite(getattr(sp, name)):
+            raise ValueError(f"setpoint {name} = {getattr(sp, name)!r}: must be finite")
 
 
 def command_name(command: int) -> str:
@@ -167,6 +170,8 @@ class MavlinkLink:
         links: LinksConfig,
         vehicle: VehicleConfig,
         state: SharedState,
+        *,
+        signing_key: bytes | None = None,
     ) -> None:
         self.stream = stream
         self.links = links
@@ -183,6 +188,8 @@ class MavlinkLink:
             None, srcSystem=links.source_system, srcComponent=links.source_component
         )
         self._mav.robust_parsing = True
+        if signing_key is not None:
+            enable_signing(self._mav, signing_key)
         self._clock = ClockOffset()
         self._acks: dict[int, asyncio.Future[int]] = {}
         self._command_lock = asyncio.Lock()
@@ -227,9 +234,7 @@ class MavlinkLink:
 
         Raises ValueError, sending nothing, when a value is not finite.
         """
-        for name in ("roll", "pitch", "yaw", "climb_mps"):
-            if not math.isfinite(getattr(sp, name)):
-                raise ValueError(f"setpoint {name} = {getattr(sp, name)!r}: must be finite")
+        check_setpoint(sp)
         roll, pitch, yaw = euler_enu_to_ned(sp.roll, sp.pitch, sp.yaw)
         q = quaternion_from_euler(roll, pitch, yaw)
         thrust = climb_to_thrust(
@@ -249,6 +254,32 @@ class MavlinkLink:
             )
         )
         self.state.health.setpoints_sent += 1
+
+    def send_statustext(
+        self, severity: int, text: str, chunk_id: int = 0, chunk_seq: int = 0
+    ) -> None:
+        """One STATUSTEXT (MAV_SEVERITY ``severity``, at most 50 ASCII characters) for the GCS.
+
+        ``chunk_id`` (non-zero) and ``chunk_seq`` mark one part of a longer text (MAVLink 2's
+        chunking: 50-character parts with one id, the last one shorter). Raises ValueError for
+        a bad severity, a longer or non-ASCII text.
+        """
+        if not 0 <= severity <= mavlink2.MAV_SEVERITY_DEBUG:
+            raise ValueError(f"STATUSTEXT severity {severity}: must be a MAV_SEVERITY (0..7)")
+        if not text.isascii() or "\0" in text or len(text) > STATUSTEXT_CHARS:
+            raise ValueError(
+                f"STATUSTEXT {text!r}: must be at most {STATUSTEXT_CHARS} ASCII characters, no NUL"
+            )
+        self._send(self._mav.statustext_encode(severity, text.encode(), chunk_id, chunk_seq))
+
+    def send_named_value(self, name: str, value: float) -> None:
+        """One NAMED_VALUE_FLOAT ``name`` = ``value`` (name: 1-10 ASCII characters, no NUL)."""
+        if not (0 < len(name) <= NAMED_VALUE_CHARS and name.isascii() and "\0" not in name):
+            raise ValueError(
+                f"NAMED_VALUE_FLOAT name {name!r}: must be 1 to {NAMED_VALUE_CHARS} ASCII "
+                f"characters without NUL"
+            )
+        self._send(self._mav.named_value_float_encode(self._boot_ms(), name.encode(), value))
 
     async def command(self, command: int, *params: float) -> int:
         """Send COMMAND_LONG ``command`` with up to 7 params; the MAV_RESULT of its COMMAND_ACK.
@@ -457,7 +488,7 @@ class MavlinkLink:
             new = dataclasses.replace(
                 v,
                 t=max(v.t, t_rx),
-                mode=mode_name(msg.custom_mode),
+                mode=self._mode_name(int(msg.custom_mode)),
                 armed=bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
             )
             self._heartbeat.set()
@@ -502,6 +533,10 @@ class MavlinkLink:
             new = v
         if new is not None:
             self.state.vehicle = dataclasses.replace(new, has_position=has_position)
+
+    def _mode_name(self, custom_mode: int) -> str:
+        """The application's mode name of a HEARTBEAT custom_mode (ArduCopter numbering)."""
+        return mode_name(custom_mode)
 
     def _with_accel(self, v: VehicleState, t: float, f_FRD: Vec) -> VehicleState:
         """``v`` with a_I from a body FRD specific force [m/s^2] and the newest attitude."""

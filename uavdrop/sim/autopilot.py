@@ -17,7 +17,11 @@ SITL (``shared/notes/ardupilot-and-px4.md``), for the messages the application u
 - COMMAND_LONG: DO_SET_MODE (STABILIZE, GUIDED, GUIDED_NOGPS, LOITER, RTL, LAND), arming (needs
   GUIDED, GUIDED_NOGPS or LOITER and the position estimate that exists ``ekf_ready_s`` after
   start; else DENIED with a STATUSTEXT), NAV_TAKEOFF (climb at up to WPNAV_SPEED_UP, holding
-  position), NAV_LAND, SET_MESSAGE_INTERVAL; each answered by a COMMAND_ACK.
+  position), NAV_LAND, SET_MESSAGE_INTERVAL, DO_GRIPPER and DO_SET_SERVO (the gripper wired as
+  ``[links] gripper*`` says, see :meth:`SimAutopilot._gripper_command`; opening it calls
+  ``on_release``); each answered by a COMMAND_ACK.
+- MAVLink 2 signing with ``signing_key``: its own messages signed, unsigned input dropped
+  (counted in ``rejected_unsigned``), as ArduPilot does once SETUP_SIGNING stored a key.
 - LAND descends at ``land_speed_mps`` holding position and disarms on touchdown; RTL returns to
   home at its height, then lands. GUIDED entered in the air and LOITER hold position.
 - Streams HEARTBEAT at 1 Hz and ATTITUDE, LOCAL_POSITION_NED (once the EKF is ready),
@@ -36,6 +40,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -46,6 +51,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from uavdrop.config import Config
 from uavdrop.links.mavlink import AUTOPILOT_COMPONENT, COPTER_MODES, mode_name
 from uavdrop.links.net import open_stream
+from uavdrop.links.signing import enable_signing, is_signature_rejection
 from uavdrop.links.transport import ByteStream, StreamClosedError
 from uavdrop.model.frames import (
     T_FLU_FRD,
@@ -161,6 +167,9 @@ class SimAutopilot:
         cfg: Config,
         airframe: Airframe,
         yaw0_rad: float = math.pi / 2,
+        *,
+        on_release: Callable[[], None] | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         self.stream = stream
         self.cfg = cfg
@@ -169,6 +178,9 @@ class SimAutopilot:
         self._dt = 1.0 / cfg.sim.physics_hz
         self._mav = mavlink2.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=AUTOPILOT_COMPONENT)
         self._mav.robust_parsing = True
+        if signing_key is not None:
+            enable_signing(self._mav, signing_key)
+        self._on_release = on_release
         self._t = 0.0
         self._mode = "STABILIZE"
         self._armed = False
@@ -189,6 +201,10 @@ class SimAutopilot:
         """SET_ATTITUDE_TARGET messages dropped as invalid"""
         self.bad_messages = 0
         """undecodable bytes received"""
+        self.rejected_unsigned = 0
+        """unsigned or badly signed messages dropped in signed mode"""
+        self.gripper_open = False
+        """whether the autopilot's gripper output was commanded open"""
 
     # ------------------------------------------------------------------ truth
 
@@ -406,7 +422,9 @@ class SimAutopilot:
             return
         for msg in messages:
             kind = msg.get_type()
-            if kind == "BAD_DATA":
+            if kind == "BAD_DATA" and is_signature_rejection(msg):
+                self.rejected_unsigned += 1
+            elif kind == "BAD_DATA":
                 self.bad_messages += 1
             elif kind == "COMMAND_LONG" and self._for_me(msg):
                 result = self._command_long(msg)
@@ -491,7 +509,52 @@ class SimAutopilot:
                 self._intervals[msg_id] = max(interval_us, 0.0) / 1e6
             self._due[msg_id] = self._t
             return ACCEPTED
+        if cmd in (mavlink2.MAV_CMD_DO_GRIPPER, mavlink2.MAV_CMD_DO_SET_SERVO):
+            return self._gripper_command(cmd, float(msg.param1), float(msg.param2))
         return UNSUPPORTED
+
+    def _gripper_command(self, cmd: int, param1: float, param2: float) -> int:
+        """DO_GRIPPER / DO_SET_SERVO on a vehicle wired as ``[links] gripper*`` says.
+
+        With ``gripper = "autopilot"`` and ``gripper_method = "do_gripper"`` the gripper is
+        ArduPilot's (GRIP_ENABLE = 1, its servo's function 28): DO_GRIPPER param2 RELEASE (0) /
+        GRAB (1) works, param1 ignored as ArduPilot does, and DO_SET_SERVO on that channel is
+        refused ("already in use"). With ``gripper_method = "do_set_servo"`` the gripper is a
+        plain servo on ``gripper_servo``: a pulse nearer ``gripper_release_pwm`` than
+        ``gripper_grab_pwm`` opens it; DO_GRIPPER fails (no gripper enabled). Other channels
+        accept any pulse to no effect.
+        """
+        links = self.cfg.links
+        on_autopilot = links.gripper == "autopilot"
+        grip_function = on_autopilot and links.gripper_method == "do_gripper"
+        if cmd == mavlink2.MAV_CMD_DO_GRIPPER:
+            if not grip_function:
+                return FAILED
+            if int(param2) == mavlink2.GRIPPER_ACTION_RELEASE:
+                self._set_gripper(True)
+            elif int(param2) == mavlink2.GRIPPER_ACTION_GRAB:
+                self._set_gripper(False)
+            else:
+                return FAILED
+            return ACCEPTED
+        channel, pwm = int(param1), float(param2)
+        if channel != links.gripper_servo or not on_autopilot:
+            return ACCEPTED
+        if grip_function:
+            self._statustext(
+                mavlink2.MAV_SEVERITY_INFO, f"ServoRelayEvent: Channel {channel} is already in use"
+            )
+            return FAILED
+        release, grab = links.gripper_release_pwm, links.gripper_grab_pwm
+        self._set_gripper(abs(pwm - release) < abs(pwm - grab))
+        return ACCEPTED
+
+    def _set_gripper(self, open_: bool) -> None:
+        if open_ and not self.gripper_open:
+            log.info("sim autopilot: gripper released")
+            if self._on_release is not None:
+                self._on_release()
+        self.gripper_open = open_
 
     def _set_mode(self, name: str) -> int:
         if name not in SIMULATED_MODES or (name == "STABILIZE" and self._armed):
