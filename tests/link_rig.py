@@ -16,11 +16,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from uavdrop import clock
 from uavdrop.config import Config
 from uavdrop.links.mavlink import MavlinkLink
-from uavdrop.links.px4 import Px4Link
+from uavdrop.links.px4 import make_autopilot_link
 from uavdrop.links.transport import ByteStream, memory_pipe
 from uavdrop.sim.airframe import Airframe, PointMassAirframe
 from uavdrop.sim.autopilot import SimAutopilot
-from uavdrop.sim.px4 import SimPx4
+from uavdrop.sim.px4 import make_sim_autopilot
 from uavdrop.state import SharedState
 
 
@@ -74,23 +74,20 @@ class Rig:
 async def start(
     cfg: Config,
     *,
-    px4: bool = False,
     sim_cfg: Config | None = None,
     airframe: Airframe | None = None,
     on_release: Callable[[], None] | None = None,
     link_key: bytes | None = None,
     sim_key: bytes | None = None,
 ) -> Rig:
-    """Start a simulated ArduCopter (or PX4) and the matching link, both running."""
+    """Start the simulated autopilot and the link ``[links] autopilot`` names, both running."""
     scfg = cfg if sim_cfg is None else sim_cfg
     ap_end, app_end = memory_pipe()
     sim_tap, link_tap = Tap(ap_end), Tap(app_end)
     body = airframe or PointMassAirframe(scfg.vehicle.mass_kg, scfg.sim.drag_vehicle_nspm)
-    kind = SimPx4 if px4 else SimAutopilot
-    sim = kind(sim_tap, scfg, body, on_release=on_release, signing_key=sim_key)
+    sim = make_sim_autopilot(sim_tap, scfg, body, on_release=on_release, signing_key=sim_key)
     state = SharedState()
-    link_kind = Px4Link if px4 else MavlinkLink
-    link = link_kind(link_tap, cfg.links, cfg.vehicle, state, signing_key=link_key)
+    link = make_autopilot_link(link_tap, cfg, state, signing_key=link_key)
     loop = asyncio.get_running_loop()
     tasks = [loop.create_task(sim.run()), loop.create_task(link.run())]
     return Rig(cfg, sim, link, state, link_tap, sim_tap, tasks)

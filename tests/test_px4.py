@@ -118,7 +118,7 @@ async def stream_app(rig: Rig, climb: float, seconds: float) -> list[float]:
 
 
 async def airborne(cfg: Config) -> Rig:
-    rig = await start(cfg, px4=True)
+    rig = await start(cfg)
     link = rig.link
     await link.wait_heartbeat(3.0)
     await link.request_intervals()
@@ -132,7 +132,7 @@ async def airborne(cfg: Config) -> Rig:
 
 def test_offboard_is_refused_without_a_stream_and_granted_after_one() -> None:
     async def main() -> None:
-        rig = await start(config(), px4=True)
+        rig = await start(config())
         sim = sim_of(rig)
         try:
             await rig.link.wait_heartbeat(3.0)
@@ -161,7 +161,7 @@ def test_offboard_is_refused_without_a_stream_and_granted_after_one() -> None:
 
 def test_takeoff_without_offboard_is_refused() -> None:
     async def main() -> None:
-        rig = await start(config(), px4=True)
+        rig = await start(config())
         try:
             with pytest.raises(CommandError, match="not in OFFBOARD"):
                 await rig.link.takeoff(2.0)

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from uavdrop.config import LinksConfig, VehicleConfig
+from uavdrop.config import Config, LinksConfig, VehicleConfig
 from uavdrop.links.autopilot import CommandError
 from uavdrop.links.mavlink import (
     ATTITUDE_THRUST_MASK,
@@ -375,3 +375,11 @@ class Px4Link(MavlinkLink):
         self._hold_yaw = v.rpy[2]
         self._z_target = float(v.p_I[2]) + alt_m
         log.info("px4 take-off in offboard", target_m=round(self._z_target, 2))
+
+
+def make_autopilot_link(
+    stream: ByteStream, cfg: Config, state: SharedState, *, signing_key: bytes | None = None
+) -> MavlinkLink:
+    """The link ``[links] autopilot`` names on ``stream``: Px4Link for "px4", else MavlinkLink."""
+    kind = Px4Link if cfg.links.autopilot == "px4" else MavlinkLink
+    return kind(stream, cfg.links, cfg.vehicle, state, signing_key=signing_key)

@@ -251,3 +251,16 @@ class SimPx4(SimAutopilot):
             mode.custom_mode,
             mavlink2.MAV_STATE_ACTIVE if self._armed else mavlink2.MAV_STATE_STANDBY,
         )
+
+
+def make_sim_autopilot(
+    stream: ByteStream,
+    cfg: Config,
+    airframe: Airframe,
+    *,
+    on_release: Callable[[], None] | None = None,
+    signing_key: bytes | None = None,
+) -> SimAutopilot:
+    """The simulated autopilot ``[links] autopilot`` names: SimPx4 for "px4", else ArduCopter."""
+    kind = SimPx4 if cfg.links.autopilot == "px4" else SimAutopilot
+    return kind(stream, cfg, airframe, on_release=on_release, signing_key=signing_key)
