@@ -37,9 +37,7 @@ SETPOINT_HZ = 50.0
 def config() -> Config:
     return load_config(
         overrides={
-            "sim": {
-                "autopilot": {"ekf_ready_s": 0.2, "thrust_to_weight": TRUE_THRUST_TO_WEIGHT}
-            },
+            "sim": {"autopilot": {"ekf_ready_s": 0.2, "thrust_to_weight": TRUE_THRUST_TO_WEIGHT}},
             "links": {"autopilot": "px4", "telemetry_hz": 50.0, "px4_hover_thrust": 0.5},
         }
     )
