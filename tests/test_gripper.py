@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from uavdrop.config import Config, load_config
 from uavdrop.links.gripper import AutopilotGripper, make_gripper
 from uavdrop.sim.world import World
+from uavdrop.state import GripperState
 
 
 def config(**links: Any) -> Config:
@@ -91,11 +92,14 @@ def test_autopilot_gripper_releases_the_load_in_the_world(method: str) -> None:
         rig = await start(cfg, airframe=world, on_release=on_release)
         try:
             await rig.link.wait_heartbeat(3.0)
-            gripper = make_gripper(cfg, None, rig.link)
+            gripper = make_gripper(cfg, None, rig.link, rig.state)
             assert await gripper.close_gripper()
             assert not world.released and not rig.sim.gripper_open
+            assert rig.state.gripper.state == GripperState.CLOSED
             assert await gripper.open_gripper()
             assert world.released and rig.sim.gripper_open and releases == [True]
+            assert rig.state.gripper.state == GripperState.OPEN
+            assert rig.state.gripper.commanded_open
             assert await gripper.open_gripper()  # idempotent: the load falls once
             assert releases == [True]
             expected = AutopilotGripper(rig.link, cfg.links).command_for(True)
@@ -126,8 +130,9 @@ def test_refused_command_reports_false_and_keeps_the_load(
         rig = await start(link_cfg, sim_cfg=sim_cfg, on_release=lambda: released.append(True))
         try:
             await rig.link.wait_heartbeat(3.0)
-            assert not await make_gripper(link_cfg, None, rig.link).open_gripper()
+            assert not await make_gripper(link_cfg, None, rig.link, rig.state).open_gripper()
             assert released == [] and not rig.sim.gripper_open
+            assert rig.state.gripper.state == GripperState.UNKNOWN
             acks = [m for m in rig.sim_tap.decoded() if m.get_type() == "COMMAND_ACK"]
             assert acks[-1].result == mavlink2.MAV_RESULT_FAILED
         finally:

@@ -18,6 +18,7 @@ PX4 answers MAV_CMD_DO_GRIPPER too (payload delivery, PD_GRIPPER_EN); it has no 
 
 from __future__ import annotations
 
+import asyncio
 from typing import Protocol
 
 import structlog
@@ -25,6 +26,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from uavdrop.config import Config, LinksConfig
 from uavdrop.links.autopilot import CommandError
+from uavdrop.state import Gripper as GripperSnapshot
+from uavdrop.state import GripperState, SharedState
 
 log = structlog.get_logger(__name__)
 
@@ -47,11 +50,19 @@ class CommandSender(Protocol):
 
 
 class AutopilotGripper:
-    """The autopilot's gripper output, driven by DO_GRIPPER or DO_SET_SERVO (module doc)."""
+    """The autopilot's gripper output, driven by DO_GRIPPER or DO_SET_SERVO (module doc).
 
-    def __init__(self, autopilot: CommandSender, links: LinksConfig) -> None:
+    With ``state`` it is the writer of ``state.gripper``: OPENING while an open command is in
+    flight, then OPEN / CLOSED once the autopilot accepted it, UNKNOWN when it did not.
+    """
+
+    def __init__(
+        self, autopilot: CommandSender, links: LinksConfig, state: SharedState | None = None
+    ) -> None:
         self.autopilot = autopilot
         self.links = links
+        self.state = state
+        self._commanded_open = False
 
     def command_for(self, open_: bool) -> tuple[int, float, float]:
         """The MAV_CMD and its param1, param2 that open (``open_``) or close the gripper."""
@@ -62,23 +73,33 @@ class AutopilotGripper:
         pwm = links.gripper_release_pwm if open_ else links.gripper_grab_pwm
         return mavlink2.MAV_CMD_DO_SET_SERVO, float(links.gripper_servo), float(pwm)
 
+    def _publish(self, gripper: GripperState) -> None:
+        if self.state is not None:
+            t = asyncio.get_running_loop().time()
+            self.state.gripper = GripperSnapshot(t, gripper, commanded_open=self._commanded_open)
+
     async def _send(self, open_: bool) -> bool:
         command, param1, param2 = self.command_for(open_)
         what = "open" if open_ else "close"
+        self._commanded_open = open_
+        if open_:
+            self._publish(GripperState.OPENING)
+        ok = False
         try:
             result = await self.autopilot.command(command, param1, param2)
+            ok = result == mavlink2.MAV_RESULT_ACCEPTED
+            if not ok:
+                log.error(
+                    "gripper command refused",
+                    action=what,
+                    method=self.links.gripper_method,
+                    result=int(result),
+                )
         except CommandError as exc:
             log.error("gripper command unanswered", action=what, error=str(exc))
-            return False
-        if result != mavlink2.MAV_RESULT_ACCEPTED:
-            log.error(
-                "gripper command refused",
-                action=what,
-                method=self.links.gripper_method,
-                result=int(result),
-            )
-            return False
-        return True
+        done = GripperState.OPEN if open_ else GripperState.CLOSED
+        self._publish(done if ok else GripperState.UNKNOWN)
+        return ok
 
     async def open_gripper(self) -> bool:
         """Open (release the load); True once the autopilot ACCEPTED the command."""
@@ -89,13 +110,19 @@ class AutopilotGripper:
         return await self._send(False)
 
 
-def make_gripper(cfg: Config, arduino: Gripper | None, autopilot: CommandSender) -> Gripper:
-    """The gripper ``[links] gripper`` names: ``arduino`` itself, or the autopilot's output.
+def make_gripper(
+    cfg: Config,
+    arduino: Gripper | None,
+    autopilot: CommandSender,
+    state: SharedState | None = None,
+) -> Gripper:
+    """The gripper ``[links] gripper`` names: ``arduino`` itself, or the autopilot's output
+    (publishing ``state.gripper`` when ``state`` is given, as the Arduino link does).
 
     Raises ValueError when it names the Arduino and there is none.
     """
     if cfg.links.gripper == "autopilot":
-        return AutopilotGripper(autopilot, cfg.links)
+        return AutopilotGripper(autopilot, cfg.links, state)
     if arduino is None:
         raise ValueError(
             '[links] gripper = "arduino" but no Arduino link is open; connect the board or set '
