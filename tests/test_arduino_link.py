@@ -1,6 +1,8 @@
 """The Arduino link against the simulated board: over a real pty (good frames, corrupt frames,
 unplug and replug) and over an in-memory pipe; and the board's own behaviour (sample schedule,
-fail-safe, refusals) driven with explicit times."""
+fail-safe timing, settings) driven with explicit times. The protocol behaviour both boards share
+(boot, refusals, fail-safe, settings) is tested on the simulated board and on the firmware alike
+in test_board_protocol.py."""
 
 from __future__ import annotations
 
@@ -20,8 +22,6 @@ from uavdrop.links.arduino_protocol import (
     Ack,
     BadKind,
     BadLine,
-    Boot,
-    BootCause,
     ConfigReport,
     Error,
     ErrorCode,
@@ -34,7 +34,6 @@ from uavdrop.links.arduino_protocol import (
     SetFailsafe,
     Status,
     Tension,
-    crc8,
     encode,
 )
 from uavdrop.links.transport import memory_pipe
@@ -308,14 +307,6 @@ def lines(data: bytes) -> list[Message]:
     return [m for m in LineParser().feed(data) if not isinstance(m, BadLine)]
 
 
-def test_board_boots_closed_in_failsafe() -> None:
-    board = make_board()
-    assert lines(board.boot(0.0, BootCause.WATCHDOG)) == [
-        Boot(1, BootCause.WATCHDOG),
-        Status(gripper_open=False, failsafe=True, failsafe_ms=1000),
-    ]
-
-
 def test_board_sends_80_samples_per_second_with_consecutive_seqs() -> None:
     board = make_board()
     board.boot(0.0)
@@ -347,25 +338,6 @@ def test_board_failsafe_engages_after_timeout_and_closes_the_gripper() -> None:
         Error(2, ErrorCode.FS)
     ]
     assert lines(board.receive(encode(GripperCommand(3, open=False)), 1.2)) == [Ack(3, "G")]
-
-
-@pytest.mark.parametrize(
-    ("data", "reply"),
-    [
-        (b"$G,1,O*00\n", Error(0, ErrorCode.CRC)),
-        (b"$G,1,O\n", Error(0, ErrorCode.FMT)),
-        (b"$F,1," + b"1" * 80 + b"*00\n", Error(0, ErrorCode.LEN)),
-        (encode(Tension(1, 2, 3)), Error(0, ErrorCode.UNK)),
-        (b"$F,2,99*%02X\n" % crc8(b"F,2,99"), Error(0, ErrorCode.FMT)),
-        (b"noise\n", None),
-    ],
-    ids=["bad-checksum", "no-checksum", "too-long", "board-type", "out-of-range", "garbage"],
-)
-def test_board_refuses_bad_commands(data: bytes, reply: Error | None) -> None:
-    board = make_board()
-    board.boot(0.0)
-    assert lines(board.receive(data, 0.1)) == ([] if reply is None else [reply])
-    assert not board.gripper_open
 
 
 def test_board_settings_round_trip() -> None:
