@@ -33,11 +33,15 @@ from uavdrop.sim.scenario import Scenario, load_scenario
 
 QUICK_SCENARIO = """\
 name = "quick"
-description = "a short flight: no camera rendering, quick EKF and landing"
-duration_s = 2.0
+description = "a short flight: low, no camera rendering, coarse physics, quick EKF and landing"
+duration_s = 1.0
+
+[config.mission]
+takeoff_alt_m = 3.0
 
 [config.sim]
 render_camera = false
+physics_hz = 200.0
 
 [config.sim.autopilot]
 land_speed_mps = 2.5
@@ -275,7 +279,7 @@ def test_record_of_a_release(
     }
     if predicted is not None:
         summary["release_predicted_miss_m"] = predicted
-    task = RunTask(3, 42, Path("s/42.toml"), None, campaign_mod.fly_fast)
+    task = RunTask(3, 42, Path("s/42.toml"), default_config_path(), campaign_mod.fly_fast)
     params = draw_params(42, load_config())
     r = make_record(task, params, _outcome(summary), success_radius_m=0.25, d_m=0.15)
     assert (r["index"], r["seed"], r["scenario"]) == (3, 42, str(Path("s/42.toml")))
@@ -290,7 +294,7 @@ def test_record_of_a_release(
 
 
 def test_record_of_a_run_that_raised() -> None:
-    task = RunTask(0, 42, Path("42.toml"), None, campaign_mod.fly_fast)
+    task = RunTask(0, 42, Path("42.toml"), default_config_path(), campaign_mod.fly_fast)
     r = make_record(
         task, draw_params(42, load_config()), _outcome(None, "RuntimeError: x"), 0.25, 0.15
     )

@@ -36,9 +36,9 @@ from typing import Any, Literal, TextIO
 import numpy as np
 import structlog
 
-from uavdrop.config import CampaignConfig, Config, ConfigError, merge
+from uavdrop.config import CampaignConfig, Config, ConfigError, default_config_path, merge
 from uavdrop.log.console import configure_logging
-from uavdrop.sim.campaign_report import format_table, summarize, write_report
+from uavdrop.sim.campaign_report import format_table, one_line, summarize, write_report
 from uavdrop.sim.scenario import Scenario, load_scenario
 
 Controller = Literal["nmpc", "pid"]
@@ -271,7 +271,7 @@ class RunTask:
     index: int
     seed: int
     scenario_path: Path
-    base_config: Path | None
+    base_config: Path
     fly: FlyFunction
 
 
@@ -398,7 +398,7 @@ def _duration(seconds: float) -> str:
 
 def _run_result(record: Mapping[str, Any]) -> str:
     if record["error"]:
-        return f"error {record['error']}"
+        return f"error {one_line(record['error'])}"
     if record["miss_m"] is not None:
         return f"miss {record['miss_m']:.2f} m"
     return "released, no touchdown" if record["released"] else "no release"
@@ -475,22 +475,30 @@ def run_campaign(
 ) -> dict[str, Any]:
     """Fly the campaign of ``spec``; returns the campaign.json object, also written to its folder.
 
-    Writes ``out/scenarios/<seed>.toml`` for every run before flying any, ``out/campaign.json``
-    at the end and, with ``spec.logs``, ``out/runs/<seed>/summary.json``. ``progress``: a stream
-    for the progress bar (None: silent). ``fly`` flies one scenario (None: :func:`fly_fast`; a
-    module-level function, so that worker processes can import it). Raises
-    :class:`ConfigError` on a bad scenario or range before anything flies.
+    Copies the configuration to ``out/config.toml`` (every run and re-fly command reads that
+    snapshot), writes ``out/scenarios/<seed>.toml`` for every run before flying any,
+    ``out/campaign.json`` at the end and, with ``spec.logs``, ``out/runs/<seed>/summary.json``.
+    ``progress``: a stream for the progress bar (None: silent). ``fly`` flies one scenario
+    (None: :func:`fly_fast`; a module-level function, so that worker processes can import it).
+    Raises :class:`ConfigError` on a bad scenario or range before anything flies.
     """
-    base = load_scenario(spec.scenario, spec.base_config)
+    source_config = spec.base_config or default_config_path()
+    first = load_scenario(spec.scenario, source_config)
+    controller: Controller = spec.controller or first.config.control.kind
+    out = spec.out or Path(first.config.log.dir) / f"campaign-{controller}-seed{spec.seed}"
+    (out / "scenarios").mkdir(parents=True, exist_ok=True)
+    # Every run reads this snapshot, so later edits of config.toml change neither the runs
+    # still to fly nor the re-fly commands.
+    config_path = out / "config.toml"
+    if not (config_path.exists() and config_path.samefile(source_config)):
+        config_path.write_bytes(source_config.read_bytes())
+    base = load_scenario(spec.scenario, config_path)
     cfg = base.config
     check_ranges(cfg.campaign)
-    controller: Controller = spec.controller or cfg.control.kind
-    out = spec.out or Path(cfg.log.dir) / f"campaign-{controller}-seed{spec.seed}"
     base_raw: dict[str, Any] = (
         tomllib.loads(spec.scenario.read_text(encoding="utf-8")) if spec.scenario else {}
     )
     seeds = run_seeds(spec.seed, spec.runs)
-    (out / "scenarios").mkdir(parents=True, exist_ok=True)
     tasks: list[RunTask] = []
     params: dict[int, RunParams] = {}
     for index, seed in enumerate(seeds):
@@ -506,8 +514,8 @@ def run_campaign(
         )
         path = out / "scenarios" / f"{seed}.toml"
         path.write_text(to_toml(table), encoding="utf-8")
-        load_scenario(path, spec.base_config, seed=seed)  # refuse a bad draw before flying
-        tasks.append(RunTask(index, seed, path, spec.base_config, fly or fly_fast))
+        load_scenario(path, config_path, seed=seed)  # refuse a bad draw before flying
+        tasks.append(RunTask(index, seed, path, config_path, fly or fly_fast))
 
     jobs = min(spec.jobs or default_jobs(), spec.runs)
     bar = Progress(spec.runs, progress) if progress is not None else None
@@ -533,7 +541,7 @@ def run_campaign(
         "seed": spec.seed,
         "controller": controller,
         "scenario": str(spec.scenario) if spec.scenario else None,
-        "config": str(spec.base_config) if spec.base_config else None,
+        "config": str(config_path),
         "jobs": jobs,
         "wall_time_s": round(time.perf_counter() - start, 3),
         **summarize(results, cfg.campaign.success_radius_m, cfg.release.d_m),

@@ -79,13 +79,18 @@ def worst_runs(results: Sequence[Mapping[str, Any]], n: int) -> list[Mapping[str
     return sorted(results, key=badness, reverse=True)[:n]
 
 
-def refly_command(record: Mapping[str, Any], base_config: str | None) -> str:
-    """The command that re-flies one run of a campaign alone (its scenario file and seed)."""
-    config = f" --config {base_config}" if base_config else ""
+def refly_command(record: Mapping[str, Any], config: str) -> str:
+    """The command that re-flies one run of a campaign alone (its scenario file, seed, config)."""
     return (
         f"uavdrop fly mission --sim --fast --seed {record['seed']} "
-        f"--scenario {record['scenario']}{config}"
+        f"--scenario {record['scenario']} --config {config}"
     )
+
+
+def one_line(text: str, width: int = 160) -> str:
+    """A (multi-line) error message on one line, cut to ``width`` characters."""
+    line = " ".join(part.strip() for part in text.splitlines())
+    return line if len(line) <= width else line[: width - 3] + "..."
 
 
 def _f(value: float | None, fmt: str = ".2f") -> str:
@@ -98,7 +103,7 @@ def _triple(stats: Mapping[str, float | None]) -> str:
 
 def _result(r: Mapping[str, Any], radius: float) -> str:
     if r["error"] is not None:
-        return f"error: {r['error']}"
+        return f"error: {one_line(r['error'])}"
     if r["miss_m"] is not None:
         return "success" if r["success"] else f"miss > {radius:g} m"
     return "released, no touchdown" if r["released"] else f"no release ({r['outcome']})"
