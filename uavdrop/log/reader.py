@@ -8,6 +8,7 @@ recorder's :class:`~uavdrop.log.recorder.ClockMap` undone).
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import struct
@@ -26,7 +27,7 @@ from mcap.records import Channel, Chunk, Message, Metadata
 from mcap.stream_reader import get_chunk_data_stream
 from numpy.typing import NDArray
 
-from uavdrop.config import Config, ConfigError, from_dict
+from uavdrop.config import Config, ConfigError, from_dict, load_config, merge
 from uavdrop.log.recorder import CLOCK_METADATA, CONFIG_METADATA, ClockMap
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -63,6 +64,8 @@ class Series:
     """loop time at which each message was recorded [s]"""
     messages: list[dict[str, Any]]
     """the decoded JSON objects"""
+    seq: NDArray[np.int64]
+    """the recorder's message sequence numbers: the order of recording across all topics"""
     _cache: dict[str, NDArray[Any]] = field(default_factory=dict, repr=False)
 
     def __len__(self) -> int:
@@ -162,16 +165,36 @@ class FlightLog:
         data = json.loads(record["json"])
         return data if isinstance(data, dict) else None
 
-    def config(self) -> Config:
-        """The recorded configuration; raises LogError without one or when it no longer
-        validates against this version's settings."""
+    def config(self, base: Config | None = None) -> Config:
+        """The recorded configuration laid over ``base`` (default: ``load_config()``), so that a
+        log made before a setting existed takes that setting from ``base`` and a setting that no
+        longer exists is dropped. Raises LogError without a recorded configuration or when the
+        result does not validate."""
         data = self.config_data()
         if data is None:
             raise LogError(f"{self.path}: the log holds no configuration; pass one with --config")
+        defaults = dataclasses.asdict(base or load_config())
         try:
-            return from_dict(Config, data, source=f"{self.path} (recorded configuration)")
+            return from_dict(
+                Config,
+                merge(defaults, _known(data, defaults)),
+                source=f"{self.path} (recorded configuration)",
+            )
         except ConfigError as exc:
             raise LogError(f"{exc}\n  pass the configuration to use with --config") from exc
+
+
+def _known(data: dict[str, Any], like: dict[str, Any]) -> dict[str, Any]:
+    """The keys of ``data`` that ``like`` has, tables filtered alike."""
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in like:
+            continue
+        if isinstance(value, dict) and isinstance(like[key], dict):
+            out[key] = _known(value, like[key])
+        else:
+            out[key] = value
+    return out
 
 
 def read_log(path: Path | str) -> FlightLog:
@@ -198,7 +221,7 @@ class _Parser:
     path: Path
     data: bytes
     channels: dict[int, str] = field(default_factory=dict)
-    rows: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict)
+    rows: dict[str, list[tuple[int, int, dict[str, Any]]]] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     bad_chunks: int = 0
     bad_messages: int = 0
@@ -213,9 +236,10 @@ class _Parser:
                 raise LogError(f"{self.path}: malformed {CLOCK_METADATA} record: {exc}") from exc
         topics: dict[str, Series] = {}
         for topic, rows in self.rows.items():
-            rows.sort(key=lambda r: r[0])
+            rows.sort(key=lambda r: (r[0], r[1]))
             ns = np.array([r[0] for r in rows], dtype=np.int64)
-            topics[topic] = Series(topic, clock.to_s(ns), [r[1] for r in rows])
+            seq = np.array([r[1] for r in rows], dtype=np.int64)
+            topics[topic] = Series(topic, clock.to_s(ns), [r[2] for r in rows], seq)
         return FlightLog(
             path=self.path,
             topics=topics,
@@ -293,7 +317,7 @@ class _Parser:
         """The schemas, channels and messages of a chunk; raises on a bad checksum."""
         stream, size = get_chunk_data_stream(chunk, validate_crc=True)
         data = stream.read(size)
-        records: list[Channel | tuple[int, int, bytes]] = []
+        records: list[Channel | tuple[int, int, int, bytes]] = []
         pos = 0
         while pos < size:
             opcode, length = _HEAD.unpack_from(data, pos)
@@ -301,8 +325,9 @@ class _Parser:
             if pos > size:
                 raise ValueError(f"a record overruns its chunk by {pos - size} bytes")
             if opcode == Opcode.MESSAGE:  # channel u16, sequence u32, log time u64, publish u64
-                channel_id, _, log_time, _ = _MESSAGE.unpack_from(data, start)
-                records.append((channel_id, log_time, data[start + _MESSAGE.size : pos]))
+                channel_id, sequence, log_time, _ = _MESSAGE.unpack_from(data, start)
+                body = data[start + _MESSAGE.size : pos]
+                records.append((channel_id, sequence, log_time, body))
             elif opcode == Opcode.CHANNEL:
                 records.append(Channel.read(ReadDataStream(io.BytesIO(data[start:pos]))))
         for record in records:  # all or nothing: a chunk that fails to parse adds no message
@@ -316,9 +341,9 @@ class _Parser:
             self.channels[record.id] = record.topic
             self.rows.setdefault(record.topic, [])
         elif isinstance(record, Message):
-            self._message(record.channel_id, record.log_time, record.data)
+            self._message(record.channel_id, record.sequence, record.log_time, record.data)
 
-    def _message(self, channel_id: int, log_time: int, data: bytes) -> None:
+    def _message(self, channel_id: int, sequence: int, log_time: int, data: bytes) -> None:
         topic = self.channels.get(channel_id)
         try:
             obj = json.loads(data)
@@ -327,4 +352,4 @@ class _Parser:
         if topic is None or not isinstance(obj, dict):
             self.bad_messages += 1
             return
-        self.rows[topic].append((log_time, obj))
+        self.rows[topic].append((log_time, sequence, obj))

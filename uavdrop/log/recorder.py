@@ -425,7 +425,7 @@ class FlightRecorder:
         publish_ns = self.clock.to_ns(own_t) if isinstance(own_t, float | int) else log_ns
         with self._lock:
             channel = self._channels.get(topic) or self._open_channel(topic, kind, schema)
-            self._sequence += 1
+            self._sequence = (self._sequence + 1) & 0xFFFFFFFF  # MCAP sequences are u32
             self._writer.add_message(
                 channel_id=channel.id,
                 log_time=log_ns,
