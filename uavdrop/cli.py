@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from uavdrop.config import Config, ConfigError, describe, load_config
+from uavdrop.log import commands as log_commands
 from uavdrop.log.console import configure_logging
 
 EXIT_OK = 0
@@ -64,6 +65,7 @@ def _parser() -> argparse.ArgumentParser:
         "--out", type=Path, help="result folder (default: [log] dir/campaign-<controller>-seed<S>)"
     )
     campaign.add_argument("--logs", action="store_true", help="write DIR/runs/<seed>/summary.json")
+    log_commands.add_parsers(sub)
     return p
 
 
@@ -88,6 +90,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             asyncio.run(serve_autopilot(args.listen, _load(args.config)))
             return EXIT_OK
+        if args.command in log_commands.COMMANDS:
+            return log_commands.run(args)
         if args.command == "campaign":
             from uavdrop.sim.campaign import main as campaign_main
 
