@@ -12,11 +12,17 @@ What the camera sees (frames as in ``perception/geometry.py``; I is ENU):
   of mass to its lower end;
 - the load: a filled disc of its projected radius in ``load_colour_bgr``.
 
-The scene is drawn in painter's order (far to near) on an ideal pinhole canvas, slightly larger
-than the image when the lens has barrel distortion, and then warped once through the camera's
-distortion (``cv2.remap`` with maps built at start-up), so every line, polygon and the ground
-texture are distorted exactly as ``CameraModel.project`` predicts. Then the sensor: motion blur
-along the image motion during ``exposure_s``, a slowly drifting exposure gain and Gaussian noise.
+The ground is sampled through the lens: every pixel of a half-resolution image looks up the
+texel its undistorted ray meets (rays precomputed at start-up, the plane's homography per
+frame), so the texture is distorted exactly as ``CameraModel.project`` predicts; it is blurred
+there and enlarged bilinearly. The target, cable and load are then drawn in painter's order (far
+to near) as anti-aliased outlines whose edges are cut into short straight pieces and put
+through the camera's distortion, so straight edges bend as the lens bends them. Then the
+sensor: a slowly drifting exposure gain and Gaussian noise.
+
+Motion blur smears the ground along its image motion during ``exposure_s``. The target, cable
+and load are drawn sharp: the load and cable move with the camera, and the camera follows the
+target, so their image motion is small next to the ground's.
 Everything is seeded: the same seed and the same sequence of scenes give the same frames.
 """
 
@@ -59,8 +65,10 @@ _SUBPIXEL_BITS = 4
 _SUB = float(1 << _SUBPIXEL_BITS)
 _NOISE_BANK = 4
 _NOISE_PAD = 32
-# canvas pixel -> pixel of the half-resolution canvas (pixel centres at integers in both)
-_HALF = np.array([[0.5, 0.0, -0.25], [0.0, 0.5, -0.25], [0.0, 0.0, 1.0]])
+_PIECE_PX = 48.0  # outlines are cut into straight pieces no longer than this before the lens
+# (the shipped lens bends a 48 px piece by < 0.05 px)
+_DISC_STEP_PX = 3.0  # spacing of the load disc's outline points
+_ZERO3 = np.zeros(3)
 _SUN_I = np.array([0.5, -0.3, 0.0]) / math.hypot(0.5, 0.3)  # horizontal direction towards the sun
 
 
@@ -139,29 +147,13 @@ class RenderedFrame:
 
 
 @dataclass(frozen=True)
-class _Poly:
-    pts: Vec  # (k, 2) canvas pixels
+class _Shape:
+    """An outline to draw, in undistorted normalised image coordinates (x_C/z_C, y_C/z_C)."""
+
+    xy: Vec  # (k, 2), already clipped to the lens's field and subdivided
     colour: BGR
     segment: Segment
-
-
-@dataclass(frozen=True)
-class _Disc:
-    centre: Vec
-    radius: float
-    colour: BGR
-    segment: Segment
-
-
-@dataclass(frozen=True)
-class _Line:
-    a: Vec
-    b: Vec
-    colour: BGR
-    segment: Segment
-
-
-_Primitive = _Poly | _Disc | _Line
+    closed: bool  # True: a filled polygon; False: the cable, an open polyline
 
 
 class Renderer:
@@ -172,45 +164,50 @@ class Renderer:
         self.cfg = cfg
         self.width = camera.width_px
         self.height = camera.height_px
-        self._texture = ground_texture(seed)
+        self._texture = _doubled_texture(seed)
         self._rng = np.random.default_rng(seed)
         self._gain_phases = self._rng.uniform(0.0, 2.0 * math.pi, size=2)
-        self._setup_canvas()
+        K = camera.K
+        self._fx, self._fy = float(K[0, 0]), float(K[1, 1])
+        self._fmean = 0.5 * (self._fx + self._fy)
+        self._setup_lens()
         self._noise = self._noise_bank() if cfg.noise_std_dn > 0 else None
-        self._fmean = 0.5 * float(camera.K[0, 0] + camera.K[1, 1])
 
     # --- set-up ----------------------------------------------------------------------------
 
-    def _setup_canvas(self) -> None:
-        """The ideal pinhole canvas that covers the distorted image, and the maps between them."""
-        K = self.camera.K
-        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-        self._distorted = bool(np.any(self.camera.distortion != 0.0))
-        if not self._distorted:
-            self._K_canvas = K.copy()
-            self._canvas_size = (self.width, self.height)
-            self._map: NDArray[np.int16] | None = None
-            return
-        us, vs = np.meshgrid(np.arange(self.width), np.arange(self.height))
-        grid = np.stack([us.ravel(), vs.ravel()], axis=1).astype(np.float64)
-        xy = self.camera.normalized_from_pixels(grid)
-        u_ideal, v_ideal = fx * xy[:, 0] + cx, fy * xy[:, 1] + cy
-        ox = math.ceil(max(0.0, -float(u_ideal.min()))) + 2
-        oy = math.ceil(max(0.0, -float(v_ideal.min()))) + 2
-        w = 2 * math.ceil((math.ceil(float(u_ideal.max())) + ox + 3) / 2)  # even: see _ground
-        h = 2 * math.ceil((math.ceil(float(v_ideal.max())) + oy + 3) / 2)
-        if w > 3 * self.width or h > 3 * self.height:
+    def _setup_lens(self) -> None:
+        """The undistorted rays of the half-resolution ground grid, and the field they cover."""
+        w, h = self.width, self.height
+        hw, hh = (w + 1) // 2, (h + 1) // 2
+        # full-resolution pixel of each half-resolution pixel centre, as cv2.resize samples them
+        us = (np.arange(hw) + 0.5) * (w / hw) - 0.5
+        vs = (np.arange(hh) + 0.5) * (h / hh) - 0.5
+        grid_u, grid_v = np.meshgrid(us, vs)
+        xy = self.camera.normalized_from_pixels(np.column_stack([grid_u.ravel(), grid_v.ravel()]))
+        self._grid_x = np.ascontiguousarray(xy[:, 0].reshape(hh, hw), dtype=np.float32)
+        self._grid_y = np.ascontiguousarray(xy[:, 1].reshape(hh, hw), dtype=np.float32)
+        # The field: the rays of the image's border, a little beyond it. Outlines are clipped to
+        # it before they go through the lens model, which is only trusted near the image.
+        border = np.vstack(
+            [
+                np.column_stack([np.arange(-1.0, w + 1.0), np.full(w + 2, -1.0)]),
+                np.column_stack([np.arange(-1.0, w + 1.0), np.full(w + 2, float(h))]),
+                np.column_stack([np.full(h + 2, -1.0), np.arange(-1.0, h + 1.0)]),
+                np.column_stack([np.full(h + 2, float(w)), np.arange(-1.0, h + 1.0)]),
+            ]
+        )
+        b = self.camera.normalized_from_pixels(border)
+        pad_x, pad_y = 2.0 / self._fx, 2.0 / self._fy
+        x0, x1 = float(b[:, 0].min()) - pad_x, float(b[:, 0].max()) + pad_x
+        y0, y1 = float(b[:, 1].min()) - pad_y, float(b[:, 1].max()) + pad_y
+        if (x1 - x0) * self._fx > 3 * w or (y1 - y0) * self._fy > 3 * h:
             raise ValueError(
                 "[camera] distortion: the lens model maps the image onto an implausibly large "
-                f"field ({w}x{h} px ideal canvas); check the distortion coefficients"
+                f"field ({(x1 - x0) * self._fx:.0f}x{(y1 - y0) * self._fy:.0f} px ideal "
+                "image); check the distortion coefficients"
             )
-        self._K_canvas = np.array([[fx, 0.0, cx + ox], [0.0, fy, cy + oy], [0.0, 0.0, 1.0]])
-        self._canvas_size = (w, h)
-        map_x = (u_ideal + ox).reshape(self.height, self.width).astype(np.float32)
-        map_y = (v_ideal + oy).reshape(self.height, self.width).astype(np.float32)
-        # Nearest-neighbour maps: half the cost of bilinear, and the canvas is already smooth
-        # at the pixel scale (anti-aliased drawing, a texture no finer than the pixels).
-        self._map = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2, nninterpolation=True)[0]
+        self._field = (x0, y0, x1, y1)
+        self._field_polygon = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
 
     def _noise_bank(self) -> Image:
         shape = (_NOISE_BANK, self.height + _NOISE_PAD, self.width + _NOISE_PAD, 3)
@@ -223,20 +220,13 @@ class Renderer:
     def render(self, scene: SceneSnapshot, *, labels: bool = False) -> RenderedFrame:
         """The camera's image of ``scene`` (and its truth labels when ``labels``)."""
         c_I, R_I_C = self.camera.camera_pose_I(scene.p_I, scene.R_I_B)
-        canvas = self._ground(c_I, R_I_C)
-        prims = self._primitives(scene, c_I, R_I_C)
-        _paint(canvas, prims, label=False)
-        image = self._distort(canvas)
-        image = self._motion_blur(image, scene, c_I, R_I_C)
+        image = self._ground(c_I, R_I_C, self._blur_kernel(scene, c_I, R_I_C))
+        shapes = self._primitives(scene, c_I, R_I_C)
+        outlines = self._outlines_px(shapes)
+        _paint(image, shapes, outlines, label=False)
         image = self._sensor(image, scene.t)
-        return RenderedFrame(image=image, labels=self._labels(scene, prims) if labels else None)
-
-    def _distort(self, canvas: Image) -> Image:
-        """The camera's distorted image of the ideal pinhole canvas."""
-        if self._map is None:
-            return canvas
-        out = cast(Image, cv2.remap(canvas, self._map, None, cv2.INTER_NEAREST))
-        return out
+        frame_labels = self._labels(scene, shapes, outlines) if labels else None
+        return RenderedFrame(image=image, labels=frame_labels)
 
     def gain(self, t: float) -> float:
         """Exposure gain at time ``t`` [s]: a slow drift within 1 +- ``gain_amplitude``."""
@@ -246,97 +236,152 @@ class Renderer:
             0.7 * math.sin(w + p1) + 0.3 * math.sin(w / 0.37 + p2)
         )
 
-    def _ground(self, c_I: Vec, R_I_C: Vec) -> Image:
-        """The textured plane z = 0 on the canvas, through the plane's homography.
+    def _ground(self, c_I: Vec, R_I_C: Vec, blur: NDArray[np.float32] | None) -> Image:
+        """The textured plane z = 0 as the camera sees it, motion-blurred by ``blur``, and sky.
 
-        Sampled at half the canvas resolution and enlarged bilinearly: a quarter of the cost of
-        sampling every pixel, and no loss, since a texel is no smaller than a pixel's footprint
-        at tracking heights (2 cm against 1.2 cm at 5 m).
+        Each pixel of a half-resolution image looks up the texel its (undistorted) ray meets,
+        through the plane's homography; the image is blurred and then enlarged bilinearly. A
+        quarter of the cost of sampling every pixel, and no loss, since a texel is no smaller
+        than a pixel's footprint at tracking heights (2 cm against 1.2 cm at 5 m).
         """
+        if c_I[2] <= 0.0:  # at or under the ground: nothing but sky
+            return np.full((self.height, self.width, 3), SKY_BGR, dtype=np.uint8)
         tile = TEXTURE_SIZE_PX * TEXTURE_M_PER_PX
-        # Texel (col, row) is ground point (X0 + s col, Y0 - s row); the texture tiles, so X0, Y0
-        # only keep the numbers small.
-        X0 = tile * math.floor(float(c_I[0]) / tile)
-        Y0 = tile * math.ceil(float(c_I[1]) / tile)
+        # Texel (col, row) of the doubled texture is ground point (X0 + s col, Y0 - s row). The
+        # texture tiles, so X0, Y0 only keep the numbers small: they put the camera in the middle
+        # half of the doubled texture, where the view rarely reaches past its edges (a lookup
+        # there wraps, seamlessly but at several times the cost).
+        half_tile = 0.5 * tile
+        X0 = tile * math.floor(float(c_I[0]) / tile) - half_tile
+        Y0 = tile * math.ceil(float(c_I[1]) / tile) + half_tile
         s = TEXTURE_M_PER_PX
         A = np.array([[s, 0.0, X0], [0.0, -s, Y0], [0.0, 0.0, 1.0]])
         R_C_I = R_I_C.T
         plane = np.column_stack([R_C_I[:, 0], R_C_I[:, 1], -R_C_I @ c_I])
-        H = _HALF @ self._K_canvas @ plane @ A
-        w, h = self._canvas_size
-        half = cv2.warpPerspective(
-            self._texture, H, (w // 2, h // 2), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_WRAP
+        # (col, row, 1) ~ M (x, y, 1) for the normalised image point (x, y) of a ground point
+        M = np.linalg.inv(plane @ A)
+        gx, gy = self._grid_x, self._grid_y
+        den = cv2.addWeighted(gx, M[2, 0], gy, M[2, 1], M[2, 2])
+        col = cv2.divide(cv2.addWeighted(gx, M[0, 0], gy, M[0, 1], M[0, 2]), den)
+        row = cv2.divide(cv2.addWeighted(gx, M[1, 0], gy, M[1, 1], M[1, 2]), den)
+        half = cv2.remap(self._texture, col, row, cv2.INTER_NEAREST, borderMode=cv2.BORDER_WRAP)
+        if blur is not None:
+            half = cv2.filter2D(half, -1, blur, borderType=cv2.BORDER_REFLECT)
+        image = cast(
+            Image, cv2.resize(half, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
         )
-        canvas = cast(Image, cv2.resize(half, (w, h), interpolation=cv2.INTER_LINEAR))
-        self._paint_sky(canvas, c_I, R_I_C)
-        return canvas
+        self._paint_sky(image, R_I_C)
+        return image
 
-    def _paint_sky(self, canvas: Image, c_I: Vec, R_I_C: Vec) -> None:
-        """Cover the canvas where rays miss the ground (level or upwards) with sky."""
-        w, h = self._canvas_size
-        corners = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
-        if c_I[2] <= 0.0:
-            side = np.ones(4)
-        else:
-            # the ray of canvas pixel x rises when (R_I_C K^-1 x)_z >= 0, i.e. n . x >= 0
-            n = np.linalg.solve(self._K_canvas.T, R_I_C[2, :])
-            side = corners @ n[:2] + n[2]
+    def _paint_sky(self, image: Image, R_I_C: Vec) -> None:
+        """Cover the image where rays miss the ground (level or upwards) with sky."""
+        # the ray of the normalised point (x, y) rises when (R_I_C (x, y, 1))_z >= 0
+        n = R_I_C[2, :]
+        side = self._field_polygon @ n[:2] + n[2]
         if np.all(side < 0.0):
             return
-        sky = _clip_to_half_plane(corners, side)
-        cv2.fillConvexPoly(
-            canvas, np.rint(sky * _SUB).astype(np.int32), SKY_BGR, cv2.LINE_AA, _SUBPIXEL_BITS
+        sky = _clip_to_half_plane(self._field_polygon, side)
+        if len(sky) < 3:
+            return
+        pts = self._outlines_px([_Shape(self._densify(sky, True), SKY_BGR, Segment.GROUND, True)])
+        cv2.fillPoly(image, pts, SKY_BGR, cv2.LINE_AA, _SUBPIXEL_BITS)
+
+    def _densify(self, xy: Vec, closed: bool) -> Vec:
+        """``xy`` (k, 2) with its edges cut into pieces of at most ``_PIECE_PX`` in the image."""
+        if closed:
+            return self._densify_polygons(xy[None])[0]
+        return np.vstack([self._cut(xy[:-1], xy[1:] - xy[:-1]), xy[-1:]])
+
+    def _densify_polygons(self, polygons: Vec) -> list[Vec]:
+        """:meth:`_densify` of n closed polygons of k vertices each, (n, k, 2), in one go."""
+        n, k, _ = polygons.shape
+        d = np.roll(polygons, -1, axis=1) - polygons
+        return np.split(
+            self._cut(polygons.reshape(-1, 2), d.reshape(-1, 2)),
+            np.cumsum(self._pieces(d.reshape(-1, 2)).reshape(n, k).sum(axis=1))[:-1],
         )
 
-    def _to_canvas(self, pts_C: Vec) -> Vec:
-        """Canvas pixels of camera-frame points with z_C > 0."""
-        uvw = pts_C @ self._K_canvas.T
-        out: Vec = uvw[:, :2] / uvw[:, 2:3]
+    def _pieces(self, d: Vec) -> NDArray[np.intp]:
+        """How many pieces each edge (m, 2) of extent ``d`` is cut into."""
+        length_px = np.hypot(d[:, 0] * self._fx, d[:, 1] * self._fy)
+        return np.maximum(1, np.ceil(length_px / _PIECE_PX)).astype(np.intp)
+
+    def _cut(self, starts: Vec, d: Vec) -> Vec:
+        """The points cutting edges ``starts`` + [0, 1) ``d`` (m, 2) into pieces, in order."""
+        pieces = self._pieces(d)
+        if np.all(pieces == 1):
+            return starts
+        edge = np.repeat(np.arange(len(starts)), pieces)
+        first = np.repeat(np.cumsum(pieces) - pieces, pieces)
+        frac = (np.arange(len(edge)) - first) / np.repeat(pieces, pieces)
+        out: Vec = starts[edge] + d[edge] * frac[:, None]
         return out
 
-    def _primitives(self, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec) -> list[_Primitive]:
+    def _outlines_px(self, shapes: list[_Shape]) -> list[NDArray[np.int32]]:
+        """The shapes' outlines through the lens: distorted pixels, fixed point for drawing."""
+        if not shapes:
+            return []
+        xy = np.vstack([shape.xy for shape in shapes])
+        rays = np.column_stack([xy, np.ones(len(xy))]).reshape(-1, 1, 3)
+        uv, _ = cv2.projectPoints(rays, _ZERO3, _ZERO3, self.camera.K, self.camera.distortion)
+        fixed = np.rint(uv.reshape(-1, 2) * _SUB).astype(np.int32)
+        cuts = np.cumsum([len(shape.xy) for shape in shapes])[:-1]
+        return list(np.split(fixed, cuts))
+
+    def _in_field(self, xy: Vec) -> bool:
+        x0, y0, x1, y1 = self._field
+        lo, hi = xy.min(axis=0), xy.max(axis=0)
+        return bool(lo[0] >= x0 and lo[1] >= y0 and hi[0] <= x1 and hi[1] <= y1)
+
+    def _polygon(self, xy: Vec, colour: BGR, segment: Segment) -> _Shape | None:
+        """A filled polygon of normalised points, clipped to the field; None when outside it."""
+        if not self._in_field(xy):
+            xy = _clip_to_rect(xy, self._field)
+            if len(xy) < 3:
+                return None
+        return _Shape(self._densify(xy, True), colour, segment, True)
+
+    def _primitives(self, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec) -> list[_Shape]:
         """What to draw, far to near."""
         target = self._target_polys(scene, c_I, R_I_C)
-        top_I = np.array([*scene.target_xy_I[:2], scene.box_height_m])
-        d_target = float(np.linalg.norm(top_I - c_I))
         cable = self._cable(scene, c_I, R_I_C)
         load = self._load(scene, c_I, R_I_C)
         if load is None:
             return [*target, *cable]
         assert scene.p_L_I is not None
-        if float(np.linalg.norm(scene.p_L_I - c_I)) < d_target:
+        top_I = (float(scene.target_xy_I[0]), float(scene.target_xy_I[1]), scene.box_height_m)
+        if math.dist(scene.p_L_I, c_I) < math.dist(top_I, c_I):
             return [*target, *cable, load]
         # The load is further than the box top: the target hides it; the cable comes from above.
         return [load, *target, *cable]
 
-    def _target_polys(self, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec) -> list[_Poly]:
-        length, width = scene.box_size_m
-        h = scene.box_height_m
-        z_chassis = 0.5 * h
-        chassis = _cuboid(
-            scene, length + CHASSIS_MARGIN_M[0], width + CHASSIS_MARGIN_M[1], 0.0, z_chassis
-        )
-        box = _cuboid(scene, length, width, z_chassis, h)
-        polys: list[_Poly] = []
-        for corners, top_colour in ((chassis, CHASSIS_COLOUR_BGR), (box, scene.target_colour_bgr)):
-            pts_C = (corners - c_I) @ R_I_C
-            for face, normal in _CUBOID_FACES:
-                n_I = _face_normal_I(normal, scene.target_heading)
-                centre = corners[list(face)].mean(axis=0)
-                if float(n_I @ (c_I - centre)) <= 0.0:  # back face
-                    continue
-                if np.any(pts_C[list(face), 2] < _NEAR_M):
-                    continue
-                polys.append(
-                    _Poly(
-                        self._to_canvas(pts_C[list(face)]),
-                        _shade(top_colour, n_I),
-                        Segment.TARGET,
-                    )
-                )
-        return polys
+    def _target_polys(self, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec) -> list[_Shape]:
+        """The visible faces of the chassis and the box, far (chassis) to near, top last."""
+        corners = _target_corners(scene)
+        normals_I = _TARGET_NORMALS @ _rot_z_T(scene.target_heading)
+        quads_I = corners[_TARGET_FACE_IDX]
+        facing = np.einsum("ij,ij->i", normals_I, c_I - quads_I.mean(axis=1)) > 0.0
+        quads_C = ((corners - c_I) @ R_I_C)[_TARGET_FACE_IDX]
+        visible = np.flatnonzero(facing & (quads_C[:, :, 2].min(axis=1) >= _NEAR_M))
+        if len(visible) == 0:
+            return []
+        quads = quads_C[visible, :, :2] / quads_C[visible, :, 2:3]
+        x0, y0, x1, y1 = self._field
+        lo, hi = quads.min(axis=1), quads.max(axis=1)
+        inside = (lo[:, 0] >= x0) & (lo[:, 1] >= y0) & (hi[:, 0] <= x1) & (hi[:, 1] <= y1)
+        outlines = iter(self._densify_polygons(quads[inside]))
+        top = scene.target_colour_bgr
+        shapes: list[_Shape] = []
+        for k, face in enumerate(visible):
+            base = CHASSIS_COLOUR_BGR if face < len(_CUBOID_FACE_IDX) else top
+            colour = _shade(base, normals_I[face])
+            if inside[k]:
+                shapes.append(_Shape(next(outlines), colour, Segment.TARGET, True))
+            elif (shape := self._polygon(quads[k], colour, Segment.TARGET)) is not None:
+                shapes.append(shape)
+        return shapes
 
-    def _cable(self, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec) -> list[_Line]:
+    def _cable(self, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec) -> list[_Shape]:
         if scene.cable_end_I is None:
             return []
         a, b = (np.vstack([scene.p_I, scene.cable_end_I]) - c_I) @ R_I_C
@@ -347,40 +392,52 @@ class Renderer:
             a = a + (b - a) * (_NEAR_M - a[2]) / (b[2] - a[2])
         elif b[2] < _NEAR_M:
             b = b + (a - b) * (_NEAR_M - b[2]) / (a[2] - b[2])
-        ends = self._to_canvas(np.vstack([a, b]))
-        return [_Line(ends[0], ends[1], CABLE_COLOUR_BGR, Segment.CABLE)]
+        ends = _clip_segment(a[:2] / a[2], b[:2] / b[2], self._field)
+        if ends is None:
+            return []
+        xy = self._densify(np.vstack(ends), False)
+        return [_Shape(xy, CABLE_COLOUR_BGR, Segment.CABLE, False)]
 
-    def _load(self, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec) -> _Disc | None:
+    def _load(self, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec) -> _Shape | None:
+        """The load's disc (its outline every ``_DISC_STEP_PX``, no need to cut it further)."""
         if scene.p_L_I is None:
             return None
         p_C = (scene.p_L_I - c_I) @ R_I_C
-        if p_C[2] < _NEAR_M + self.cfg.load_radius_m:
+        z = float(p_C[2])
+        if z < _NEAR_M + self.cfg.load_radius_m:
             return None
-        centre = self._to_canvas(p_C.reshape(1, 3))[0]
-        radius = self._fmean * self.cfg.load_radius_m / float(p_C[2])
-        return _Disc(centre, radius, self.cfg.load_colour_bgr, Segment.LOAD)
+        radius_px = self._fmean * self.cfg.load_radius_m / z
+        circle = _unit_circle(max(16, math.ceil(2.0 * math.pi * radius_px / _DISC_STEP_PX)))
+        scale = np.array([radius_px / self._fx, radius_px / self._fy])
+        xy = p_C[:2] / z + circle * scale
+        colour = self.cfg.load_colour_bgr
+        if self._in_field(xy):
+            return _Shape(xy, colour, Segment.LOAD, True)
+        return self._polygon(xy, colour, Segment.LOAD)
 
-    def _motion_blur(self, image: Image, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec) -> Image:
-        """Smear the frame along the image motion of the ground at the image centre."""
+    def _blur_kernel(
+        self, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec
+    ) -> NDArray[np.float32] | None:
+        """The half-resolution kernel of the ground's image motion at the image centre during
+        the exposure; None when it moves less than ``BLUR_MIN_PX``."""
         if self.cfg.exposure_s <= 0.0:
-            return image
+            return None
         R_I_B = scene.R_I_B
         v_cam_I = scene.v_I + R_I_B @ np.cross(scene.omega_B, self.camera.p_C_B)
         v_C = R_I_C.T @ v_cam_I
         w_C = self.camera.R_B_C.T @ scene.omega_B
         axis_z = float(R_I_C[2, 2])
         depth = -float(c_I[2]) / axis_z if axis_z < -1e-3 and c_I[2] > 0 else math.inf
-        fx, fy = float(self.camera.K[0, 0]), float(self.camera.K[1, 1])
-        du = fx * (-float(v_C[0]) / depth - float(w_C[1]))
-        dv = fy * (-float(v_C[1]) / depth + float(w_C[0]))
+        du = self._fx * (-float(v_C[0]) / depth - float(w_C[1]))
+        dv = self._fy * (-float(v_C[1]) / depth + float(w_C[0]))
         bx, by = du * self.cfg.exposure_s, dv * self.cfg.exposure_s
         length = math.hypot(bx, by)
         if length < BLUR_MIN_PX:
-            return image
+            return None
         if length > BLUR_MAX_PX:
             bx, by = bx * BLUR_MAX_PX / length, by * BLUR_MAX_PX / length
-        kernel = _line_kernel(round(bx * 4) / 4, round(by * 4) / 4)
-        return cast(Image, cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REFLECT))
+        # half the extent at half resolution, in quarters of a (half-resolution) pixel
+        return _line_kernel(round(bx * 2) / 4, round(by * 2) / 4)
 
     def _sensor(self, image: Image, t: float) -> Image:
         """Exposure gain and sensor noise, saturating at 0 and 255."""
@@ -394,11 +451,11 @@ class Renderer:
         noise = self._noise[k, oy : oy + self.height, ox : ox + self.width]
         return cast(Image, cv2.addWeighted(image, g, noise, 1.0, -128.0))
 
-    def _labels(self, scene: SceneSnapshot, prims: list[_Primitive]) -> RenderLabels:
-        w, h = self._canvas_size
-        seg_canvas = np.zeros((h, w), dtype=np.uint8)
-        _paint(seg_canvas, prims, label=True)
-        segmentation = self._distort(seg_canvas)
+    def _labels(
+        self, scene: SceneSnapshot, shapes: list[_Shape], outlines: list[NDArray[np.int32]]
+    ) -> RenderLabels:
+        segmentation = np.zeros((self.height, self.width), dtype=np.uint8)
+        _paint(segmentation, shapes, outlines, label=True)
         top = np.array([*scene.target_xy_I[:2], scene.box_height_m])
         length, width = scene.box_size_m
         box = _cuboid(scene, length, width, 0.5 * scene.box_height_m, scene.box_height_m)
@@ -440,31 +497,51 @@ class Renderer:
 # rear right; faces with their outward normals in the target's frame (x along its heading).
 # Visible faces of a convex body never overlap, so only shared edges depend on this order.
 _CUBOID_SIGNS = ((-1, -1), (1, -1), (1, 1), (-1, 1))
-_CUBOID_FACES: tuple[tuple[tuple[int, ...], tuple[float, float, float]], ...] = (
-    ((0, 1, 5, 4), (0.0, -1.0, 0.0)),
-    ((1, 2, 6, 5), (1.0, 0.0, 0.0)),
-    ((2, 3, 7, 6), (0.0, 1.0, 0.0)),
-    ((3, 0, 4, 7), (-1.0, 0.0, 0.0)),
-    ((4, 5, 6, 7), (0.0, 0.0, 1.0)),  # the top last: its anti-aliased rim stays whole
+_CUBOID_FACE_IDX = np.array(
+    [(0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7), (4, 5, 6, 7)]
+)  # the top last: its anti-aliased rim stays whole
+_CUBOID_NORMALS = np.array(
+    [(0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, 1.0)]
 )
+_CUBOID_XY = np.array(_CUBOID_SIGNS * 2, dtype=float)
+# chassis faces (corners 0-7), then the box's (8-15): painted in this order
+_TARGET_FACE_IDX = np.vstack([_CUBOID_FACE_IDX, _CUBOID_FACE_IDX + 8])
+_TARGET_NORMALS = np.vstack([_CUBOID_NORMALS, _CUBOID_NORMALS])
 
 
 def _cuboid(scene: SceneSnapshot, length: float, width: float, z0: float, z1: float) -> Vec:
     """(8, 3) corners in I of a cuboid centred on the target, aligned with its heading."""
     c, s = math.cos(scene.target_heading), math.sin(scene.target_heading)
     x, y = float(scene.target_xy_I[0]), float(scene.target_xy_I[1])
-    corners = []
-    for z in (z0, z1):
-        for sx, sy in _CUBOID_SIGNS:
-            dx, dy = 0.5 * length * sx, 0.5 * width * sy
-            corners.append((x + c * dx - s * dy, y + s * dx + c * dy, z))
-    return np.array(corners)
+    dx, dy = 0.5 * length * _CUBOID_XY[:, 0], 0.5 * width * _CUBOID_XY[:, 1]
+    corners = np.empty((8, 3))
+    corners[:, 0] = x + c * dx - s * dy
+    corners[:, 1] = y + s * dx + c * dy
+    corners[:4, 2], corners[4:, 2] = z0, z1
+    return corners
 
 
-def _face_normal_I(normal: tuple[float, float, float], heading: float) -> Vec:
+def _target_corners(scene: SceneSnapshot) -> Vec:
+    """(16, 3) corners in I: the chassis (0-7, ground to h/2) and the box on it (8-15)."""
+    length, width = scene.box_size_m
+    h = scene.box_height_m
+    chassis = _cuboid(
+        scene, length + CHASSIS_MARGIN_M[0], width + CHASSIS_MARGIN_M[1], 0.0, 0.5 * h
+    )
+    return np.vstack([chassis, _cuboid(scene, length, width, 0.5 * h, h)])
+
+
+@functools.lru_cache(maxsize=32)
+def _unit_circle(k: int) -> Vec:
+    """(k, 2) points of the unit circle."""
+    a = np.linspace(0.0, 2.0 * math.pi, k, endpoint=False)
+    return np.column_stack([np.cos(a), np.sin(a)])
+
+
+def _rot_z_T(heading: float) -> Vec:
+    """Transpose of the rotation by ``heading`` about z: row vectors times it are rotated."""
     c, s = math.cos(heading), math.sin(heading)
-    nx, ny, nz = normal
-    return np.array([c * nx - s * ny, s * nx + c * ny, nz])
+    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _shade(colour: BGR, n_I: Vec) -> BGR:
@@ -476,23 +553,19 @@ def _shade(colour: BGR, n_I: Vec) -> BGR:
     return (round(b * k), round(g * k), round(r * k))
 
 
-def _paint(canvas: Image, prims: list[_Primitive], *, label: bool) -> None:
-    """Draw ``prims`` in order; with ``label``, in class ids and without anti-aliasing."""
+def _paint(
+    canvas: Image, shapes: list[_Shape], outlines: list[NDArray[np.int32]], *, label: bool
+) -> None:
+    """Draw ``shapes`` in order; with ``label``, in class ids and without anti-aliasing."""
     line_type = cv2.LINE_8 if label else cv2.LINE_AA
-    for prim in prims:
-        colour: BGR | int = int(prim.segment) if label else prim.colour
-        if isinstance(prim, _Poly):
-            pts = np.rint(prim.pts * _SUB).astype(np.int32)
-            cv2.fillConvexPoly(canvas, pts, colour, line_type, _SUBPIXEL_BITS)
-        elif isinstance(prim, _Disc):
-            centre = (round(prim.centre[0] * _SUB), round(prim.centre[1] * _SUB))
-            cv2.circle(
-                canvas, centre, round(prim.radius * _SUB), colour, -1, line_type, _SUBPIXEL_BITS
-            )
+    for shape, pts in zip(shapes, outlines, strict=True):
+        colour: BGR | int = int(shape.segment) if label else shape.colour
+        if shape.closed:
+            cv2.fillPoly(canvas, [pts], colour, line_type, _SUBPIXEL_BITS)
         else:
-            a = (round(prim.a[0] * _SUB), round(prim.a[1] * _SUB))
-            b = (round(prim.b[0] * _SUB), round(prim.b[1] * _SUB))
-            cv2.line(canvas, a, b, colour, CABLE_THICKNESS_PX, line_type, _SUBPIXEL_BITS)
+            cv2.polylines(
+                canvas, [pts], False, colour, CABLE_THICKNESS_PX, line_type, _SUBPIXEL_BITS
+            )
 
 
 def _clip_to_half_plane(polygon: Vec, side: Vec) -> Vec:
@@ -507,7 +580,40 @@ def _clip_to_half_plane(polygon: Vec, side: Vec) -> Vec:
         if (side[i] >= 0.0) != (side[j] >= 0.0):
             f = side[i] / (side[i] - side[j])
             out.append(polygon[i] + f * (polygon[j] - polygon[i]))
-    return np.array(out)
+    return np.array(out).reshape(-1, 2)
+
+
+def _clip_to_rect(polygon: Vec, rect: tuple[float, float, float, float]) -> Vec:
+    """The part of a convex polygon (k, 2) inside the rectangle (x0, y0, x1, y1)."""
+    x0, y0, x1, y1 = rect
+    for axis, lo, hi in ((0, x0, x1), (1, y0, y1)):
+        for side in (polygon[:, axis] - lo, hi - polygon[:, axis]):
+            if len(polygon) == 0:
+                return polygon
+            polygon = _clip_to_half_plane(polygon, side)
+    return polygon
+
+
+def _clip_segment(
+    a: Vec, b: Vec, rect: tuple[float, float, float, float]
+) -> tuple[Vec, Vec] | None:
+    """The part of the segment a-b inside the rectangle (x0, y0, x1, y1) (Liang-Barsky)."""
+    x0, y0, x1, y1 = rect
+    d = b - a
+    t0, t1 = 0.0, 1.0
+    for p, q in ((-d[0], a[0] - x0), (d[0], x1 - a[0]), (-d[1], a[1] - y0), (d[1], y1 - a[1])):
+        if p == 0.0:
+            if q < 0.0:
+                return None
+            continue
+        t = float(q / p)
+        if p < 0.0:
+            t0 = max(t0, t)
+        else:
+            t1 = min(t1, t)
+        if t0 > t1:
+            return None
+    return a + t0 * d, a + t1 * d
 
 
 def _pixel(uv: Vec) -> tuple[float, float]:
@@ -546,6 +652,15 @@ _DRY_GRASS_BGR = np.array([60.0, 115.0, 115.0], dtype=np.float32)
 _DIRT_BGR = np.array([70.0, 100.0, 128.0], dtype=np.float32)
 _ASPHALT_BGR = np.array([92.0, 92.0, 96.0], dtype=np.float32)
 _PAINT_BGR = (225, 228, 228)
+
+
+@functools.lru_cache(maxsize=2)
+def _doubled_texture(seed: int) -> Image:
+    """Two by two tiles of :func:`ground_texture`, shifted half a tile: texel (c, r) of it is
+    texel (c - n/2, r - n/2) mod n of the texture (n = ``TEXTURE_SIZE_PX``)."""
+    half = TEXTURE_SIZE_PX // 2
+    doubled: Image = np.roll(np.tile(ground_texture(seed), (2, 2, 1)), (half, half), axis=(0, 1))
+    return doubled
 
 
 @functools.lru_cache(maxsize=2)
