@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import random
 import re
 import subprocess
 from collections.abc import AsyncIterator, Callable
@@ -22,6 +23,7 @@ from uavdrop.links.arduino_protocol import (
     Boot,
     BootCause,
     ConfigReport,
+    Error,
     GripperCommand,
     Heartbeat,
     LineParser,
@@ -35,6 +37,7 @@ from uavdrop.links.arduino_protocol import (
 )
 from uavdrop.links.transport import StreamClosedError
 from uavdrop.sim import firmware_board
+from uavdrop.sim.arduino import ArduinoBoard
 from uavdrop.sim.firmware_board import (
     ELF,
     FIRMWARE_DIR,
@@ -74,6 +77,11 @@ async def until(cond: Callable[[], bool], timeout: float = 3.0) -> None:
         await asyncio.sleep(0.002)
 
 
+def is_answer(m: Message) -> bool:
+    """An answer to a command: A, E or K."""
+    return isinstance(m, (Ack, Error, ConfigReport))
+
+
 class Lines:
     """Every message the board sends on a port, with a way to wait for one."""
 
@@ -100,6 +108,17 @@ class Lines:
         self.stream.write(encode(msg))
         await until(lambda: any(isinstance(m, (Ack, ConfigReport)) for m in self.got[start:]))
         return next(m for m in self.got[start:] if isinstance(m, (Ack, ConfigReport)))
+
+    async def answers(self, data: bytes, fence: int) -> list[Message]:
+        """Send ``data`` ending with ReadConfig ``fence``; the answers up to its K."""
+        start = len(self.got)
+        self.stream.write(data)
+
+        def fenced() -> bool:
+            return any(isinstance(m, ConfigReport) and m.cmd_id == fence for m in self.got[start:])
+
+        await until(fenced)
+        return [m for m in self.got[start:] if is_answer(m)]
 
     async def close(self) -> None:
         self._task.cancel()
@@ -231,3 +250,55 @@ def test_missing_toolchain_gives_a_skip_reason_naming_the_packages(
     assert reason is not None
     assert "gcc-avr" in reason
     assert "scripts/build-firmware" in reason
+
+
+def mutations(seed: int, n: int) -> list[bytes]:
+    """Command lines, good and damaged: flipped, dropped and inserted bytes, a lost newline,
+    a stray "$", a checksum in lower case, a "\\r", garbage, over-long fields; never a
+    heartbeat (the simulated board here runs on a frozen clock, so both stay in fail-safe)."""
+    rng = random.Random(seed)
+    out: list[bytes] = []
+    while len(out) < n:
+        cmd_id = rng.randrange(1, 65536)
+        good = [
+            encode(GripperCommand(cmd_id, open=rng.random() < 0.5)),
+            encode(SetCalibration(cmd_id, rng.randrange(-(2**23), 2**23), rng.choice([-7, 25000]))),
+            encode(SetFailsafe(cmd_id, rng.randrange(100, 60001))),
+            encode(ReadConfig(cmd_id)),
+            encode(Tension(1, 2, 3)),
+        ]
+        line = bytearray(rng.choice(good))
+        match rng.randrange(9):
+            case 0:
+                pass
+            case 1:
+                line[rng.randrange(len(line) - 1)] ^= 1 << rng.randrange(8)
+            case 2:
+                del line[rng.randrange(len(line) - 1)]
+            case 3:
+                line.insert(rng.randrange(len(line)), rng.randrange(256))
+            case 4:
+                line = line[:-1]  # the fence's "$" truncates it
+            case 5:
+                line = line[:-3] + line[-3:].lower()
+            case 6:
+                line = line[:-1] + b"\r\n"
+            case 7:
+                line = bytearray(rng.randbytes(rng.randrange(1, 20))) + b"\n"
+            case 8:
+                line = line[:3] + b"9" * rng.randrange(1, 70) + line[3:]
+        if not any(isinstance(m, Heartbeat) for m in LineParser().feed(bytes(line) + b"\n")):
+            out.append(bytes(line))
+    return out
+
+
+async def test_firmware_answers_every_line_as_the_simulated_board_does(lines: Lines) -> None:
+    sim = ArduinoBoard(
+        lambda: TENSION_N, rate_hz=80.0, noise_n=0.0, bias_n=0.0, rng=random.Random(0)
+    )
+    sim.boot(0.0)
+    for k, line in enumerate(mutations(seed=11, n=120)):
+        data = line + encode(ReadConfig(60000 + k))  # the fence: a K ends the answers
+        expected = [m for m in LineParser().feed(sim.receive(data, 0.1)) if is_answer(m)]
+        got = await lines.answers(data, 60000 + k)
+        assert got == expected, line
