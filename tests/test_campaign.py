@@ -323,10 +323,11 @@ def test_progress_prints_a_line_per_run_off_a_terminal() -> None:
 def test_progress_rewrites_one_line_on_a_terminal() -> None:
     out = io.StringIO()
     bar = Progress(2, out, tty=True)
+    assert out.getvalue().startswith("\r") and "0/2" in out.getvalue()
     bar.update(_record(success=False))
-    assert out.getvalue().startswith("\r") and "\n" not in out.getvalue()
+    assert "\n" not in out.getvalue() and "1/2" in out.getvalue()
     bar.update(_record(success=True))
-    assert out.getvalue().count("\r") == 2 and out.getvalue().endswith("\n")
+    assert out.getvalue().count("\r") == 3 and out.getvalue().endswith("\n")
     assert "2/2" in out.getvalue() and "50.0%" in out.getvalue()
 
 

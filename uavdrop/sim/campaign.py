@@ -49,6 +49,8 @@ RUN_LOG_LEVEL = "error"
 """log level of the flights themselves: their info lines would bury the progress bar"""
 _RANDOMIZE_KEY = 0xCA3
 """spawn key of a run's randomization stream, apart from the world's own seeds of the same seed"""
+BAR_WIDTH = 20
+"""characters of the progress bar on a terminal"""
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -330,6 +332,7 @@ def make_record(
         "scenario": str(task.scenario_path),
         "error": outcome.error,
         "outcome": s.get("outcome"),
+        "end_reason": s.get("end_reason") or None,
         "failsafe_reason": s.get("failsafe_reason") or None,
         "released": released,
         "time_to_release_s": (
@@ -368,6 +371,9 @@ class Progress:
         self.done = 0
         self.successes = 0
         self._start = time.perf_counter()
+        if self.tty:
+            self.stream.write(f"\r[{'.' * BAR_WIDTH}] campaign 0/{total}")
+            self.stream.flush()
 
     def update(self, record: Mapping[str, Any]) -> None:
         """Count one finished run and show the state."""
@@ -381,8 +387,8 @@ class Progress:
             f"  ETA {_duration(eta)}"
         )
         if self.tty:
-            filled = round(20 * self.done / self.total)
-            bar = "#" * filled + "." * (20 - filled)
+            filled = round(BAR_WIDTH * self.done / self.total)
+            bar = "#" * filled + "." * (BAR_WIDTH - filled)
             self.stream.write(f"\r[{bar}] {head}")
             if self.done == self.total:
                 self.stream.write("\n")
