@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 TABLE_ALL_RUNS = 20
 """campaigns of at most this many runs list every run in the table; larger ones the worst"""
@@ -180,6 +181,8 @@ def _histogram(
     if mark is not None:
         ax.axvline(mark, color="tab:red", linestyle="--", label=f"success radius {mark:g} m")
         ax.legend()
+    ax.set_xlim(left=0.0)
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel(xlabel)
     ax.set_ylabel("runs")
     ax.set_title(title)
