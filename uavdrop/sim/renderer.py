@@ -586,11 +586,10 @@ def _clip_to_half_plane(polygon: Vec, side: Vec) -> Vec:
 def _clip_to_rect(polygon: Vec, rect: tuple[float, float, float, float]) -> Vec:
     """The part of a convex polygon (k, 2) inside the rectangle (x0, y0, x1, y1)."""
     x0, y0, x1, y1 = rect
-    for axis, lo, hi in ((0, x0, x1), (1, y0, y1)):
-        for side in (polygon[:, axis] - lo, hi - polygon[:, axis]):
-            if len(polygon) == 0:
-                return polygon
-            polygon = _clip_to_half_plane(polygon, side)
+    for axis, bound, sign in ((0, x0, 1.0), (0, x1, -1.0), (1, y0, 1.0), (1, y1, -1.0)):
+        if len(polygon) == 0:
+            break
+        polygon = _clip_to_half_plane(polygon, sign * (polygon[:, axis] - bound))
     return polygon
 
 
