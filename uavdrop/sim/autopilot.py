@@ -59,7 +59,6 @@ from uavdrop.model.frames import (
     euler_enu_to_ned,
     euler_from_quaternion,
     euler_ned_to_enu,
-    euler_to_matrix,
     wrap_pi,
 )
 from uavdrop.sim.airframe import Airframe, G, PointMassAirframe
@@ -116,10 +115,26 @@ WPNAV_ACCEL_Z_MPS2 = 1.0
 """vertical acceleration of the height controller (ArduPilot WPNAV_ACCEL_Z default) [m/s^2]"""
 RTL_ARRIVED_M = 1.0
 """horizontal distance from home at which RTL starts landing [m]"""
+WAKE_PERIOD_S = 0.005
+"""longest wait of :meth:`SimAutopilot.run` between catching physics up with the clock [s]"""
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else float(x)
+
+
+def _body_to_enu(roll: float, pitch: float, yaw: float) -> Vec:
+    """``frames.euler_to_matrix`` multiplied out: one array instead of three and two products."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def _sqrt_controller(error: float, kp: float, accel: float) -> float:
@@ -176,6 +191,7 @@ class SimAutopilot:
         self.ap = cfg.sim.autopilot
         self._airframe = airframe
         self._dt = 1.0 / cfg.sim.physics_hz
+        self._wake_steps = max(1, round(WAKE_PERIOD_S / self._dt))
         self._mav = mavlink2.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=AUTOPILOT_COMPONENT)
         self._mav.robust_parsing = True
         if signing_key is not None:
@@ -185,8 +201,11 @@ class SimAutopilot:
         self._mode = "STABILIZE"
         self._armed = False
         self._guidance = Guidance.IDLE
-        self._rpy: Vec = np.array([0.0, 0.0, yaw0_rad])
-        self._rpy_dot: Vec = np.zeros(3)
+        self._rpy = [0.0, 0.0, yaw0_rad]
+        self._rpy_dot = (0.0, 0.0, 0.0)
+        self._angle_max = math.radians(self.ap.angle_max_deg)
+        self._yaw_rate_max = math.radians(self.ap.yaw_rate_max_dps)
+        self._alphas: dict[tuple[float, float], float] = {}  # (dt, tau) -> 1 - exp(-dt/tau)
         self._yaw_hold = yaw0_rad
         self._p_target: Vec = np.zeros(3)
         self._setpoints: collections.deque[_Attitude] = collections.deque()
@@ -197,6 +216,7 @@ class SimAutopilot:
         self._intervals = dict(DEFAULT_INTERVALS_S)
         self._due = dict.fromkeys(self._intervals, 0.0)
         self._heartbeat_due = 0.0
+        self._next_due = 0.0  # earliest of the dues above (enabled streams only)
         self.rejected_setpoints = 0
         """SET_ATTITUDE_TARGET messages dropped as invalid"""
         self.bad_messages = 0
@@ -226,7 +246,7 @@ class SimAutopilot:
     @property
     def R_I_B(self) -> Vec:
         """True attitude ^I R_B (ENU/FLU)."""
-        return euler_to_matrix(*self.rpy)
+        return _body_to_enu(*self.rpy)
 
     @property
     def thrust_accel_mps2(self) -> float:
@@ -275,7 +295,7 @@ class SimAutopilot:
         try:
             while not receiver.done():
                 self.advance_to(loop.time() - t0)
-                await asyncio.sleep(self._dt)
+                await asyncio.sleep(max(0.0, t0 + self._next_wake() - loop.time()))
             receiver.result()
         finally:
             receiver.cancel()
@@ -292,6 +312,17 @@ class SimAutopilot:
         while self._t + self._dt <= t_s + 1e-9:
             self.step(self._dt)
 
+    def _next_wake(self) -> float:
+        """Sim time [s] by which :meth:`run` must have stepped again: the end of the step that
+        sends the next telemetry, or ``WAKE_PERIOD_S`` from now if that comes first.
+
+        Between wake-ups nothing is sent, and received bytes wake the receiver, which catches
+        physics up first; only readers of the truth see it up to ``WAKE_PERIOD_S`` old.
+        """
+        # rounded towards waking early: an early wake-up only costs a wake-up
+        steps = math.ceil((self._next_due - self._t) / self._dt - 1e-6)
+        return self._t + self._dt * min(self._wake_steps, max(1, steps))
+
     def step(self, dt: float) -> None:
         """Advance the vehicle ``dt`` [s] and send the telemetry that has come due."""
         af = self._airframe
@@ -300,19 +331,20 @@ class SimAutopilot:
         fly = self._armed and not (landed and climb_c <= 0.0)
         if not fly:
             roll_c, pitch_c, climb_c = 0.0, 0.0, 0.0
-        lim = math.radians(self.ap.angle_max_deg)
+        lim = self._angle_max
         roll_c, pitch_c = _clamp(roll_c, -lim, lim), _clamp(pitch_c, -lim, lim)
-        alpha = 1.0 - math.exp(-dt / tau)
-        rpy0 = self._rpy.copy()
-        self._rpy[0] += (roll_c - self._rpy[0]) * alpha
-        self._rpy[1] += (pitch_c - self._rpy[1]) * alpha
-        yaw_max = math.radians(self.ap.yaw_rate_max_dps)
-        yaw_rate = _clamp(wrap_pi(yaw_c - self._rpy[2]) / self.ap.tau_tilt_s, -yaw_max, yaw_max)
-        self._rpy[2] = wrap_pi(self._rpy[2] + yaw_rate * dt)
-        self._rpy_dot = np.array(
-            [(self._rpy[0] - rpy0[0]) / dt, (self._rpy[1] - rpy0[1]) / dt, yaw_rate]
-        )
-        R_I_B = euler_to_matrix(*self.rpy)
+        alpha = self._alphas.get((dt, tau))
+        if alpha is None:
+            alpha = self._alphas[dt, tau] = 1.0 - math.exp(-dt / tau)
+        roll0, pitch0, yaw0 = self._rpy
+        roll = roll0 + (roll_c - roll0) * alpha
+        pitch = pitch0 + (pitch_c - pitch0) * alpha
+        yaw_max = self._yaw_rate_max
+        yaw_rate = _clamp(wrap_pi(yaw_c - yaw0) / self.ap.tau_tilt_s, -yaw_max, yaw_max)
+        yaw = wrap_pi(yaw0 + yaw_rate * dt)
+        self._rpy = [roll, pitch, yaw]
+        self._rpy_dot = ((roll - roll0) / dt, (pitch - pitch0) / dt, yaw_rate)
+        R_I_B = _body_to_enu(roll, pitch, yaw)
         self._thrust = self._vertical(dt, climb_c, R_I_B) if fly else 0.0
         if not fly:
             self._v_ref = self._a_ref = 0.0
@@ -341,16 +373,15 @@ class SimAutopilot:
             return 0.0, 0.0, self._yaw_hold, 0.0, self.ap.level_tau_s
         if g is Guidance.IDLE:
             return 0.0, 0.0, self._yaw_hold, 0.0, tau
-        if (
-            g is Guidance.RETURN
-            and float(np.hypot(*(af.p_I[:2] - self._p_target[:2]))) < RTL_ARRIVED_M
-        ):
+        px, py, pz = af.p_I.tolist()
+        tx, ty, tz = self._p_target.tolist()
+        if g is Guidance.RETURN and math.hypot(px - tx, py - ty) < RTL_ARRIVED_M:
             self._guidance = g = Guidance.LAND
         roll, pitch = self._tilt_towards(self._p_target)
         if g is Guidance.LAND:
             return roll, pitch, self._yaw_hold, -self.ap.land_speed_mps, tau
         climb = _clamp(
-            _sqrt_controller(float(self._p_target[2] - af.p_I[2]), KP_ALT, WPNAV_ACCEL_Z_MPS2),
+            _sqrt_controller(tz - pz, KP_ALT, WPNAV_ACCEL_Z_MPS2),
             -self.cfg.vehicle.wpnav_speed_dn_mps,
             self.cfg.vehicle.wpnav_speed_up_mps,
         )
@@ -369,14 +400,18 @@ class SimAutopilot:
     def _tilt_towards(self, p_target: Vec) -> tuple[float, float]:
         """Roll and pitch [rad] of a position controller flying horizontally to ``p_target``."""
         af = self._airframe
-        v_des = KP_POS * (p_target[:2] - af.p_I[:2])
-        speed = float(np.hypot(*v_des))
+        px, py, _ = af.p_I.tolist()
+        vx, vy, _ = af.v_I.tolist()
+        vx_des = KP_POS * (float(p_target[0]) - px)
+        vy_des = KP_POS * (float(p_target[1]) - py)
+        speed = math.hypot(vx_des, vy_des)
         if speed > WPNAV_SPEED_MPS:
-            v_des *= WPNAV_SPEED_MPS / speed
-        a = KP_VEL * (v_des - af.v_I[:2])
+            vx_des *= WPNAV_SPEED_MPS / speed
+            vy_des *= WPNAV_SPEED_MPS / speed
+        ax, ay = KP_VEL * (vx_des - vx), KP_VEL * (vy_des - vy)
         c, s = math.cos(self._rpy[2]), math.sin(self._rpy[2])
-        a_fwd = c * a[0] + s * a[1]
-        a_left = -s * a[0] + c * a[1]
+        a_fwd = c * ax + s * ay
+        a_left = -s * ax + c * ay
         pitch = math.atan2(a_fwd, G)
         roll = -math.atan2(a_left * math.cos(pitch), G)
         return roll, pitch
@@ -508,6 +543,7 @@ class SimAutopilot:
             else:
                 self._intervals[msg_id] = max(interval_us, 0.0) / 1e6
             self._due[msg_id] = self._t
+            self._schedule()
             return ACCEPTED
         if cmd in (mavlink2.MAV_CMD_DO_GRIPPER, mavlink2.MAV_CMD_DO_SET_SERVO):
             return self._gripper_command(cmd, float(msg.param1), float(msg.param2))
@@ -610,6 +646,8 @@ class SimAutopilot:
     def _emit(self) -> None:
         """Send HEARTBEAT and every stream whose interval has come due."""
         t = self._t
+        if t + 1e-9 < self._next_due:
+            return
         if t >= self._heartbeat_due:
             self._heartbeat_due = t + HEARTBEAT_PERIOD_S
             self._send(self._heartbeat())
@@ -620,6 +658,12 @@ class SimAutopilot:
             msg = self._telemetry(msg_id)
             if msg is not None:
                 self._send(msg)
+        self._schedule()
+
+    def _schedule(self) -> None:
+        """Note when :meth:`_emit` next has something to send."""
+        dues = [d for m, d in self._due.items() if self._intervals[m] > 0]
+        self._next_due = min(self._heartbeat_due, *dues)
 
     def _heartbeat(self) -> mavlink2.MAVLink_message:
         base = (
@@ -641,7 +685,7 @@ class SimAutopilot:
         af = self._airframe
         ms = int(self._t * 1000.0 + 1e-6) % (1 << 32)
         # Euler rates in NED/FRD: roll keeps its sign, pitch and yaw flip (small-tilt rates).
-        rates = (float(self._rpy_dot[0]), -float(self._rpy_dot[1]), -float(self._rpy_dot[2]))
+        rates = (self._rpy_dot[0], -self._rpy_dot[1], -self._rpy_dot[2])
         if msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
             return self._mav.attitude_encode(ms, *euler_enu_to_ned(*self.rpy), *rates)
         if msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
