@@ -18,6 +18,7 @@ from typing import Any, Protocol
 import structlog
 
 from uavdrop.config import Config
+from uavdrop.control.failure import ControllerError
 from uavdrop.links.autopilot import AutopilotLink, CommandError
 from uavdrop.perception.camera import Frame, FrameSource
 from uavdrop.service import sd_notify, watchdog_interval_s
@@ -156,11 +157,15 @@ class Application:
                     self.streaming = False
                     self.trigger_failsafe(f"mode changed to {vehicle.mode}: pilot took over")
                 else:
-                    sp = self.controller.update(now, self.state)
-                    if self.control_charge_s:
-                        await asyncio.sleep(self.control_charge_s)
-                    self.state.setpoint = sp
-                    self.autopilot.send_setpoint(sp)
+                    try:
+                        sp = self.controller.update(now, self.state)
+                    except ControllerError as exc:
+                        self.trigger_failsafe(f"controller failed: {exc}")
+                    else:
+                        if self.control_charge_s:
+                            await asyncio.sleep(self.control_charge_s)
+                        self.state.setpoint = sp
+                        self.autopilot.send_setpoint(sp)
             next_t += period
             await asyncio.sleep(max(0.0, next_t - loop.time()))
 
@@ -255,7 +260,11 @@ class Application:
                 "arduino_reconnects": health.arduino_reconnects,
             },
             failsafe_reason=self.failsafe_reason,
-            extra={"frames_received": self.frames_received},
+            extra={
+                "frames_received": self.frames_received,
+                "nmpc_fallbacks": health.nmpc_fallbacks,
+                "nmpc_limit_hits": health.nmpc_limit_hits,
+            },
         )
 
     async def wait_until(

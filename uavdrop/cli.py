@@ -65,6 +65,19 @@ def _parser() -> argparse.ArgumentParser:
         "--out", type=Path, help="result folder (default: [log] dir/campaign-<controller>-seed<S>)"
     )
     campaign.add_argument("--logs", action="store_true", help="write DIR/runs/<seed>/summary.json")
+
+    bench = sub.add_parser("bench", help="benchmarks (wall time: run them on an idle machine)")
+    bench_sub = bench.add_subparsers(dest="bench_command", required=True)
+    bench_nmpc = bench_sub.add_parser(
+        "nmpc", help="NMPC solve times and cost gap over a fast simulated flight, N = 20 and 40"
+    )
+    bench_nmpc.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    bench_nmpc.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
+    bench_nmpc.add_argument("--seed", type=int, help="seed of the default scenario (default 0)")
+    bench_nmpc.add_argument("--duration", type=float, help="longest tracking time [s]")
+    bench_nmpc.add_argument(
+        "--gap-samples", type=int, default=20, help="states re-solved by ipopt for the cost gap"
+    )
     log_commands.add_parsers(sub)
     return p
 
@@ -96,12 +109,28 @@ def main(argv: Sequence[str] | None = None) -> int:
             from uavdrop.sim.campaign import main as campaign_main
 
             return campaign_main(args)
+        if args.command == "bench":
+            return _bench(args)
     except ConfigError as exc:
         print(f"uavdrop: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         return EXIT_OK
     return EXIT_BAD_INPUT  # pragma: no cover - argparse requires a command
+
+
+def _bench(args: argparse.Namespace) -> int:
+    if args.bench_command == "nmpc":
+        from uavdrop.control.nmpc_bench import main as bench_nmpc_main
+
+        return bench_nmpc_main(
+            as_json=args.json,
+            config_path=args.config,
+            seed=args.seed,
+            duration_s=args.duration,
+            gap_samples=args.gap_samples,
+        )
+    return EXIT_BAD_INPUT  # pragma: no cover - argparse requires a bench
 
 
 def _fly(args: argparse.Namespace) -> int:

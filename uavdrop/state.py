@@ -187,6 +187,14 @@ class Health:
     """SET_ATTITUDE_TARGET messages sent (writer: setpoint task)"""
     failsafe_reason: str = ""
     """why the supervisor took over, empty when it did not (writer: supervisor)"""
+    nmpc_solve_ms: float = math.nan
+    """wall time of the newest NMPC step [ms] (writer: control task, NMPC tracker)"""
+    nmpc_fallbacks: int = 0
+    """NMPC steps that failed and flew a fallback (writer: control task, NMPC tracker)"""
+    nmpc_consecutive_failures: int = 0
+    """failed NMPC steps in a row, 0 after a good one (writer: control task, NMPC tracker)"""
+    nmpc_limit_hits: int = 0
+    """NMPC steps slower than ``[nmpc] time_limit_ms`` (writer: control task, NMPC tracker)"""
 
 
 @dataclass

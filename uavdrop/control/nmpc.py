@@ -20,12 +20,18 @@ keeps that branch; the returned input's yaw is wrapped to [-pi, pi).
 
 Timing uses ``time.perf_counter`` on purpose: it measures compute, which is real even when a
 virtual clock drives the loop.
+
+:func:`recording_solves` collects every step's inputs and result within a context (the closed-loop
+benchmark uses it on a whole simulated flight).
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Literal
@@ -92,6 +98,33 @@ class NmpcResult:
     """``solve_ms`` exceeded ``[nmpc] time_limit_ms``"""
     consecutive_failures: int
     """failed steps in a row, this one included"""
+
+
+@dataclass(frozen=True)
+class SolveRecord:
+    """One :meth:`NmpcController.solve` call: its inputs (copies) and its result."""
+
+    stages: int
+    x0: Vec
+    p_T: Vec
+    v_T: Vec
+    result: NmpcResult
+
+
+_RECORDS: contextvars.ContextVar[list[SolveRecord] | None] = contextvars.ContextVar(
+    "uavdrop_nmpc_records", default=None
+)
+
+
+@contextlib.contextmanager
+def recording_solves() -> Iterator[list[SolveRecord]]:
+    """Within the block (and the asyncio loops it starts), every solve is appended to the list."""
+    records: list[SolveRecord] = []
+    token = _RECORDS.set(records)
+    try:
+        yield records
+    finally:
+        _RECORDS.reset(token)
 
 
 def sample_prediction(
@@ -193,6 +226,17 @@ class NmpcController:
         ``shift_s`` is the time since the previous call [s] (default dt): the previous plan is
         moved by that much to warm-start this one.
         """
+        result = self._solve(x0, p_T, v_T, shift_s)
+        records = _RECORDS.get()
+        if records is not None:
+            records.append(
+                SolveRecord(
+                    self.spec.stages, np.array(x0, float), np.array(p_T), np.array(v_T), result
+                )
+            )
+        return result
+
+    def _solve(self, x0: Vec, p_T: Vec, v_T: Vec, shift_s: float | None) -> NmpcResult:
         start = time.perf_counter()
         n = self.spec.stages
         x0 = _checked(x0, (NX,), "x0")

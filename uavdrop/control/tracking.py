@@ -9,10 +9,16 @@ from __future__ import annotations
 import numpy as np
 
 from uavdrop.config import Config
+from uavdrop.control.failure import ControllerError
 from uavdrop.control.nmpc import NmpcController, NmpcResult, sample_prediction
+from uavdrop.control.nmpc_approach import ApproachReference
 from uavdrop.control.pid import CascadedPid
+from uavdrop.model import dynamics
 from uavdrop.model.dynamics import NX
 from uavdrop.state import Setpoint, SharedState, Vec
+
+_MAX_GAP_PERIODS = 5.0
+"""a pause longer than this many control periods means another controller flew meanwhile"""
 
 
 class PidTracker:
@@ -35,23 +41,41 @@ class NmpcTracker:
     Each step builds the 13-state x from the vehicle and load estimates, predicts it forward to
     the moment the setpoint takes effect (the measurements' age plus ``[nmpc]
     setpoint_latency_s``) under the setpoint already in force, samples the target prediction at
-    the stage times from that moment, and sends the first input of the plan.
+    the stage times from that moment, offsets it by the approach reference
+    (:mod:`uavdrop.control.nmpc_approach`) and sends the first input of the plan. After a pause
+    (the mission flew another controller meanwhile) it starts afresh.
+
+    Health goes to ``state.health`` (``nmpc_*``). A failed step flies the NMPC's fallback; more
+    than ``[nmpc] max_consecutive_failures`` in a row raise :class:`ControllerError`, which the
+    application turns into its failsafe.
     """
 
     def __init__(self, cfg: Config, nmpc: NmpcController | None = None) -> None:
         self.cfg = cfg
         self.nmpc = nmpc or NmpcController(cfg)
+        self.approach = ApproachReference(cfg)
         self.last: NmpcResult | None = None
         """the newest solve, for the flight log and the supervisor"""
+        self.max_failures = cfg.nmpc.max_consecutive_failures
+        self._max_gap_s = _MAX_GAP_PERIODS / cfg.control.rate_hz
         self._u_applied: Vec | None = None
         self._t_prev: float | None = None
 
+    def reset(self) -> None:
+        """Start afresh: no warm start, no approach offset, no input in force."""
+        self.nmpc.reset()
+        self.approach.reset()
+        self._u_applied = None
+        self._t_prev = None
+
     def update(self, t: float, state: SharedState) -> Setpoint:
-        """Setpoint from one real-time iteration."""
+        """Setpoint from one real-time iteration; raises ControllerError (see the class doc)."""
         v = state.vehicle
         prediction = state.prediction
         if prediction is None:
             raise RuntimeError("NMPC tracking without a target prediction; the mission must wait")
+        if self._t_prev is not None and not 0.0 <= t - self._t_prev <= self._max_gap_s:
+            self.reset()
         x = np.zeros(NX)
         x[0:3], x[3:6], x[6:9] = v.p_I, v.v_I, v.rpy
         if state.load is not None:
@@ -63,9 +87,28 @@ class NmpcTracker:
         ahead = t_effect - min(v.t_position, v.t_attitude)
         x0 = self.nmpc.predict_state(x, u_now, max(0.0, ahead))
         p_T, v_T = sample_prediction(prediction, t_effect, self.nmpc.dt_s, self.nmpc.stages)
+        if np.all(np.isfinite(x0)):  # else the step fails below; keep the offset clean
+            model = self.nmpc.spec.model
+            p_T, v_T = self.approach.reference(
+                t_effect,
+                dynamics.load_position(x0, model),
+                dynamics.load_velocity(x0, model),
+                p_T,
+                v_T,
+            )
         shift = None if self._t_prev is None else t - self._t_prev
         result = self.nmpc.solve(x0, p_T, v_T, shift_s=shift)
         self.last, self._t_prev, self._u_applied = result, t, result.u
+        health = state.health
+        health.nmpc_solve_ms = result.solve_ms
+        health.nmpc_fallbacks += int(result.fallback)
+        health.nmpc_consecutive_failures = result.consecutive_failures
+        health.nmpc_limit_hits += int(result.limit_hit)
+        if result.consecutive_failures > self.max_failures:
+            raise ControllerError(
+                f"NMPC failed {result.consecutive_failures} steps in a row "
+                f"(limit {self.max_failures}; last: {result.reason})"
+            )
         u = result.u
         return Setpoint(
             t=t, roll=float(u[0]), pitch=float(u[1]), yaw=float(u[2]), climb_mps=float(u[3])

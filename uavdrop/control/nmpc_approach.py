@@ -1,0 +1,114 @@
+"""The approach reference: the target trajectory plus an offset that decays smoothly to zero.
+
+The NMPC's horizon (1 s at N = 20) is shorter than half the load's swing period (~2.3 s), so
+from far away the position cost of Eq. 15 dominates everything it can see: it saturates the
+tilt and swings the load (53 deg from 8 m away), and far enough out the single Gauss-Newton
+iteration loses the optimum altogether. The NMPC therefore tracks a reference that starts where
+the load is and reaches the target with bounded acceleration:
+
+    p_ref(t) = p_T(t) + e(t),   v_ref(t) = v_T(t) + e_dot(t)        (horizontal; z untouched)
+
+The offset e (2-D, in I) obeys a critically damped second-order law with a speed and an
+acceleration limit,
+
+    e_ddot = sat_a(2 w (sat_v(-(w/2) e) - e_dot)),
+
+(linear part ``(s + w)^2``; ``sat_v`` caps the closing speed, ``sat_a`` the reference's
+acceleration relative to the target), so the load is asked to accelerate by at most
+``approach_accel_mps2`` more than the target does. Once e has decayed the reference is the
+target's prediction itself. e starts at the load's offset when tracking starts; it runs in real
+time between control steps and is predicted over the horizon by the same law. If the load falls
+more than ``approach_max_lag_m`` behind the reference (a gust, a fallback), e is pulled back to
+within that distance, which keeps the NMPC's errors bounded.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uavdrop.config import Config
+
+Vec = NDArray[np.float64]
+
+
+def _limit_norm(v: Vec, limit: float) -> Vec:
+    norm = float(np.linalg.norm(v))
+    return v * (limit / norm) if norm > limit else v
+
+
+def _clip(x: float, y: float, limit: float) -> tuple[float, float]:
+    """(x, y) scaled down to length ``limit`` if longer."""
+    norm = math.hypot(x, y)
+    if norm <= limit:
+        return x, y
+    return x * limit / norm, y * limit / norm
+
+
+class ApproachReference:
+    """The offset law of the module doc; settings from ``[nmpc] approach_*``."""
+
+    def __init__(self, cfg: Config) -> None:
+        n = cfg.nmpc
+        self.omega_rps = n.approach_omega_rps
+        self.accel_mps2 = n.approach_accel_mps2
+        self.speed_mps = n.approach_speed_mps
+        self.max_lag_m = n.approach_max_lag_m
+        self.dt_s = n.dt_s
+        """stage length of the horizon, also the longest step between control calls [s]"""
+        self._e: Vec | None = None
+        self._e_dot = np.zeros(2)
+        self._t = -math.inf
+
+    @property
+    def offset(self) -> tuple[Vec, Vec] | None:
+        """The current offset e [m] and its rate [m/s] (horizontal, I), None before the start."""
+        return None if self._e is None else (self._e.copy(), self._e_dot.copy())
+
+    def reset(self) -> None:
+        """Start afresh at the next call (from the load's offset then)."""
+        self._e = None
+
+    def _accel(self, ex: float, ey: float, vx: float, vy: float) -> tuple[float, float]:
+        w = self.omega_rps
+        cx, cy = _clip(-0.5 * w * ex, -0.5 * w * ey, self.speed_mps)
+        return _clip(2.0 * w * (cx - vx), 2.0 * w * (cy - vy), self.accel_mps2)
+
+    def _advance(self, e: Vec, e_dot: Vec, dt: float) -> tuple[Vec, Vec]:
+        """One step of dt with the acceleration of the midpoint (second order, plain floats)."""
+        ex, ey, vx, vy = float(e[0]), float(e[1]), float(e_dot[0]), float(e_dot[1])
+        ax, ay = self._accel(ex, ey, vx, vy)
+        h = 0.5 * dt
+        ax, ay = self._accel(ex + h * vx, ey + h * vy, vx + h * ax, vy + h * ay)
+        return (
+            np.array([ex + dt * vx + h * dt * ax, ey + dt * vy + h * dt * ay]),
+            np.array([vx + dt * ax, vy + dt * ay]),
+        )
+
+    def reference(self, t: float, p_L_I: Vec, v_L_I: Vec, p_T: Vec, v_T: Vec) -> tuple[Vec, Vec]:
+        """Reference positions and velocities (N+1, 3) in I at ``t + k dt`` (``[nmpc] dt_s``).
+
+        ``p_L_I``, ``v_L_I``: the load at ``t`` [m, m/s]; ``p_T``, ``v_T``: the target
+        predicted at the stage times ((N+1, 3)).
+        """
+        actual = p_L_I[:2] - p_T[0, :2]
+        if self._e is None:
+            self._e, self._e_dot = actual.copy(), v_L_I[:2] - v_T[0, :2]
+        elif t > self._t:
+            steps = max(1, math.ceil((t - self._t) / self.dt_s - 1e-9))
+            h = (t - self._t) / steps
+            for _ in range(steps):
+                self._e, self._e_dot = self._advance(self._e, self._e_dot, h)
+        self._t = t
+        self._e = actual + _limit_norm(self._e - actual, self.max_lag_m)
+        offsets = np.zeros((p_T.shape[0], 3))
+        rates = np.zeros_like(offsets)
+        e, e_dot = self._e, self._e_dot
+        for k in range(p_T.shape[0]):
+            offsets[k, :2], rates[k, :2] = e, e_dot
+            e, e_dot = self._advance(e, e_dot, self.dt_s)
+        p_ref: Vec = p_T + offsets
+        v_ref: Vec = v_T + rates
+        return p_ref, v_ref
