@@ -15,13 +15,25 @@ from uavdrop.config import Config, load_config
 from uavdrop.control.hold import HoldController
 from uavdrop.control.release import make_release_rule
 from uavdrop.links.mavlink import MavlinkLink
-from uavdrop.mission import TrackAndReleaseMission
+from uavdrop.mission import DropMission
 from uavdrop.sim.session import SimSession
 from uavdrop.state import Phase, Setpoint, SharedState
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICK_EKF = {"sim": {"autopilot": {"ekf_ready_s": 0.5}}}
-FLOWN = ["preflight", "arm", "takeoff", "track", "release", "egress", "land", "landed"]
+FLOWN = [
+    "preflight",
+    "arm",
+    "takeoff",
+    "search",
+    "approach",
+    "track",
+    "release",
+    "egress",
+    "return",
+    "land",
+    "landed",
+]
 
 
 def quick_config_file(tmp_path: Path) -> Path:
@@ -63,9 +75,9 @@ def test_fly_mission_sim_real_time_over_udp_and_pty(
     assert summary["link_errors"] == {"mavlink": 0, "arduino": 0, "arduino_reconnects": 0}
     assert summary["sim_errors"] == []
     assert summary["released"] is True
-    # setpoints streamed at 50 Hz over real UDP from track to land (allow for a busy machine)
-    track_s = times[FLOWN.index("land")] - times[FLOWN.index("track")]
-    assert 0.7 * 50 * track_s <= summary["setpoints_sent"] <= 1.1 * 50 * track_s  # type: ignore[operator]
+    # setpoints streamed at 50 Hz over real UDP from search to land (allow for a busy machine)
+    flown_s = times[FLOWN.index("land")] - times[FLOWN.index("search")]
+    assert 0.7 * 50 * flown_s <= summary["setpoints_sent"] <= 1.1 * 50 * flown_s  # type: ignore[operator]
     assert summary["wall_time_s"] == pytest.approx(summary["sim_time_s"], rel=0.1)
     assert "outcome: landed" in capsys.readouterr().out
 
@@ -120,7 +132,7 @@ async def fly_with(cfg: Config, prepare: Prepare) -> tuple[Application, str, Sim
     )
     await prepare(app, session)
     try:
-        summary = await app.run(TrackAndReleaseMission(make_release_rule(cfg), arduino, 60.0))
+        summary = await app.run(DropMission(make_release_rule(cfg), arduino, 60.0))
     finally:
         await session.stop()
     return app, summary.outcome, session

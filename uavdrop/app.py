@@ -98,7 +98,13 @@ class Application:
         self.state = state
         self.autopilot = autopilot
         self.arduino = arduino
-        self.controller = controller
+        self.controller_filter: Callable[[Controller], Controller] | None = None
+        """wraps each controller the mission installs (fault injection in simulation)"""
+        self.fault_delay_s: Callable[[float], float] | None = None
+        """extra compute time of the control step at a time (fault injection) [s]"""
+        self.overruns = 0
+        """control steps in a row over the time limit (writer: the control task)"""
+        self._controller = controller
         self.camera = camera
         self.on_frame: Callable[[Frame], Awaitable[None]] | None = None
         """the perception stage, called with each camera frame (None: frames are only counted)"""
@@ -157,17 +163,44 @@ class Application:
                     self.streaming = False
                     self.trigger_failsafe(f"mode changed to {vehicle.mode}: pilot took over")
                 else:
-                    try:
-                        sp = self.controller.update(now, self.state)
-                    except ControllerError as exc:
-                        self.trigger_failsafe(f"controller failed: {exc}")
-                    else:
-                        if self.control_charge_s:
-                            await asyncio.sleep(self.control_charge_s)
-                        self.state.setpoint = sp
-                        self.autopilot.send_setpoint(sp)
+                    await self._control_step(now)
             next_t += period
             await asyncio.sleep(max(0.0, next_t - loop.time()))
+
+    async def _control_step(self, now: float) -> None:
+        """One setpoint: compute, pay its time (virtual in fast mode), check overruns, send."""
+        start = time.perf_counter()
+        try:
+            sp = self.controller.update(now, self.state)
+        except ControllerError as exc:
+            self.trigger_failsafe(f"controller failed: {exc}")
+            return
+        extra = self.fault_delay_s(now) if self.fault_delay_s is not None else 0.0
+        if self.control_charge_s or extra:
+            await asyncio.sleep(self.control_charge_s + extra)
+        step_ms = (time.perf_counter() - start + self.control_charge_s + extra) * 1e3
+        if step_ms > self.cfg.nmpc.time_limit_ms:
+            self.overruns += 1
+            if self.overruns >= self.cfg.safety.max_consecutive_overruns:
+                self.trigger_failsafe(
+                    f"controller overran its {self.cfg.nmpc.time_limit_ms} ms budget "
+                    f"{self.overruns} steps in a row (last {step_ms:.1f} ms)"
+                )
+        else:
+            self.overruns = 0
+        self.state.setpoint = sp
+        self.autopilot.send_setpoint(sp)
+
+    @property
+    def controller(self) -> Controller:
+        """The controller the control task runs (the mission picks it per phase)."""
+        return self._controller
+
+    @controller.setter
+    def controller(self, controller: Controller) -> None:
+        self._controller = (
+            self.controller_filter(controller) if self.controller_filter else controller
+        )
 
     async def _camera_task(self, camera: FrameSource) -> None:
         while True:

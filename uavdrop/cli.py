@@ -44,6 +44,11 @@ def _parser() -> argparse.ArgumentParser:
         "--scenario", type=Path, help="with --sim: scenario TOML (docs/scenarios.md)"
     )
     mission.add_argument("--seed", type=int, help="with --sim: seed, overriding the scenario's")
+    mission.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="connect, estimate, predict and solve; send no setpoint, never open the gripper",
+    )
 
     sim = sub.add_parser("sim", help="simulator components")
     sim_sub = sim.add_subparsers(dest="sim_command", required=True)
@@ -152,7 +157,11 @@ def _fly(args: argparse.Namespace) -> int:
     else:
         cfg = _load(args.config)
     out = args.out or Path(cfg.log.dir)
-    summary = fly_sim(scenario, fast=args.fast) if args.sim else fly_real(cfg)
+    summary = (
+        fly_sim(scenario, fast=args.fast, dry_run=args.dry_run)
+        if args.sim
+        else fly_real(cfg, dry_run=args.dry_run)
+    )
     out.mkdir(parents=True, exist_ok=True)
     data = summary.as_dict()
     (out / "summary.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
@@ -168,7 +177,9 @@ def _fly(args: argparse.Namespace) -> int:
     if "released" in data:
         print(_release_line(data))
     print(f"summary: {out / 'summary.json'}")
-    return EXIT_OK if summary.outcome == "landed" else EXIT_FLIGHT_FAILED
+    if "dry_run" in data:
+        print(f"dry run: {data['dry_run']}")
+    return EXIT_OK if summary.outcome in ("landed", "dry_run") else EXIT_FLIGHT_FAILED
 
 
 def _release_line(data: dict[str, Any]) -> str:

@@ -14,7 +14,7 @@ from uavdrop.control.release import make_release_rule
 from uavdrop.links.arduino import ArduinoLink
 from uavdrop.links.mavlink import MavlinkLink
 from uavdrop.links.net import open_stream
-from uavdrop.mission import TrackAndReleaseMission
+from uavdrop.mission import DropMission
 from uavdrop.sim.scenario import Scenario
 from uavdrop.sim.session import SimSession
 from uavdrop.state import SharedState
@@ -25,21 +25,22 @@ def _idle_controller(cfg: Config) -> HoldController:
     return HoldController(z_ref_m=cfg.mission.takeoff_alt_m, yaw=0.0)
 
 
-def _mission(cfg: Config, arduino: ArduinoLink, duration_s: float) -> TrackAndReleaseMission:
-    return TrackAndReleaseMission(make_release_rule(cfg), arduino, duration_s)
+def _mission(cfg: Config, arduino: ArduinoLink, duration_s: float, dry_run: bool) -> DropMission:
+    return DropMission(make_release_rule(cfg), arduino, duration_s, dry_run=dry_run)
 
 
-async def _fly_sim(scenario: Scenario, fast: bool) -> FlightSummary:
+async def _fly_sim(scenario: Scenario, fast: bool, dry_run: bool) -> FlightSummary:
     cfg = scenario.config
     state = SharedState()
-    session = SimSession(cfg, fast=fast, seed=scenario.seed)
+    session = SimSession(cfg, fast=fast, seed=scenario.seed, faults=scenario.faults)
     mav_stream, arduino = await session.start(state)
     try:
         mav = MavlinkLink(mav_stream, cfg.links, cfg.vehicle, state)
         app = Application(
             cfg, state, mav, _idle_controller(cfg), arduino, camera=session.camera, fast=fast
         )
-        mission = _mission(cfg, arduino, scenario.duration_s)
+        session.attach(app)
+        mission = _mission(cfg, arduino, scenario.duration_s, dry_run)
         summary = await app.run(mission)
     finally:
         await session.stop()
@@ -48,26 +49,37 @@ async def _fly_sim(scenario: Scenario, fast: bool) -> FlightSummary:
         None if mission.release_time is None else round(mission.release_time - app.t0, 3)
     )
     summary.extra.update({"seed": scenario.seed, "scenario": scenario.name, "fast": fast})
+    _mission_figures(summary, mission)
     return summary
 
 
-async def _fly_real(cfg: Config) -> FlightSummary:
+def _mission_figures(summary: FlightSummary, mission: DropMission) -> None:
+    summary.extra["release_refused"] = mission.interlock.refused
+    summary.extra["end_reason"] = mission.end_reason
+    if mission.dry_run:
+        summary.extra["dry_run"] = mission.dry_run_report
+
+
+async def _fly_real(cfg: Config, dry_run: bool) -> FlightSummary:
     state = SharedState()
     stream = await open_stream(cfg.links.mavlink_url, cfg.links.mavlink_baud)
     try:
         mav = MavlinkLink(stream, cfg.links, cfg.vehicle, state)
         arduino = ArduinoLink(cfg.links, state)
         app = Application(cfg, state, mav, _idle_controller(cfg), arduino=arduino)
-        return await app.run(_mission(cfg, arduino, cfg.mission.track_timeout_s))
+        mission = _mission(cfg, arduino, cfg.mission.track_timeout_s, dry_run)
+        summary = await app.run(mission)
+        _mission_figures(summary, mission)
+        return summary
     finally:
         stream.close()
 
 
-def fly_sim(scenario: Scenario, *, fast: bool = False) -> FlightSummary:
+def fly_sim(scenario: Scenario, *, fast: bool = False, dry_run: bool = False) -> FlightSummary:
     """Fly ``scenario`` in the simulated world; ``fast`` runs it on a virtual clock."""
-    return clock.run(_fly_sim(scenario, fast), virtual=fast)
+    return clock.run(_fly_sim(scenario, fast, dry_run), virtual=fast)
 
 
-def fly_real(cfg: Config) -> FlightSummary:
-    """Fly the real vehicle over the links of ``cfg``."""
-    return clock.run(_fly_real(cfg))
+def fly_real(cfg: Config, *, dry_run: bool = False) -> FlightSummary:
+    """Fly the real vehicle over the links of ``cfg``; ``dry_run`` sends nothing."""
+    return clock.run(_fly_real(cfg, dry_run))

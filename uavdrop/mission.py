@@ -1,23 +1,44 @@
-"""Missions: the phases the application flies, each transition with its stated condition.
+"""The mission: one explicit state machine over the phases, each transition with its condition.
 
-:class:`TrackAndReleaseMission`: preflight → arm → take off → track → release → egress → land.
-Any failsafe raised meanwhile (a failed task, link loss, a pilot taking over) ends it through
-:func:`failsafe_land`: hold level, then land — except when a pilot took over, whom we never fight.
+    preflight → arm → take off → search ⇄ approach → track → release → egress → return → land
+
+- preflight: every check of ``preflight.py`` passed (else aborted, nothing flies);
+- arm, take off: GUIDED, armed, at take-off height; then the load must be hanging (tension
+  ≈ m_L g) or the mission returns and lands;
+- search: an expanding square around home while no fresh target estimate exists; after
+  ``search_timeout_s`` it gives up and returns;
+- approach: a target is seen; the tracker flies the load towards it; no release yet;
+- track: the load within ``approach_radius_m`` of the target; the release rule is checked each
+  control step; a target unseen for ``target_lost_s`` sends it back to search;
+- release: the rule fired and the interlock agreed; the gripper opens;
+- egress: climb away, tracking stops; return: fly home; land: LAND until disarmed.
+
+Safety limits are checked every step in flight: tilt beyond ``[safety] max_tilt_deg`` is a
+failsafe (hold level, then land); leaving the geofence or the altitude band, or losing the
+Arduino (so no release is possible), makes it return home with the load. Any failsafe raised
+elsewhere (a failed task, link loss, NMPC failure, a pilot taking over) ends the mission
+through :func:`failsafe_land` — except a pilot taking over, whom we never fight.
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
+from dataclasses import dataclass, field
 from typing import Protocol
 
+import numpy as np
 import structlog
 
-from uavdrop.app import Application
+from uavdrop.app import Application, Controller
+from uavdrop.config import Config
 from uavdrop.control.hold import HoldController
-from uavdrop.control.release import ReleaseRule
+from uavdrop.control.pid import CascadedPid
+from uavdrop.control.release import ReleaseCheck, ReleaseRule
 from uavdrop.control.tracking import make_tracker
 from uavdrop.links.autopilot import CommandError
-from uavdrop.state import Phase
+from uavdrop.preflight import run_preflight
+from uavdrop.state import Phase, Setpoint, SharedState, TargetTrack, Vec
 
 log = structlog.get_logger("uavdrop.mission")
 
@@ -25,6 +46,12 @@ FAILSAFE_HOLD_S = 2.0
 """how long the failsafe holds level before it commands LAND [s]"""
 SLOWEST_LAND_MPS = 0.3
 """the slowest descent we wait for after LAND (ArduPilot's LAND_SPEED defaults to 0.5) [m/s]"""
+LAND_RETRY_S = 60.0
+"""how long LAND is re-sent while unacknowledged (a link outage) before giving up [s]"""
+ATTITUDE_FRESH_S = 0.2
+"""attitude this recent means the link is up, so a stale position is the estimator's fault [s]"""
+WAYPOINT_REACHED_M = 1.5
+"""a search or return waypoint counts as reached this close (load, horizontally) [m]"""
 
 
 class MissionAborted(Exception):  # noqa: N818 - an outcome, not an error
@@ -38,68 +65,83 @@ class MissionAborted(Exception):  # noqa: N818 - an outcome, not an error
         """what went wrong, for the log"""
 
 
-def hold_here(app: Application) -> HoldController:
-    """A hold controller at the vehicle's current height and yaw."""
+class Gripper(Protocol):
+    """Whatever opens the gripper (the Arduino's servo, or the autopilot's gripper)."""
+
+    async def open_gripper(self) -> bool:
+        """Open; True once acknowledged."""
+
+
+def hold_here(app: Application, climb_m: float = 0.0) -> HoldController:
+    """A hold controller at the vehicle's current height (+ ``climb_m``) and yaw."""
     v = app.state.vehicle
+    z = float(v.p_I[2])
     return HoldController(
-        z_ref_m=float(v.p_I[2]),
-        yaw=v.rpy[2],
+        z_ref_m=(z if math.isfinite(z) else 0.0) + climb_m,
+        yaw=v.rpy[2] if math.isfinite(v.rpy[2]) else 0.0,
         max_climb_mps=app.cfg.vehicle.max_climb_mps,
         max_descent_mps=app.cfg.vehicle.max_descent_mps,
     )
 
 
-async def preflight_arm_takeoff(app: Application) -> None:
-    """Preflight → arm → take off to ``mission.takeoff_alt_m``; raises MissionAborted on failure."""
-    cfg = app.cfg
-    ap = app.autopilot
-    app.set_phase(Phase.PREFLIGHT, "application started")
-    try:
-        await ap.wait_heartbeat(timeout_s=cfg.mission.ready_timeout_s)
-    except TimeoutError as exc:
-        raise MissionAborted("no_heartbeat", str(exc)) from exc
-    try:
-        await ap.request_intervals()
-        await ap.set_mode("GUIDED")
-    except CommandError as exc:
-        raise MissionAborted("guided_refused", str(exc)) from exc
-    ready = await app.wait_until(
-        lambda: app.state.vehicle.has_position, cfg.mission.ready_timeout_s
-    )
-    if not ready:
-        raise MissionAborted("no_position_estimate", "no LOCAL_POSITION_NED from the autopilot")
-    app.set_phase(Phase.ARM, "heartbeat, GUIDED and a position estimate")
-    try:
-        await ap.arm(timeout_s=cfg.mission.ready_timeout_s)
-    except CommandError as exc:
-        raise MissionAborted("arm_refused", str(exc)) from exc
-    app.set_phase(Phase.TAKEOFF, "armed")
-    alt = cfg.mission.takeoff_alt_m
-    try:
-        await ap.takeoff(alt)
-    except CommandError as exc:
-        raise MissionAborted("takeoff_refused", str(exc)) from exc
-    climb_time = alt / cfg.vehicle.wpnav_speed_up_mps
-    reached = await app.wait_until(
-        lambda: float(app.state.vehicle.p_I[2]) >= 0.95 * alt, timeout=3.0 * climb_time + 15.0
-    )
-    if not reached:
-        raise MissionAborted("takeoff_not_reached", f"did not reach {0.95 * alt:.1f} m")
+class WaypointController:
+    """Flies the load over a list of ground points (I, z ignored) with the cascaded PID."""
+
+    def __init__(self, cfg: Config, points: list[Vec]) -> None:
+        self.pid = CascadedPid(cfg)
+        self.points = points
+        self.index = 0
+        self.cfg = cfg
+
+    @property
+    def done(self) -> bool:
+        """Whether the last point has been reached."""
+        return self.index >= len(self.points)
+
+    def update(self, t: float, state: SharedState) -> Setpoint:
+        """Setpoint towards the current point; moves on when the load is within reach."""
+        point = self.points[min(self.index, len(self.points) - 1)]
+        p_T = np.array([point[0], point[1], self.cfg.target.height_m])
+        v = state.vehicle
+        n = state.load.n_I if state.load is not None else np.array([0.0, 0.0, -1.0])
+        p_L = v.p_I + self.cfg.load.cable_length_m * n
+        if float(np.hypot(*(p_L[:2] - p_T[:2]))) < WAYPOINT_REACHED_M:
+            self.index += 1
+        return self.pid.update(t, v, state.load, TargetTrack(t=t, p_T_I=p_T))
+
+
+def expanding_square(centre: Vec, leg_m: float, legs: int = 12) -> list[Vec]:
+    """Corners of an expanding-square search pattern around ``centre`` (I) [m]."""
+    points: list[Vec] = []
+    x, y = float(centre[0]), float(centre[1])
+    directions = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)]
+    for k in range(legs):
+        dx, dy = directions[k % 4]
+        length = leg_m * (k // 2 + 1)
+        x, y = x + dx * length, y + dy * length
+        points.append(np.array([x, y, 0.0]))
+    return points
 
 
 async def land_and_wait(app: Application, why: str) -> bool:
     """Command LAND and wait until the vehicle disarms on the ground; True if it did."""
     app.streaming = False
     app.set_phase(Phase.LAND, why)
-    try:
-        await app.autopilot.land()
-    except CommandError as exc:
-        log.error("land refused", error=str(exc))
-        return False
-    v = app.state.vehicle
-    timeout = max(0.0, float(v.p_I[2])) / SLOWEST_LAND_MPS + 30.0
     loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout
+    give_up = loop.time() + LAND_RETRY_S
+    while True:
+        try:
+            await app.autopilot.land()
+            break
+        except CommandError as exc:  # e.g. the link is down: keep asking until it is back
+            if loop.time() > give_up:
+                log.error("LAND never acknowledged", error=str(exc))
+                return False
+            log.warning("LAND not acknowledged, retrying", error=str(exc))
+            await asyncio.sleep(0.5)
+    z = float(app.state.vehicle.p_I[2])
+    timeout = (z if math.isfinite(z) else 30.0) / SLOWEST_LAND_MPS + 30.0
+    deadline = loop.time() + max(0.0, timeout)
     while app.state.vehicle.armed:
         if loop.time() > deadline:
             return False
@@ -123,90 +165,273 @@ async def failsafe_land(app: Application) -> str:
     return "failsafe_landed" if landed else "failsafe_land_timeout"
 
 
-EGRESS_CLIMB_M = 2.0
-"""how far the vehicle climbs away after the release [m]"""
-EGRESS_HOLD_S = 2.0
-"""how long it holds there before landing [s]"""
+@dataclass
+class ReleaseInterlock:
+    """The only path to the gripper: opens it only in the release phase, high enough, on a
+    fresh check whose rule fired. Everything else is refused and counted."""
+
+    gripper: Gripper
+    refused: int = 0
+    """open requests refused by the interlock"""
+    refusals: list[str] = field(default_factory=list)
+
+    async def open_for(self, app: Application, check: ReleaseCheck) -> bool:
+        """Open if every condition holds; False (and logged) otherwise."""
+        v = app.state.vehicle
+        cfg = app.cfg
+        reasons = []
+        if app.state.phase != Phase.RELEASE:
+            reasons.append(f"phase is {app.state.phase.value}, not release")
+        if not (check.fire and check.satisfied and check.fresh and check.high_enough):
+            reasons.append("the release check did not fire on fresh estimates")
+        if not float(v.p_I[2]) > cfg.release.min_height_m:
+            reasons.append(f"height {float(v.p_I[2]):.1f} m below {cfg.release.min_height_m} m")
+        if app.now() - check.t > 2.0 / cfg.control.rate_hz:
+            reasons.append("the check is stale")
+        if reasons:
+            self.refused += 1
+            self.refusals.append("; ".join(reasons))
+            log.error("release refused by the interlock", why="; ".join(reasons))
+            return False
+        return await self.gripper.open_gripper()
 
 
-class TrackAndReleaseMission:
-    """Preflight → arm → take off → track → release → egress → land.
+@dataclass
+class DropMission:
+    """The whole mission; see the module docstring for its phases and transitions."""
 
-    While tracking, each control step asks the release rule whether the load, let go now,
-    would land on the target (Eq. 17-18 or the baseline's simple rule); when it fires the gripper
-    opens, the vehicle climbs away and lands. Without a release within ``duration_s`` of
-    tracking, it lands with the load.
-    """
+    rule: ReleaseRule
+    gripper: Gripper
+    duration_s: float
+    """longest time after take-off before it returns with the load [s]"""
+    dry_run: bool = False
+    """compute everything, send no setpoint, never open the gripper"""
+    release_time: float | None = None
+    """loop time the gripper was commanded open [s], None without a release"""
+    interlock: ReleaseInterlock = field(init=False)
+    dry_run_report: dict[str, object] = field(default_factory=dict)
+    end_reason: str = ""
+    """why the mission returned home (a limit, a lost target, the end), empty otherwise"""
+    _tracker: Controller | None = None
+    _entered: float = 0.0
 
-    def __init__(self, rule: ReleaseRule, gripper: Gripper, duration_s: float) -> None:
-        self.rule = rule
-        self.gripper = gripper
-        self.duration_s = duration_s
-        """longest tracking time [s]"""
-        self.release_time: float | None = None
-        """loop time the gripper was commanded open [s], None without a release"""
+    def __post_init__(self) -> None:
+        self.interlock = ReleaseInterlock(self.gripper)
 
     async def fly(self, app: Application) -> str:
-        """Fly it; "landed" on a normal end, whether or not the load was released."""
+        """Fly it; "landed" on a normal end (released or not; summary.json says which)."""
+        app.set_phase(Phase.PREFLIGHT, "application started")
+        checks = await run_preflight(app)
+        failed = [c for c in checks if not c.ok]
+        if failed or app.failsafe_event.is_set():
+            why = "; ".join(f"{c.name}: {c.message}" for c in failed) or app.failsafe_reason
+            app.set_phase(Phase.ABORTED, f"preflight failed: {why}")
+            return "preflight_failed"
+        if self.dry_run:
+            return await self._dry_run(app)
         try:
-            await preflight_arm_takeoff(app)
+            await self._arm_and_take_off(app)
         except MissionAborted as abort:
             if app.failsafe_event.is_set():
                 return await failsafe_land(app)
+            if app.state.vehicle.armed:
+                return await self._return_home(app, abort.why)
             app.set_phase(Phase.ABORTED, abort.why)
             return abort.outcome
-        if not await app.wait_until(lambda: app.state.target is not None, timeout=10.0):
-            return await self._give_up(app, "no target estimate within 10 s of take-off")
-        app.set_phase(Phase.TRACK, "at height with a target estimate")
-        app.controller = make_tracker(app.cfg)
+        return await self._phases(app)
+
+    # -- before the phase machine ------------------------------------------------------------
+    async def _arm_and_take_off(self, app: Application) -> None:
+        cfg, ap = app.cfg, app.autopilot
+        app.set_phase(Phase.ARM, "every preflight check passed")
+        try:
+            await ap.arm(timeout_s=cfg.mission.ready_timeout_s)
+        except CommandError as exc:
+            raise MissionAborted("arm_refused", str(exc)) from exc
+        app.set_phase(Phase.TAKEOFF, "armed")
+        alt = cfg.mission.takeoff_alt_m
+        try:
+            await ap.takeoff(alt)
+        except CommandError as exc:
+            raise MissionAborted("takeoff_refused", str(exc)) from exc
+        climb_time = alt / cfg.vehicle.wpnav_speed_up_mps
+        reached = await app.wait_until(
+            lambda: float(app.state.vehicle.p_I[2]) >= 0.95 * alt, timeout=3.0 * climb_time + 15.0
+        )
+        if not reached:
+            raise MissionAborted("takeoff_not_reached", f"did not reach {0.95 * alt:.1f} m")
+        await asyncio.sleep(1.0)  # let the load settle on the cable
+        tension = app.state.tension
+        weight = cfg.load.mass_kg * 9.80665
+        tol = cfg.mission.load_tension_tolerance
+        if tension is None or abs(tension.tension_n - weight) > tol * weight:
+            got = "no sample" if tension is None else f"{tension.tension_n:.2f} N"
+            raise MissionAborted(
+                "no_load", f"tension {got}, expected {weight:.2f} N ± {tol:.0%}: is the load on?"
+            )
+
+    # -- the phase machine -------------------------------------------------------------------
+    async def _phases(self, app: Application) -> str:
+        cfg = app.cfg
+        home = app.state.vehicle.p_I.copy()
+        self._tracker = make_tracker(cfg)
+        self._enter(app, Phase.SEARCH, "at height with the load hanging")
+        search = WaypointController(cfg, expanding_square(home, cfg.mission.search_leg_m))
+        app.controller = search
         app.streaming = True
-        if not await self._track_until_release(app):
+        deadline = app.now() + self.duration_s
+        period = 1.0 / cfg.control.rate_hz
+        while True:
+            await asyncio.sleep(period)
             if app.failsafe_event.is_set():
                 return await failsafe_land(app)
-            return await self._give_up(app, f"no release within {self.duration_s:.0f} s")
-        app.set_phase(Phase.EGRESS, "gripper open: climbing away")
-        v = app.state.vehicle
-        app.controller = HoldController(
-            z_ref_m=float(v.p_I[2]) + EGRESS_CLIMB_M,
-            yaw=v.rpy[2],
-            max_climb_mps=app.cfg.vehicle.max_climb_mps,
-            max_descent_mps=app.cfg.vehicle.max_descent_mps,
-        )
-        await app.wait_until(lambda: False, timeout=EGRESS_HOLD_S)
+            limit = self._limit_broken(app, home)
+            if limit is not None:
+                return await self._return_home(app, limit, home)
+            phase, now = app.state.phase, app.now()
+            seen = self._target_fresh(app)
+            if now > deadline:
+                return await self._return_home(
+                    app, f"no release within {self.duration_s:.0f} s", home
+                )
+            if phase == Phase.SEARCH:
+                if seen:
+                    self._enter(app, Phase.APPROACH, "target seen")
+                    app.controller = self._tracker
+                elif now - self._entered > cfg.mission.search_timeout_s or search.done:
+                    return await self._return_home(app, "target not found: search gave up", home)
+            elif phase in (Phase.APPROACH, Phase.TRACK):
+                if not seen:
+                    self._enter(
+                        app, Phase.SEARCH, f"target unseen for {cfg.mission.target_lost_s} s"
+                    )
+                    search = WaypointController(
+                        cfg, expanding_square(app.state.vehicle.p_I, cfg.mission.search_leg_m)
+                    )
+                    app.controller = search
+                    self.rule.reset()
+                elif phase == Phase.APPROACH:
+                    if self._load_target_distance(app) < cfg.mission.approach_radius_m:
+                        self._enter(app, Phase.TRACK, "load within the approach radius")
+                elif await self._check_release(app):
+                    break
+        self._enter(app, Phase.EGRESS, "gripper open: climbing away")
+        app.controller = hold_here(app, cfg.mission.egress_climb_m)
+        await app.wait_until(lambda: False, timeout=cfg.mission.egress_s)
         if app.failsafe_event.is_set():
             return await failsafe_land(app)
-        landed = await land_and_wait(app, "egress complete")
+        return await self._return_home(app, "egress complete", home)
+
+    async def _check_release(self, app: Application) -> bool:
+        s = app.state
+        check = self.rule.check(app.now(), s.vehicle, s.load, s.prediction)
+        s.release = check
+        if not check.fire:
+            return False
+        self._enter(
+            app,
+            Phase.RELEASE,
+            f"release rule held {check.count} times, predicted miss {check.miss_m:.3f} m",
+        )
+        self.release_time = app.now()
+        opened = await self.interlock.open_for(app, check)
+        if not opened:
+            log.error("gripper did not open")
+        return True
+
+    def _limit_broken(self, app: Application, home: Vec) -> str | None:
+        """A safety limit broken now, as the reason to return; a tilt breach is a failsafe."""
+        cfg, v = app.cfg, app.state.vehicle
+        roll, pitch, _ = v.rpy
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
+        if tilt > cfg.safety.max_tilt_deg:
+            app.trigger_failsafe(f"tilt {tilt:.0f} deg beyond {cfg.safety.max_tilt_deg} deg")
+            return None
+        if not all(math.isfinite(x) for x in (*v.p_I, *v.rpy)):
+            app.trigger_failsafe("vehicle estimate not finite")
+            return None
+        attitude_fresh = app.now() - v.t_attitude < ATTITUDE_FRESH_S  # the link itself is up
+        if attitude_fresh and app.now() - v.t_position > cfg.safety.estimate_timeout_s:
+            app.trigger_failsafe("vehicle position estimate stale (telemetry without position)")
+            return None
+        if float(np.hypot(*(v.p_I[:2] - home[:2]))) > cfg.safety.geofence_radius_m:
+            return f"geofence: more than {cfg.safety.geofence_radius_m} m from home"
+        z = float(v.p_I[2])
+        if z > cfg.safety.max_alt_m:
+            return f"altitude {z:.1f} m above {cfg.safety.max_alt_m} m"
+        if z < cfg.safety.min_alt_m and app.state.phase in (Phase.APPROACH, Phase.TRACK):
+            return f"altitude {z:.1f} m below {cfg.safety.min_alt_m} m while tracking"
+        tension = app.state.tension
+        if app.state.phase != Phase.EGRESS and (
+            tension is None or app.now() - tension.t > cfg.safety.arduino_timeout_s
+        ):
+            return "Arduino link lost: no load-cell samples, the gripper cannot be trusted"
+        return None
+
+    def _target_fresh(self, app: Application) -> bool:
+        target = app.state.target
+        return (
+            target is not None
+            and app.now() - target.t < app.cfg.mission.target_lost_s
+            and bool(np.all(np.isfinite(target.p_T_I)))
+        )
+
+    def _load_target_distance(self, app: Application) -> float:
+        s = app.state
+        if s.target is None:
+            return math.inf
+        n = s.load.n_I if s.load is not None else np.array([0.0, 0.0, -1.0])
+        p_L = s.vehicle.p_I + app.cfg.load.cable_length_m * n
+        return float(np.hypot(*(p_L[:2] - s.target.p_T_I[:2])))
+
+    def _enter(self, app: Application, phase: Phase, why: str) -> None:
+        app.set_phase(phase, why)
+        self._entered = app.now()
+
+    async def _return_home(self, app: Application, why: str, home: Vec | None = None) -> str:
+        """Fly back over home at the current height, then land."""
+        self.end_reason = why
+        log.info("returning home", why=why)
+        self._enter(app, Phase.RETURN, why)
+        target = home if home is not None else app.state.vehicle.p_I.copy()
+        back = WaypointController(app.cfg, [target])
+        app.controller = back
+        app.streaming = True
+        await app.wait_until(lambda: back.done, timeout=120.0)
+        if app.failsafe_event.is_set():
+            return await failsafe_land(app)
+        landed = await land_and_wait(app, f"home after: {why}")
         return "landed" if landed else "land_timeout"
 
-    async def _track_until_release(self, app: Application) -> bool:
-        period = 1.0 / app.cfg.control.rate_hz
-        deadline = app.now() + self.duration_s
-        while app.now() < deadline:
-            if app.failsafe_event.is_set():
-                return False
+    # -- dry run ---------------------------------------------------------------------------
+    async def _dry_run(self, app: Application) -> str:
+        """Estimate, predict and solve at the control rate; send nothing, open nothing."""
+        cfg = app.cfg
+        tracker = make_tracker(cfg)
+        self._enter(app, Phase.TRACK, "dry run: computing without sending")
+        period = 1.0 / cfg.control.rate_hz
+        computed = would_release = 0
+        first_release: float | None = None
+        end = app.now() + self.duration_s
+        while app.now() < end and not app.failsafe_event.is_set():
+            await asyncio.sleep(period)
+            if app.state.target is None and app.state.prediction is None:
+                continue
+            sp = tracker.update(app.now(), app.state)
+            app.state.setpoint = sp
+            computed += 1
             s = app.state
             check = self.rule.check(app.now(), s.vehicle, s.load, s.prediction)
             s.release = check
-            if check.fire:
-                app.set_phase(
-                    Phase.RELEASE,
-                    f"release rule held {check.count} times, predicted miss {check.miss_m:.3f} m",
-                )
-                self.release_time = app.now()
-                if not await self.gripper.open_gripper():
-                    log.error("gripper did not acknowledge the open command")
-                return True
-            await asyncio.sleep(period)
-        return False
-
-    async def _give_up(self, app: Application, why: str) -> str:
-        log.warning("landing with the load", why=why)
-        landed = await land_and_wait(app, why)
-        return "landed" if landed else "land_timeout"
-
-
-class Gripper(Protocol):
-    """Whatever opens the gripper (the Arduino's servo, or the autopilot's gripper)."""
-
-    async def open_gripper(self) -> bool:
-        """Open; True once acknowledged."""
+            if check.satisfied:
+                would_release += 1
+                if first_release is None:
+                    first_release = app.now() - app.t0
+                self.rule.reset()
+        self.dry_run_report = {
+            "setpoints_computed": computed,
+            "release_condition_met": would_release,
+            "first_release_condition_s": first_release,
+        }
+        app.set_phase(Phase.LANDED, "dry run finished; nothing was sent")
+        return "dry_run"

@@ -167,6 +167,7 @@ class Phase(StrEnum):
     TRACK = "track"
     RELEASE = "release"
     EGRESS = "egress"
+    RETURN = "return"
     LAND = "land"
     LANDED = "landed"
     FAILSAFE = "failsafe"

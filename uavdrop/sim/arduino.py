@@ -135,7 +135,8 @@ class ArduinoBoard:
     def poll(self, now: float) -> bytes:
         """The lines due by ``now``: tension samples, the fail-safe engaging, the status."""
         out = bytearray()
-        if not self.failsafe and now - self._last_heartbeat > self.failsafe_ms / 1000.0:
+        # >= matches next_due(): under a virtual clock `now` lands exactly on the deadline
+        if not self.failsafe and now - self._last_heartbeat >= self.failsafe_ms / 1000.0:
             self.failsafe = True
             self.gripper_open = False
             out += self._status(now)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import random
 import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -19,20 +20,34 @@ from typing import Any
 import numpy as np
 import structlog
 
+from uavdrop.app import Application
 from uavdrop.config import Config
 from uavdrop.links.arduino import ArduinoLink
 from uavdrop.links.net import open_stream
 from uavdrop.links.transport import ByteStream, memory_pipe
+from uavdrop.perception.camera import FrameSource
 from uavdrop.sim.arduino import SimArduino
 from uavdrop.sim.autopilot import SimAutopilot
 from uavdrop.sim.camera_source import SimCameraSource
+from uavdrop.sim.faults import (
+    FaultClock,
+    FaultyCamera,
+    FaultyController,
+    FaultyMavlinkStream,
+    FaultySerialStream,
+    garbage,
+    pilot_mode_command,
+)
 from uavdrop.sim.renderer import SceneSnapshot
+from uavdrop.sim.scenario import Fault
 from uavdrop.sim.truth import provide_truth
 from uavdrop.sim.world import World
 from uavdrop.state import Phase, SharedState
 
 log = structlog.get_logger("uavdrop.sim")
 
+HIDDEN_OFFSET_M = 1e4
+"""how far a hidden target is moved for the renderer [m]"""
 MONITOR_HZ = 20.0
 """rate at which the session samples the truth for the summary's figures [Hz]"""
 
@@ -48,8 +63,11 @@ class Metrics:
     target_speed_max_mps: float = 0.0
 
 
-def scene_snapshot(world: World, cfg: Config) -> SceneSnapshot:
-    """What the camera photographs now: the world's truth at this loop time."""
+def scene_snapshot(world: World, cfg: Config, *, hide_target: bool = False) -> SceneSnapshot:
+    """What the camera photographs now: the world's truth at this loop time.
+
+    ``hide_target`` (the target_occluded fault) moves the target out of every view.
+    """
     target = world.target
     # after the release the empty gripper hangs at the cable's end, taken as straight below
     cable_end_I = (
@@ -59,7 +77,7 @@ def scene_snapshot(world: World, cfg: Config) -> SceneSnapshot:
         t=asyncio.get_running_loop().time(),
         p_I=world.p_I,
         R_I_B=world.R_I_B,
-        target_xy_I=target.p_I[:2],
+        target_xy_I=target.p_I[:2] + (HIDDEN_OFFSET_M if hide_target else 0.0),
         target_heading=target.heading_rad,
         box_size_m=cfg.target.box_size_m,
         box_height_m=cfg.target.height_m,
@@ -77,14 +95,18 @@ class SimSession:
     cfg: Config
     fast: bool
     seed: int = 0
+    faults: tuple[Fault, ...] = ()
+    """the scenario's timed faults, counted from :meth:`start`"""
+    fault_clock: FaultClock = field(init=False)
     world: World | None = None
     autopilot: SimAutopilot | None = None
     arduino: SimArduino | None = None
-    camera: SimCameraSource | None = None
-    """the rendered downward camera, once started (None with render_camera = false)"""
+    camera: FrameSource | None = None
+    """the rendered downward camera (faults applied), once started (None: render_camera off)"""
     metrics: Metrics = field(default_factory=Metrics)
     errors: list[str] = field(default_factory=list)
     """simulated components that raised or stopped (a bug in the simulator, never expected)"""
+    _rng: random.Random = field(default_factory=random.Random)
     _tasks: list[asyncio.Task[Any]] = field(default_factory=list)
     _streams: list[ByteStream] = field(default_factory=list)
     _tmp: tempfile.TemporaryDirectory[str] | None = None
@@ -95,6 +117,8 @@ class SimSession:
         With ``[sim] render_camera``, :attr:`camera` is then the camera the application reads.
         """
         cfg = self.cfg
+        loop = asyncio.get_running_loop()
+        self.fault_clock = FaultClock(self.faults, loop.time())
         ap_end: ByteStream
         app_end: ByteStream
         if self.fast:
@@ -109,32 +133,82 @@ class SimSession:
         self._streams += [ap_end, app_end]
         world = World.from_config(cfg)
         self.world = world
-        self.autopilot = SimAutopilot(ap_end, cfg, world)
+        faulty_ap_end = FaultyMavlinkStream(ap_end, self.fault_clock, self.seed)
+        self.autopilot = SimAutopilot(faulty_ap_end, cfg, world)
         self.arduino = SimArduino(
             cfg.sim, lambda: world.tension_n, seed=self.seed, on_release=world.release
         )
         if self.fast:
             board_end, link_end = memory_pipe()
             self._streams += [board_end, link_end]
-            self.arduino.attach(board_end)
+            self.arduino.attach(FaultySerialStream(board_end, self.fault_clock, self.seed))
             link = ArduinoLink.over_stream(cfg.links, state, link_end)
         else:
             self._tmp = tempfile.TemporaryDirectory(prefix="uavdrop-sim-")
             port_path = self.arduino.open_pty(Path(self._tmp.name), "ttyACM0")
             link = ArduinoLink(replace(cfg.links, arduino_port=port_path), state)
+        clock = self.fault_clock
         if cfg.sim.render_camera:
-            self.camera = SimCameraSource.from_config(cfg, lambda: scene_snapshot(world, cfg))
-        loop = asyncio.get_running_loop()
+            source = SimCameraSource.from_config(
+                cfg,
+                lambda: scene_snapshot(
+                    world, cfg, hide_target=clock.active("target_occluded", loop.time()) is not None
+                ),
+            )
+            self.camera = FaultyCamera(source, clock)
         self._tasks = [
             loop.create_task(self.autopilot.run(), name="sim_autopilot"),
             loop.create_task(self.arduino.run(), name="sim_arduino"),
             loop.create_task(self._monitor(state), name="sim_monitor"),
+            loop.create_task(self._timed_faults(), name="sim_faults"),
         ]
         if cfg.estimation.source == "truth":
-            self._tasks.append(loop.create_task(provide_truth(world, state, cfg), name="truth"))
+            self._tasks.append(
+                loop.create_task(
+                    provide_truth(world, state, cfg, self.target_visible), name="truth"
+                )
+            )
         for task in self._tasks:
             task.add_done_callback(self._task_done)
         return app_end, link
+
+    def target_visible(self, t: float) -> bool:
+        """Whether the camera could see the target at loop time ``t`` (camera faults)."""
+        return not any(
+            self.fault_clock.active(kind, t) is not None
+            for kind in ("camera_loss", "camera_freeze", "target_occluded")
+        )
+
+    def attach(self, app: Application) -> None:
+        """Let the faults that act inside the application (controller failure, overrun) reach it."""
+        clock = self.fault_clock
+        app.controller_filter = lambda c: FaultyController(c, clock)
+        app.fault_delay_s = lambda t: FaultyController.overrun_at(clock, t)
+
+    async def _timed_faults(self) -> None:
+        """Faults that happen at an instant: pilot takeover; on a pty, unplug and garbage."""
+        loop = asyncio.get_running_loop()
+        assert self.autopilot is not None and self.arduino is not None
+        pending = sorted(self.faults, key=lambda f: f.t_s)
+        unplugged_until: float | None = None
+        while True:
+            now = loop.time()
+            rel = now - self.fault_clock.t0
+            while pending and pending[0].t_s <= rel:
+                fault = pending.pop(0)
+                if fault.kind == "pilot_takeover":
+                    mode = str(fault.params.get("mode", "LOITER"))
+                    log.warning("fault: pilot takes over", mode=mode)
+                    self.autopilot.handle_bytes(pilot_mode_command(mode), None)
+                elif fault.kind == "loadcell_unplug" and not self.fast:
+                    self.arduino.unplug()
+                    unplugged_until = now + fault.duration_s
+            if unplugged_until is not None and now >= unplugged_until:
+                self.arduino.replug()
+                unplugged_until = None
+            if not self.fast and self.fault_clock.active("serial_garbage", now) is not None:
+                self.arduino.inject(garbage(self._rng))
+            await asyncio.sleep(0.05)
 
     def _task_done(self, task: asyncio.Task[Any]) -> None:
         if task.cancelled():

@@ -10,6 +10,7 @@ Bézier horizon: the truth of the future does not exist, the target drives at ra
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 
 import numpy as np
 
@@ -34,8 +35,14 @@ def truth_prediction(t: float, p_T_I: Vec, v_T_I: Vec, horizon_s: float) -> Targ
     )
 
 
-async def provide_truth(world: World, state: SharedState, cfg: Config) -> None:
-    """Write the world's load and target truth into ``state`` at the control rate, forever."""
+async def provide_truth(
+    world: World, state: SharedState, cfg: Config, target_visible: Callable[[float], bool]
+) -> None:
+    """Write the world's load and target truth into ``state`` at the control rate, forever.
+
+    While ``target_visible(t)`` is False (camera faults) the target is not updated, as a camera
+    pipeline would see nothing.
+    """
     loop = asyncio.get_running_loop()
     period = 1.0 / cfg.control.rate_hz
     cable_m = cfg.load.cable_length_m
@@ -45,6 +52,9 @@ async def provide_truth(world: World, state: SharedState, cfg: Config) -> None:
             state.load = world.load_truth(
                 t
             )  # n_I is undefined while the load lies under the vehicle
+        if not target_visible(t):
+            await asyncio.sleep(period)
+            continue
         p_T_I = world.target.p_I
         state.target = TargetTrack(t=t, p_T_I=p_T_I, confidence=1.0)
         state.prediction = truth_prediction(t, p_T_I, world.target.v_I, cfg.bezier.horizon_s)

@@ -1,0 +1,200 @@
+"""Preflight checks: each one a clear yes or no, with a message a pilot can act on.
+
+:func:`run_preflight` checks, in order: the autopilot's heartbeat, GUIDED accepted, a position
+estimate, the telemetry rates, the load cell alive, the gripper closed and acknowledged, the
+camera's frame rate, the controller compiled and solving within its budget, and a configuration
+that makes sense for this vehicle. Checks that need the links are skipped (and failed) when the
+link is absent; the mission flies only when every check passed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import structlog
+
+from uavdrop.app import Application
+from uavdrop.config import Config
+from uavdrop.control.tracking import NmpcTracker, make_tracker
+from uavdrop.links.autopilot import CommandError
+from uavdrop.model.dynamics import NX
+from uavdrop.state import GripperState
+
+log = structlog.get_logger("uavdrop.preflight")
+
+RATE_WINDOW_S = 1.0
+"""how long message and frame rates are counted [s]"""
+RATE_FRACTION = 0.8
+"""a rate counts as met at this share of the configured one"""
+G_MPS2 = 9.80665
+
+Add = Callable[[str, bool, str], bool]
+"""records one check: (name, ok, message) -> ok"""
+
+
+@dataclass(frozen=True)
+class Check:
+    """One preflight check's outcome."""
+
+    name: str
+    ok: bool
+    message: str
+
+
+def config_sanity(cfg: Config) -> list[str]:
+    """What in ``cfg`` cannot work on the vehicle (empty when all is consistent)."""
+    problems: list[str] = []
+    l = cfg.load.cable_length_m  # noqa: E741 - the paper's symbol
+    track_alt = cfg.target.height_m + cfg.nmpc.z_des_m + l
+    if track_alt > cfg.safety.max_alt_m:
+        problems.append(
+            f"tracking height h + z_des + l = {track_alt:.1f} m exceeds [safety] max_alt_m "
+            f"= {cfg.safety.max_alt_m} m"
+        )
+    if cfg.mission.takeoff_alt_m <= l + 0.5:
+        problems.append(
+            f"[mission] takeoff_alt_m = {cfg.mission.takeoff_alt_m} m must exceed the cable "
+            f"length + 0.5 m ({l + 0.5:.1f} m) so the load hangs clear of the ground"
+        )
+    if cfg.release.min_height_m >= track_alt:
+        problems.append(
+            f"[release] min_height_m = {cfg.release.min_height_m} m is above the tracking "
+            f"height {track_alt:.1f} m: the load could never be released"
+        )
+    fall_s = math.sqrt(2.0 * cfg.nmpc.z_des_m / G_MPS2) + cfg.release.gripper_latency_s
+    if cfg.bezier.horizon_s < fall_s:
+        problems.append(
+            f"[bezier] horizon_s = {cfg.bezier.horizon_s} s is shorter than the fall from z_des "
+            f"plus the gripper latency ({fall_s:.2f} s): the release check could never run"
+        )
+    if (
+        cfg.vehicle.max_tilt_deg > cfg.sim.autopilot.angle_max_deg
+        and cfg.links.autopilot == "ardupilot"
+    ):
+        problems.append(
+            f"[vehicle] max_tilt_deg = {cfg.vehicle.max_tilt_deg} exceeds the autopilot's "
+            f"ANGLE_MAX {cfg.sim.autopilot.angle_max_deg} deg: setpoints would be clipped"
+        )
+    return problems
+
+
+async def run_preflight(app: Application) -> list[Check]:
+    """Run every check; the list says which passed and why not."""
+    cfg, ap, state = app.cfg, app.autopilot, app.state
+    checks: list[Check] = []
+
+    def add(name: str, ok: bool, message: str) -> bool:
+        checks.append(Check(name, ok, message))
+        (log.info if ok else log.error)("preflight", check=name, ok=ok, message=message)
+        return ok
+
+    try:
+        await ap.wait_heartbeat(timeout_s=cfg.mission.ready_timeout_s)
+        add("heartbeat", True, "autopilot heartbeat received")
+    except TimeoutError as exc:
+        add("heartbeat", False, f"{exc}")
+        return checks
+    try:
+        await ap.request_intervals()
+        await ap.set_mode("GUIDED")
+        add("guided", True, "GUIDED accepted")
+    except CommandError as exc:
+        add("guided", False, f"GUIDED not available: {exc}")
+        return checks
+    ready = await app.wait_until(lambda: state.vehicle.has_position, cfg.mission.ready_timeout_s)
+    add(
+        "position",
+        ready,
+        "position estimate present"
+        if ready
+        else f"no position estimate after {cfg.mission.ready_timeout_s} s (EKF origin set? GPS?)",
+    )
+    await _rates(app, add)
+    await _gripper(app, add)
+    _controller(cfg, add)
+    problems = config_sanity(cfg)
+    add("config", not problems, "; ".join(problems) or "configuration consistent")
+    return checks
+
+
+async def _rates(app: Application, add: Add) -> None:
+    cfg, state = app.cfg, app.state
+    received = getattr(app.autopilot, "received", None)
+    before = dict(received) if received is not None else {}
+    frames0 = app.frames_received
+    await asyncio.sleep(RATE_WINDOW_S)
+    if received is not None:
+        want = RATE_FRACTION * cfg.links.telemetry_hz * RATE_WINDOW_S
+        got = {k: received[k] - before.get(k, 0) for k in ("ATTITUDE", "LOCAL_POSITION_NED")}
+        slow = [f"{k} {n / RATE_WINDOW_S:.0f} Hz" for k, n in got.items() if n < want]
+        add(
+            "telemetry",
+            not slow,
+            f"telemetry below {RATE_FRACTION:.0%} of {cfg.links.telemetry_hz:.0f} Hz: "
+            + ", ".join(slow)
+            if slow
+            else "telemetry rates met",
+        )
+    if app.arduino is not None:
+        tension = state.tension
+        alive = tension is not None and app.now() - tension.t < cfg.safety.arduino_timeout_s
+        add(
+            "load_cell",
+            alive,
+            "load cell streaming" if alive else "no load-cell samples: check the Arduino's cable",
+        )
+    if app.camera is not None:
+        rate = (app.frames_received - frames0) / RATE_WINDOW_S
+        ok = rate >= RATE_FRACTION * cfg.camera.rate_hz
+        add("camera", ok, f"camera at {rate:.0f} frames/s (configured {cfg.camera.rate_hz:.0f})")
+
+
+async def _gripper(app: Application, add: Add) -> None:
+    closer = getattr(app.arduino, "close_gripper", None)
+    if closer is None:
+        add("gripper", False, "no gripper link")
+        return
+    acked = bool(await closer())
+    closed = app.state.gripper.state == GripperState.CLOSED
+    add(
+        "gripper",
+        acked and closed,
+        "gripper closed and acknowledged"
+        if acked and closed
+        else f"gripper not confirmed closed (ack {acked}, state {app.state.gripper.state})",
+    )
+
+
+def _controller(cfg: Config, add: Add) -> None:
+    try:
+        tracker = make_tracker(cfg)
+    except Exception as exc:  # any failure to build the controller stops the flight
+        add("controller", False, f"{cfg.control.kind} controller could not be built: {exc}")
+        return
+    if not isinstance(tracker, NmpcTracker):
+        add("controller", True, f"{cfg.control.kind} controller ready")
+        return
+    nmpc = tracker.nmpc
+    x0 = np.zeros(NX)
+    x0[2], x0[8] = cfg.mission.takeoff_alt_m, math.radians(cfg.nmpc.psi_des_deg)
+    p_T = np.zeros((nmpc.stages + 1, 3))
+    p_T[:, 2] = cfg.target.height_m
+    start = time.perf_counter()
+    results = [nmpc.solve(x0, p_T, np.zeros_like(p_T)) for _ in range(5)]
+    worst_ms = max(r.solve_ms for r in results[1:])
+    ok = not any(r.fallback for r in results) and worst_ms <= cfg.nmpc.time_limit_ms
+    add(
+        "controller",
+        ok,
+        f"NMPC ({nmpc.backend_name}) solves in {worst_ms:.2f} ms "
+        f"(limit {cfg.nmpc.time_limit_ms} ms), "
+        f"{(time.perf_counter() - start) * 1e3:.0f} ms for 5 steps incl. warm-up"
+        if ok
+        else f"NMPC not within budget or failing: worst {worst_ms:.2f} ms, "
+        f"statuses {[r.status.value for r in results]}",
+    )
