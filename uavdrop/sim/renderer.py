@@ -172,6 +172,8 @@ class Renderer:
         self._fmean = 0.5 * (self._fx + self._fy)
         self._setup_lens()
         self._noise = self._noise_bank() if cfg.noise_std_dn > 0 else None
+        self._sky = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        self._sky[:] = SKY_BGR
 
     # --- set-up ----------------------------------------------------------------------------
 
@@ -245,7 +247,7 @@ class Renderer:
         than a pixel's footprint at tracking heights (2 cm against 1.2 cm at 5 m).
         """
         if c_I[2] <= 0.0:  # at or under the ground: nothing but sky
-            return np.full((self.height, self.width, 3), SKY_BGR, dtype=np.uint8)
+            return self._sky.copy()
         tile = TEXTURE_SIZE_PX * TEXTURE_M_PER_PX
         # Texel (col, row) of the doubled texture is ground point (X0 + s col, Y0 - s row). The
         # texture tiles, so X0, Y0 only keep the numbers small: they put the camera in the middle
@@ -336,6 +338,10 @@ class Renderer:
     def _polygon(self, xy: Vec, colour: BGR, segment: Segment) -> _Shape | None:
         """A filled polygon of normalised points, clipped to the field; None when outside it."""
         if not self._in_field(xy):
+            x0, y0, x1, y1 = self._field
+            lo, hi = xy.min(axis=0), xy.max(axis=0)
+            if hi[0] < x0 or hi[1] < y0 or lo[0] > x1 or lo[1] > y1:
+                return None
             xy = _clip_to_rect(xy, self._field)
             if len(xy) < 3:
                 return None
@@ -369,10 +375,13 @@ class Renderer:
         x0, y0, x1, y1 = self._field
         lo, hi = quads.min(axis=1), quads.max(axis=1)
         inside = (lo[:, 0] >= x0) & (lo[:, 1] >= y0) & (hi[:, 0] <= x1) & (hi[:, 1] <= y1)
+        apart = (hi[:, 0] < x0) | (hi[:, 1] < y0) | (lo[:, 0] > x1) | (lo[:, 1] > y1)
         outlines = iter(self._densify_polygons(quads[inside]))
         top = scene.target_colour_bgr
         shapes: list[_Shape] = []
         for k, face in enumerate(visible):
+            if apart[k]:
+                continue
             base = CHASSIS_COLOUR_BGR if face < len(_CUBOID_FACE_IDX) else top
             colour = _shade(base, normals_I[face])
             if inside[k]:
