@@ -83,6 +83,37 @@ def test_far_offset_closes_within_the_speed_and_acceleration_limits(cfg: Config)
     assert np.linalg.norm(p_ref[0, :2] - p_T[0, :2]) < 0.05  # arrived
 
 
+@pytest.mark.parametrize("a_T", [0.5, 2.0], ids=["target-gentler", "target-harder"])
+def test_reference_acceleration_is_capped_when_the_target_accelerates(
+    cfg: Config, a_T: float
+) -> None:
+    """From zero offset: a target under the cap is followed exactly, a harder one at the cap."""
+    cap = 1.0
+    ref = ApproachReference(approach_cfg(cfg, approach_accel_mps2=cap, approach_speed_mps=5.0))
+    t = 0.05 * np.arange(41)
+    p_T = np.column_stack([0.5 * a_T * t**2, np.zeros_like(t), np.full_like(t, 0.4)])
+    v_T = np.column_stack([a_T * t, np.zeros_like(t), np.zeros_like(t)])
+    p_ref, v_ref = ref.reference(0.0, p_T[0] + [0.0, 0.0, 3.0], v_T[0], p_T, v_T)
+    accel = np.diff(v_ref[:, 0]) / 0.05
+    if a_T < cap:
+        np.testing.assert_allclose(p_ref, p_T, atol=1e-12)
+    else:
+        np.testing.assert_allclose(accel, cap, atol=1e-9)
+
+
+def test_an_unforeseen_target_velocity_step_leaves_the_reference_continuous(cfg: Config) -> None:
+    cap = 0.8
+    ref = ApproachReference(approach_cfg(cfg, approach_accel_mps2=cap))
+    p_T, v_T = still_target(21, v=(1.0, 0.0))
+    p_ref0, v_ref0 = ref.reference(0.0, p_T[0] + [0.0, 0.0, 3.0], v_T[0], p_T, v_T)
+    np.testing.assert_allclose(v_ref0[:, :2], v_T[:, :2], atol=1e-12)  # on the target
+    jumped_p, jumped_v = still_target(21, v=(2.0, 0.0))  # the target now drives twice as fast
+    jumped_p[:, 0] += 0.02  # where it got to at 1 m/s
+    _, v_ref1 = ref.reference(0.02, p_ref0[0], v_ref0[0], jumped_p, jumped_v)
+    assert abs(v_ref1[0, 0] - 1.0) <= cap * 0.02 + 1e-9  # no jump: at most the cap's change
+    assert np.all(np.diff(v_ref1[:, 0]) / 0.05 <= cap + 1e-9)  # then catching up at the cap
+
+
 def test_reference_stays_within_max_lag_of_the_load(cfg: Config) -> None:
     ref = ApproachReference(approach_cfg(cfg, approach_max_lag_m=1.5))
     p_T, v_T = still_target(21)

@@ -198,7 +198,7 @@ class NmpcConfig:
         "approach reference: natural frequency of the load-target offset's decay [rad/s]", gt=0
     )
     approach_accel_mps2: float = spec(
-        "approach reference: largest acceleration relative to the target [m/s^2]", gt=0
+        "approach reference: largest acceleration of the reference itself [m/s^2]", gt=0
     )
     approach_speed_mps: float = spec(
         "approach reference: largest closing speed towards the target [m/s]", gt=0

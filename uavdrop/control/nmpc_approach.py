@@ -4,22 +4,28 @@ The NMPC's horizon (1 s at N = 20) is shorter than half the load's swing period 
 from far away the position cost of Eq. 15 dominates everything it can see: it saturates the
 tilt and swings the load (53 deg from 8 m away), and far enough out the single Gauss-Newton
 iteration loses the optimum altogether. The NMPC therefore tracks a reference that starts where
-the load is and reaches the target with bounded acceleration:
+the load is and follows the target with bounded acceleration:
 
     p_ref(t) = p_T(t) + e(t),   v_ref(t) = v_T(t) + e_dot(t)        (horizontal; z untouched)
 
-The offset e (2-D, in I) obeys a critically damped second-order law with a speed and an
-acceleration limit,
+The offset e (2-D, in I) obeys a critically damped second-order law with a speed limit, and
+the reference's own acceleration is limited,
 
-    e_ddot = sat_a(2 w (sat_v(-(w/2) e) - e_dot)),
+    a_ref = sat_a(a_T + 2 w (sat_v(-(w/2) e) - e_dot)),   e_ddot = a_ref - a_T,
 
-(linear part ``(s + w)^2``; ``sat_v`` caps the closing speed, ``sat_a`` the reference's
-acceleration relative to the target), so the load is asked to accelerate by at most
-``approach_accel_mps2`` more than the target does. Once e has decayed the reference is the
-target's prediction itself. e starts at the load's offset when tracking starts; it runs in real
-time between control steps and is predicted over the horizon by the same law. If the load falls
-more than ``approach_max_lag_m`` behind the reference (a gust, a fallback), e is pulled back to
-within that distance, which keeps the NMPC's errors bounded.
+(linear part ``(s + w)^2``; ``sat_v`` caps the closing speed at ``approach_speed_mps``,
+``sat_a`` the reference's acceleration at ``approach_accel_mps2``; a_T is the predicted target's
+acceleration). A step in acceleration swings a pendulum to twice its steady angle, so capping
+a_ref caps the swing the reference asks for, also when the target accelerates harder than that:
+then e grows and decays again afterwards. While the target accelerates less, an offset that has
+decayed stays zero and the reference is the target's prediction itself.
+
+e starts at the load's offset when tracking starts; it runs in real time between control steps
+and is predicted over the horizon by the same law. When a new prediction moves the target (a
+velocity change the previous prediction did not foresee, prediction noise), e takes up the
+difference, so the reference itself moves on continuously and within its acceleration cap.
+If the load falls more than ``approach_max_lag_m`` behind the reference (a gust, a fallback),
+e is pulled back to within that distance, which keeps the NMPC's errors bounded.
 """
 
 from __future__ import annotations
@@ -60,6 +66,9 @@ class ApproachReference:
         """stage length of the horizon, also the longest step between control calls [s]"""
         self._e: Vec | None = None
         self._e_dot = np.zeros(2)
+        self._a_T = (0.0, 0.0)
+        self._target = (np.zeros(2), np.zeros(2))
+        """the previous prediction's target position [m] and velocity [m/s] at ``_t``"""
         self._t = -math.inf
 
     @property
@@ -71,17 +80,21 @@ class ApproachReference:
         """Start afresh at the next call (from the load's offset then)."""
         self._e = None
 
-    def _accel(self, ex: float, ey: float, vx: float, vy: float) -> tuple[float, float]:
+    def _accel(
+        self, ex: float, ey: float, vx: float, vy: float, a_T: tuple[float, float]
+    ) -> tuple[float, float]:
+        """e_ddot of the module doc for the offset (ex, ey), its rate (vx, vy) and a_T."""
         w = self.omega_rps
         cx, cy = _clip(-0.5 * w * ex, -0.5 * w * ey, self.speed_mps)
-        return _clip(2.0 * w * (cx - vx), 2.0 * w * (cy - vy), self.accel_mps2)
+        ax, ay = _clip(a_T[0] + 2.0 * w * (cx - vx), a_T[1] + 2.0 * w * (cy - vy), self.accel_mps2)
+        return ax - a_T[0], ay - a_T[1]
 
-    def _advance(self, e: Vec, e_dot: Vec, dt: float) -> tuple[Vec, Vec]:
+    def _advance(self, e: Vec, e_dot: Vec, a_T: tuple[float, float], dt: float) -> tuple[Vec, Vec]:
         """One step of dt with the acceleration of the midpoint (second order, plain floats)."""
         ex, ey, vx, vy = float(e[0]), float(e[1]), float(e_dot[0]), float(e_dot[1])
-        ax, ay = self._accel(ex, ey, vx, vy)
+        ax, ay = self._accel(ex, ey, vx, vy, a_T)
         h = 0.5 * dt
-        ax, ay = self._accel(ex + h * vx, ey + h * vy, vx + h * ax, vy + h * ay)
+        ax, ay = self._accel(ex + h * vx, ey + h * vy, vx + h * ax, vy + h * ay, a_T)
         return (
             np.array([ex + dt * vx + h * dt * ax, ey + dt * vy + h * dt * ay]),
             np.array([vx + dt * ax, vy + dt * ay]),
@@ -94,21 +107,30 @@ class ApproachReference:
         predicted at the stage times ((N+1, 3)).
         """
         actual = p_L_I[:2] - p_T[0, :2]
+        a_T = np.zeros((p_T.shape[0], 2))
+        a_T[:-1] = np.diff(v_T[:, :2], axis=0) / self.dt_s
+        a_T[-1] = a_T[-2]
         if self._e is None:
             self._e, self._e_dot = actual.copy(), v_L_I[:2] - v_T[0, :2]
         elif t > self._t:
-            steps = max(1, math.ceil((t - self._t) / self.dt_s - 1e-9))
-            h = (t - self._t) / steps
+            span = t - self._t
+            steps = max(1, math.ceil(span / self.dt_s - 1e-9))
             for _ in range(steps):
-                self._e, self._e_dot = self._advance(self._e, self._e_dot, h)
-        self._t = t
+                self._e, self._e_dot = self._advance(self._e, self._e_dot, self._a_T, span / steps)
+            a_prev = np.array(self._a_T)
+            p_prev, v_prev = self._target
+            # the reference's own state carries on: the offset takes up the target's move
+            self._e = self._e + p_prev + span * v_prev + (0.5 * span * span) * a_prev - p_T[0, :2]
+            self._e_dot = self._e_dot + v_prev + span * a_prev - v_T[0, :2]
+        self._t, self._a_T = t, (float(a_T[0, 0]), float(a_T[0, 1]))
+        self._target = (p_T[0, :2].copy(), v_T[0, :2].copy())
         self._e = actual + _limit_norm(self._e - actual, self.max_lag_m)
         offsets = np.zeros((p_T.shape[0], 3))
         rates = np.zeros_like(offsets)
         e, e_dot = self._e, self._e_dot
         for k in range(p_T.shape[0]):
             offsets[k, :2], rates[k, :2] = e, e_dot
-            e, e_dot = self._advance(e, e_dot, self.dt_s)
+            e, e_dot = self._advance(e, e_dot, (float(a_T[k, 0]), float(a_T[k, 1])), self.dt_s)
         p_ref: Vec = p_T + offsets
         v_ref: Vec = v_T + rates
         return p_ref, v_ref
