@@ -81,7 +81,10 @@ CASES = {
 def fly(tmp_path: Path, case: Case) -> dict[str, Any]:
     path = tmp_path / "scenario.toml"
     # truth estimation: frames are not needed, and faults on them act through the truth provider
-    base = "duration_s = 80.0\nseed = 1\n[config.sim]\nrender_camera = false\n"
+    base = (
+        "duration_s = 80.0\nseed = 1\n[config.sim]\nrender_camera = false\n"
+        '[config.estimation]\nsource = "truth"\n'
+    )
     path.write_text(base + case.config + case.faults)
     return fly_sim(load_scenario(path), fast=True).as_dict()
 

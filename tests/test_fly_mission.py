@@ -12,15 +12,16 @@ from uavdrop import clock
 from uavdrop.app import Application
 from uavdrop.cli import main
 from uavdrop.config import Config, load_config
-from uavdrop.control.hold import HoldController
-from uavdrop.control.release import make_release_rule
+from uavdrop.flight import build_app, make_mission
 from uavdrop.links.mavlink import MavlinkLink
-from uavdrop.mission import DropMission
 from uavdrop.sim.session import SimSession
 from uavdrop.state import Phase, Setpoint, SharedState
 
 ROOT = Path(__file__).resolve().parent.parent
-QUICK_EKF = {"sim": {"autopilot": {"ekf_ready_s": 0.5}}}
+QUICK_EKF = {
+    "sim": {"autopilot": {"ekf_ready_s": 0.5}, "render_camera": False},
+    "estimation": {"source": "truth"},
+}
 FLOWN = [
     "preflight",
     "arm",
@@ -87,7 +88,8 @@ def test_fast_mode_is_deterministic(tmp_path: Path) -> None:
     for i in range(2):
         (tmp_path / str(i)).mkdir()
         summary = fly_cli(tmp_path / str(i), "--fast", "--seed", "5")
-        summary.pop("wall_time_s")
+        summary.pop("wall_time_s")  # wall-clock figures are the machine's, not the flight's
+        summary["estimation"].pop("timing_ms")  # type: ignore[attr-defined]
         runs.append(summary)
     assert runs[0] == runs[1]
     assert runs[0]["outcome"] == "landed" and runs[0]["seed"] == 5
@@ -123,23 +125,19 @@ async def fly_with(cfg: Config, prepare: Prepare) -> tuple[Application, str, Sim
     state = SharedState()
     session = SimSession(cfg, fast=True)
     stream, arduino = await session.start(state)
-    app = Application(
-        cfg,
-        state,
-        MavlinkLink(stream, cfg.links, cfg.vehicle, state),
-        HoldController(5.0, 0.0),
-        arduino=arduino,
-    )
+    mav = MavlinkLink(stream, cfg.links, cfg.vehicle, state)
+    app, _ = build_app(cfg, state, mav, arduino, session.camera, fast=True)
     await prepare(app, session)
     try:
-        summary = await app.run(DropMission(make_release_rule(cfg), arduino, 60.0))
+        summary = await app.run(make_mission(cfg, app, 60.0, dry_run=False))
     finally:
         await session.stop()
     return app, summary.outcome, session
 
 
 async def when_tracking(app: Application, after_s: float) -> None:
-    while app.state.phase != Phase.TRACK:
+    """Wait until the approach to the target has begun, then ``after_s`` more."""
+    while app.state.phase not in (Phase.APPROACH, Phase.TRACK):
         await asyncio.sleep(0.05)
     await asyncio.sleep(after_s)
 
@@ -148,7 +146,7 @@ def test_a_task_that_raises_becomes_hold_then_land() -> None:
     async def go() -> tuple[Application, str, SimSession]:
         async def prepare(app: Application, session: SimSession) -> None:
             async def sabotage() -> None:
-                await when_tracking(app, 1.0)
+                await when_tracking(app, 0.3)
                 app.controller = ExplodingController(after=10)
 
             asyncio.get_running_loop().create_task(sabotage())
@@ -191,7 +189,7 @@ def test_pilot_taking_over_stops_the_setpoint_stream() -> None:
     async def go() -> tuple[Application, str, SimSession]:
         async def prepare(app: Application, session: SimSession) -> None:
             async def pilot() -> None:
-                await when_tracking(app, 1.0)
+                await when_tracking(app, 0.3)
                 assert session.autopilot is not None
                 session.autopilot.handle_bytes(loiter_command(), None)
                 t_switch = app.now()

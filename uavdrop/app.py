@@ -48,8 +48,28 @@ class ArduinoLinkLike(Protocol):
     async def run(self) -> None:
         """Receive tension and acks forever."""
 
+
+class GripperLike(Protocol):
+    """The gripper, whichever backend drives it (Arduino servo or autopilot)."""
+
     async def open_gripper(self) -> bool:
-        """Open the gripper; True once the board acknowledged."""
+        """Open; True once acknowledged."""
+
+    async def close_gripper(self) -> bool:
+        """Close; True once acknowledged."""
+
+
+class Reporter(Protocol):
+    """Tells a ground station what the companion is doing (``links/gcs.py``)."""
+
+    def phase(self, name: str, why: str) -> None:
+        """A phase change."""
+
+    def release(self, miss_m: float | None = None, height_m: float | None = None) -> None:
+        """The gripper was commanded open."""
+
+    def failsafe(self, reason: str) -> None:
+        """A failsafe took over."""
 
 
 @dataclass
@@ -92,6 +112,7 @@ class Application:
         arduino: ArduinoLinkLike | None = None,
         *,
         camera: FrameSource | None = None,
+        gripper: GripperLike | None = None,
         fast: bool = False,
     ) -> None:
         self.cfg = cfg
@@ -106,6 +127,10 @@ class Application:
         """control steps in a row over the time limit (writer: the control task)"""
         self._controller = controller
         self.camera = camera
+        self.gripper = gripper
+        """the gripper backend (None: no gripper, nothing can be released)"""
+        self.reporter: Reporter | None = None
+        """the ground-station reporter, if any"""
         self.on_frame: Callable[[Frame], Awaitable[None]] | None = None
         """the perception stage, called with each camera frame (None: frames are only counted)"""
         self.frames_received = 0
@@ -135,6 +160,8 @@ class Application:
         self.state.phase = phase
         self.state.phase_log.append((phase.value, self.now() - self.t0))
         log.info("phase", phase=phase.value, why=why, t=round(self.now() - self.t0, 3))
+        if self.reporter is not None:
+            self.reporter.phase(phase.value, why)
 
     # -- failsafe ----------------------------------------------------------------------------
     def trigger_failsafe(self, reason: str) -> None:
@@ -143,6 +170,8 @@ class Application:
             self.failsafe_reason = reason
             self.state.health.failsafe_reason = reason
             log.error("failsafe", reason=reason)
+            if self.reporter is not None:
+                self.reporter.failsafe(reason)
         self.failsafe_event.set()
 
     async def _on_task_failure(self, name: str, reason: str) -> None:

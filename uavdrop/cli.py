@@ -45,6 +45,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     mission.add_argument("--seed", type=int, help="with --sim: seed, overriding the scenario's")
     mission.add_argument(
+        "--log", type=Path, help="MCAP flight log to write (default: OUT/flight.mcap)"
+    )
+    mission.add_argument("--no-log", action="store_true", help="write no flight log")
+    mission.add_argument(
         "--dry-run",
         action="store_true",
         help="connect, estimate, predict and solve; send no setpoint, never open the gripper",
@@ -73,6 +77,13 @@ def _parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="benchmarks (wall time: run them on an idle machine)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
+    bench_est = bench_sub.add_parser(
+        "estimation", help="camera pipeline vs the simulator's truth on a fast flight"
+    )
+    bench_est.add_argument("--scenario", type=Path, help="scenario TOML (default: config only)")
+    bench_est.add_argument("--seed", type=int, help="seed, overriding the scenario's")
+    bench_est.add_argument("--duration", type=float, default=40.0, help="tracking time [s]")
+    bench_est.add_argument("--json", action="store_true", help="print JSON instead of lines")
     bench_nmpc = bench_sub.add_parser(
         "nmpc", help="NMPC solve times and cost gap over a fast simulated flight, N = 20 and 40"
     )
@@ -125,6 +136,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.bench_command == "estimation":
+        from uavdrop.estimation.bench import bench_estimation, print_report
+
+        print_report(bench_estimation(args.scenario, args.seed, args.duration), args.json)
+        return EXIT_OK
     if args.bench_command == "nmpc":
         from uavdrop.control.nmpc_bench import main as bench_nmpc_main
 
@@ -157,10 +173,13 @@ def _fly(args: argparse.Namespace) -> int:
     else:
         cfg = _load(args.config)
     out = args.out or Path(cfg.log.dir)
+    log_path = None if args.no_log else (args.log or out / "flight.mcap")
+    if log_path is not None:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
     summary = (
-        fly_sim(scenario, fast=args.fast, dry_run=args.dry_run)
+        fly_sim(scenario, fast=args.fast, dry_run=args.dry_run, log_path=log_path)
         if args.sim
-        else fly_real(cfg, dry_run=args.dry_run)
+        else fly_real(cfg, dry_run=args.dry_run, log_path=log_path)
     )
     out.mkdir(parents=True, exist_ok=True)
     data = summary.as_dict()
@@ -177,6 +196,8 @@ def _fly(args: argparse.Namespace) -> int:
     if "released" in data:
         print(_release_line(data))
     print(f"summary: {out / 'summary.json'}")
+    if log_path is not None:
+        print(f"flight log: {log_path}  (uavdrop plot {log_path})")
     if "dry_run" in data:
         print(f"dry run: {data['dry_run']}")
     return EXIT_OK if summary.outcome in ("landed", "dry_run") else EXIT_FLIGHT_FAILED

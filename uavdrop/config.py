@@ -100,6 +100,7 @@ class CameraConfig:
         le=180,
     )
     rate_hz: float = spec("frame rate [Hz]", gt=0, le=240)
+    device: str = spec("real camera: VideoCapture index (\"0\"), device path or GStreamer pipeline")
     latency_s: float = spec("capture-to-application latency of a frame [s]", ge=0, le=1)
 
     @property
@@ -559,6 +560,9 @@ class SimTargetConfig:
     start_m: tuple[float, float] = spec("start position, east north [m]", ge=-1000, le=1000)
     start_heading_deg: float = spec(
         "start heading, ENU (0 = east, 90 = north) [deg]", ge=-360, le=360
+    )
+    start_delay_s: float = spec(
+        "the target waits at its start this long (while the UAV takes off) [s]", ge=0, le=600
     )
     seed: int = spec("seed of the random drive [-]", ge=0)
 

@@ -1,20 +1,34 @@
-"""Putting a flight together: links (real or simulated), the application and its mission.
+"""Putting a flight together: links (real or simulated), estimation, the application, the mission.
 
-``fly_mission`` is what ``uavdrop fly mission`` runs: with ``sim`` the simulated world sits
-behind the same links the real vehicle uses; without it the links of ``config.toml`` are opened.
+``fly_sim`` and ``fly_real`` are what ``uavdrop fly mission`` runs. With the simulator the world
+sits behind the same links the real vehicle uses (MAVLink, the Arduino line, the camera); the
+real flight opens the links of ``config.toml``. Both record an MCAP flight log when asked.
 """
 
 from __future__ import annotations
+
+import asyncio
+import time
+from pathlib import Path
+from typing import Any
 
 from uavdrop import clock
 from uavdrop.app import Application, FlightSummary
 from uavdrop.config import Config
 from uavdrop.control.hold import HoldController
 from uavdrop.control.release import make_release_rule
+from uavdrop.estimation.pipeline import EstimationPipeline
 from uavdrop.links.arduino import ArduinoLink
+from uavdrop.links.gcs import GcsReporter
+from uavdrop.links.gripper import make_gripper
 from uavdrop.links.mavlink import MavlinkLink
 from uavdrop.links.net import open_stream
+from uavdrop.links.px4 import make_autopilot_link
+from uavdrop.links.signing import key_for_links
+from uavdrop.log.attach import attach_recorder
+from uavdrop.log.recorder import ClockMap
 from uavdrop.mission import DropMission
+from uavdrop.perception.camera import FrameSource, VideoCaptureSource
 from uavdrop.sim.scenario import Scenario
 from uavdrop.sim.session import SimSession
 from uavdrop.state import SharedState
@@ -25,61 +39,133 @@ def _idle_controller(cfg: Config) -> HoldController:
     return HoldController(z_ref_m=cfg.mission.takeoff_alt_m, yaw=0.0)
 
 
-def _mission(cfg: Config, arduino: ArduinoLink, duration_s: float, dry_run: bool) -> DropMission:
-    return DropMission(make_release_rule(cfg), arduino, duration_s, dry_run=dry_run)
+def build_app(
+    cfg: Config,
+    state: SharedState,
+    mav: MavlinkLink,
+    arduino: ArduinoLink,
+    camera: FrameSource | None,
+    *,
+    fast: bool,
+) -> tuple[Application, EstimationPipeline | None]:
+    """The application with its gripper, ground-station reporter and estimation stage."""
+    gripper = make_gripper(cfg, arduino, mav, state)
+    app = Application(
+        cfg, state, mav, _idle_controller(cfg), arduino, camera=camera, gripper=gripper, fast=fast
+    )
+    gcs = GcsReporter(mav, cfg)
+    app.reporter = gcs
+    app.extra_tasks.append(("gcs", lambda: gcs.run(state, lambda: state.health.nmpc_solve_ms)))
+    pipeline: EstimationPipeline | None = None
+    if cfg.estimation.source == "camera":
+        pipeline = EstimationPipeline(cfg, state, fast=fast)
+        app.on_frame = pipeline.on_frame
+        app.extra_tasks.append(("estimation", pipeline.run))
+    return app, pipeline
 
 
-async def _fly_sim(scenario: Scenario, fast: bool, dry_run: bool) -> FlightSummary:
+def make_mission(cfg: Config, app: Application, duration_s: float, dry_run: bool) -> DropMission:
+    """The mission with the release rule of ``cfg`` and the app's gripper."""
+    assert app.gripper is not None
+    return DropMission(make_release_rule(cfg), app.gripper, duration_s, dry_run=dry_run)
+
+
+async def _fly_sim(
+    scenario: Scenario, fast: bool, dry_run: bool, log_path: Path | None
+) -> FlightSummary:
     cfg = scenario.config
     state = SharedState()
     session = SimSession(cfg, fast=fast, seed=scenario.seed, faults=scenario.faults)
     mav_stream, arduino = await session.start(state)
+    recorder = None
     try:
-        mav = MavlinkLink(mav_stream, cfg.links, cfg.vehicle, state)
-        app = Application(
-            cfg, state, mav, _idle_controller(cfg), arduino, camera=session.camera, fast=fast
-        )
+        mav = make_autopilot_link(mav_stream, cfg, state)
+        app, pipeline = build_app(cfg, state, mav, arduino, session.camera, fast=fast)
         session.attach(app)
-        mission = _mission(cfg, arduino, scenario.duration_s, dry_run)
+        mission = make_mission(cfg, app, scenario.duration_s, dry_run)
+        if log_path is not None:
+            recorder = attach_recorder(
+                app,
+                log_path,
+                session=session,
+                mission=mission,
+                info={"scenario": scenario.name, "seed": str(scenario.seed)},
+            )
         summary = await app.run(mission)
     finally:
+        if recorder is not None:
+            recorder.close()
         await session.stop()
     summary.extra.update(session.summary())
-    summary.extra["release_time_s"] = (
-        None if mission.release_time is None else round(mission.release_time - app.t0, 3)
-    )
     summary.extra.update({"seed": scenario.seed, "scenario": scenario.name, "fast": fast})
-    _mission_figures(summary, mission)
+    _mission_figures(summary, app, mission, pipeline)
     return summary
 
 
-def _mission_figures(summary: FlightSummary, mission: DropMission) -> None:
-    summary.extra["release_refused"] = mission.interlock.refused
-    summary.extra["end_reason"] = mission.end_reason
+def _mission_figures(
+    summary: FlightSummary,
+    app: Application,
+    mission: DropMission,
+    pipeline: EstimationPipeline | None,
+) -> None:
+    check = mission.release_check
+    extra: dict[str, Any] = {
+        "release_time_s": (
+            None if mission.release_time is None else round(mission.release_time - app.t0, 3)
+        ),
+        "release_predicted_miss_m": (
+            None if check is None or check.miss_m is None else round(check.miss_m, 4)
+        ),
+        "release_refused": mission.interlock.refused,
+        "end_reason": mission.end_reason,
+        "nmpc_fallbacks": app.state.health.nmpc_fallbacks,
+    }
     if mission.dry_run:
-        summary.extra["dry_run"] = mission.dry_run_report
+        extra["dry_run"] = mission.dry_run_report
+    if pipeline is not None:
+        extra["estimation"] = pipeline.stats()
+    summary.extra.update(extra)
 
 
-async def _fly_real(cfg: Config, dry_run: bool) -> FlightSummary:
+async def _fly_real(cfg: Config, dry_run: bool, log_path: Path | None) -> FlightSummary:
     state = SharedState()
     stream = await open_stream(cfg.links.mavlink_url, cfg.links.mavlink_baud)
+    device = cfg.camera.device
+    camera = VideoCaptureSource(
+        int(device) if device.isdigit() else device, latency_s=cfg.camera.latency_s
+    )
+    recorder = None
     try:
-        mav = MavlinkLink(stream, cfg.links, cfg.vehicle, state)
+        mav = make_autopilot_link(stream, cfg, state, signing_key=key_for_links(cfg.links))
         arduino = ArduinoLink(cfg.links, state)
-        app = Application(cfg, state, mav, _idle_controller(cfg), arduino=arduino)
-        mission = _mission(cfg, arduino, cfg.mission.track_timeout_s, dry_run)
+        app, pipeline = build_app(cfg, state, mav, arduino, camera, fast=False)
+        mission = make_mission(cfg, app, cfg.mission.track_timeout_s, dry_run)
+        if log_path is not None:
+            loop = asyncio.get_running_loop()
+            recorder = attach_recorder(
+                app,
+                log_path,
+                mission=mission,
+                clock=ClockMap(t_origin_s=loop.time(), epoch_ns=time.time_ns()),
+                info={"vehicle": "real"},
+            )
         summary = await app.run(mission)
-        _mission_figures(summary, mission)
+        _mission_figures(summary, app, mission, pipeline)
         return summary
     finally:
+        if recorder is not None:
+            recorder.close()
+        camera.close()
         stream.close()
 
 
-def fly_sim(scenario: Scenario, *, fast: bool = False, dry_run: bool = False) -> FlightSummary:
+def fly_sim(
+    scenario: Scenario, *, fast: bool = False, dry_run: bool = False, log_path: Path | None = None
+) -> FlightSummary:
     """Fly ``scenario`` in the simulated world; ``fast`` runs it on a virtual clock."""
-    return clock.run(_fly_sim(scenario, fast, dry_run), virtual=fast)
+    return clock.run(_fly_sim(scenario, fast, dry_run, log_path), virtual=fast)
 
 
-def fly_real(cfg: Config, *, dry_run: bool = False) -> FlightSummary:
+def fly_real(cfg: Config, *, dry_run: bool = False, log_path: Path | None = None) -> FlightSummary:
     """Fly the real vehicle over the links of ``cfg``; ``dry_run`` sends nothing."""
-    return clock.run(_fly_real(cfg, dry_run))
+    return clock.run(_fly_real(cfg, dry_run, log_path))

@@ -210,6 +210,8 @@ class DropMission:
     """loop time the gripper was commanded open [s], None without a release"""
     interlock: ReleaseInterlock = field(init=False)
     dry_run_report: dict[str, object] = field(default_factory=dict)
+    release_check: ReleaseCheck | None = None
+    """the check that fired the release"""
     end_reason: str = ""
     """why the mission returned home (a limit, a lost target, the end), empty otherwise"""
     _tracker: Controller | None = None
@@ -334,6 +336,9 @@ class DropMission:
             f"release rule held {check.count} times, predicted miss {check.miss_m:.3f} m",
         )
         self.release_time = app.now()
+        self.release_check = check
+        if app.reporter is not None:
+            app.reporter.release(check.miss_m, float(s.vehicle.p_I[2]))
         opened = await self.interlock.open_for(app, check)
         if not opened:
             log.error("gripper did not open")

@@ -155,11 +155,10 @@ async def _rates(app: Application, add: Add) -> None:
 
 
 async def _gripper(app: Application, add: Add) -> None:
-    closer = getattr(app.arduino, "close_gripper", None)
-    if closer is None:
-        add("gripper", False, "no gripper link")
+    if app.gripper is None:
+        add("gripper", False, "no gripper configured")
         return
-    acked = bool(await closer())
+    acked = await app.gripper.close_gripper()
     closed = app.state.gripper.state == GripperState.CLOSED
     add(
         "gripper",

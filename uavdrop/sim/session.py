@@ -38,6 +38,7 @@ from uavdrop.sim.faults import (
     garbage,
     pilot_mode_command,
 )
+from uavdrop.sim.px4 import make_sim_autopilot
 from uavdrop.sim.renderer import SceneSnapshot
 from uavdrop.sim.scenario import Fault
 from uavdrop.sim.truth import provide_truth
@@ -134,7 +135,7 @@ class SimSession:
         world = World.from_config(cfg)
         self.world = world
         faulty_ap_end = FaultyMavlinkStream(ap_end, self.fault_clock, self.seed)
-        self.autopilot = SimAutopilot(faulty_ap_end, cfg, world)
+        self.autopilot = make_sim_autopilot(faulty_ap_end, cfg, world, on_release=world.release)
         self.arduino = SimArduino(
             cfg.sim, lambda: world.tension_n, seed=self.seed, on_release=world.release
         )

@@ -56,6 +56,8 @@ class TargetMotion:
     start_I: tuple[float, float] = (0.0, 0.0)
     """start position, east north [m]"""
     start_heading_deg: float = 90.0
+    start_delay_s: float = 0.0
+    """the target waits this long at its start before it drives off [s]"""
     mean_hold_s: float = 3.0
     arena_radius_m: float = 40.0
 
@@ -103,6 +105,7 @@ class TargetMotion:
             segments=tuple(segments),
             start_I=cfg.start_m,
             start_heading_deg=cfg.start_heading_deg,
+            start_delay_s=cfg.start_delay_s,
             mean_hold_s=cfg.mean_hold_s,
             arena_radius_m=cfg.arena_radius_m,
         )
@@ -222,6 +225,9 @@ class GroundTarget:
         """Advance by ``dt`` [s] within the limits (speed, total acceleration, turn rate)."""
         if not dt > 0:
             raise ValueError(f"target step dt = {dt!r}: must be > 0 [s]")
+        if self._t < self.motion.start_delay_s:
+            self._t += dt
+            return
         speed_cmd, rate_des = self._stick()
         s = self._speed
         # centripetal acceleration first, bounded with the largest speed this step can reach

@@ -1,0 +1,156 @@
+"""The estimation stage: camera frames, load cell and telemetry in; load, target, prediction out.
+
+Per frame (Sections IV-A, V-A): the load detector gives the load pixel and n_I through the cable
+sphere, which goes to the load UKF stamped with the frame's capture time; the target tracker
+gives the box centre and p_T on the plane z = h, which goes to the Bézier window. The UKF's inputs
+(tension, vehicle acceleration) are fed as they arrive. Single writer of ``state.load``,
+``state.target`` and ``state.prediction`` when ``[estimation] source = "camera"``.
+
+Image work runs in a worker thread in real time and inline in fast mode, where it is charged
+``[sim] fast_perception_ms`` of virtual time instead (work in another thread would not be waited
+for). Timings per stage are kept for ``uavdrop bench estimation``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+
+from uavdrop.config import Config
+from uavdrop.estimation.load_ukf import LoadUKF
+from uavdrop.estimation.pose_history import PoseHistory
+from uavdrop.perception.camera import Frame
+from uavdrop.perception.detection import NotFound
+from uavdrop.perception.geometry import CameraModel
+from uavdrop.perception.load_detector import LoadDetector
+from uavdrop.perception.target_detector import TargetTracker
+from uavdrop.prediction.bezier import BezierPredictor
+from uavdrop.state import SharedState, TargetTrack, Vec
+
+PREDICTION_SAMPLES = 31
+"""samples of the published prediction over the horizon"""
+INPUT_RATE_HZ = 100.0
+"""how often new tension and acceleration samples are looked for [Hz] (inputs are held between)"""
+
+
+@dataclass
+class FrameResult:
+    """What one frame gave (computed off the loop)."""
+
+    t_capture: float
+    n_I: Vec | None
+    p_T_I: Vec | None
+    confidence: float
+    load_ms: float
+    target_ms: float
+
+
+class EstimationPipeline:
+    """Perception + load UKF + Bézier prediction, fed by the app's camera task and the links."""
+
+    def __init__(self, cfg: Config, state: SharedState, *, fast: bool) -> None:
+        self.cfg = cfg
+        self.state = state
+        self.fast = fast
+        camera = CameraModel.from_config(cfg.camera)
+        self.loads = LoadDetector(camera, cfg.load.cable_length_m, cfg.perception)
+        self.tracker = TargetTracker(camera, cfg.target, cfg.perception)
+        self.ukf = LoadUKF(cfg.load, cfg.estimation.ukf)
+        self.predictor = BezierPredictor(cfg.bezier, cfg.target.height_m)
+        self.poses = PoseHistory()
+        self.timings_ms: dict[str, list[float]] = defaultdict(list)
+        """per-call wall times of load_detect, target_track, ukf_step, bezier_solve [ms]"""
+        self.frames = 0
+        self.load_found = 0
+        self.target_found = 0
+        self.no_pose = 0
+
+    async def on_frame(self, frame: Frame) -> None:
+        """Process one camera frame and publish what it gave (the app's camera task calls it)."""
+        self.frames += 1
+        pose = self.poses.at(frame.t_capture)
+        if pose is None:
+            self.no_pose += 1
+            return
+        if self.fast:
+            result = self._process(frame, *pose)
+            await asyncio.sleep(self.cfg.sim.fast_perception_ms / 1e3)
+        else:
+            result = await asyncio.to_thread(self._process, frame, *pose)
+        self._publish(result)
+
+    def _process(self, frame: Frame, p_I: Vec, R_I_B: Vec) -> FrameResult:
+        t0 = time.perf_counter()
+        load = self.loads.detect(frame.image, R_I_B)
+        t1 = time.perf_counter()
+        target = self.tracker.update(frame.image, p_I, R_I_B)
+        t2 = time.perf_counter()
+        return FrameResult(
+            t_capture=frame.t_capture,
+            n_I=None if isinstance(load, NotFound) else load.n_I,
+            p_T_I=None if isinstance(target, NotFound) else target.p_T_I,
+            confidence=0.0 if isinstance(target, NotFound) else target.confidence,
+            load_ms=(t1 - t0) * 1e3,
+            target_ms=(t2 - t1) * 1e3,
+        )
+
+    def _publish(self, r: FrameResult) -> None:
+        self.timings_ms["load_detect"].append(r.load_ms)
+        self.timings_ms["target_track"].append(r.target_ms)
+        if r.n_I is not None:
+            self.load_found += 1
+            t0 = time.perf_counter()
+            self.ukf.add_measurement(r.t_capture, r.n_I)
+            self.timings_ms["ukf_step"].append((time.perf_counter() - t0) * 1e3)
+        if r.p_T_I is not None:
+            self.target_found += 1
+            self.state.target = TargetTrack(t=r.t_capture, p_T_I=r.p_T_I, confidence=r.confidence)
+            t0 = time.perf_counter()
+            if self.predictor.add(r.t_capture, r.p_T_I):
+                times = r.t_capture + np.linspace(
+                    0.0, self.cfg.bezier.horizon_s, PREDICTION_SAMPLES
+                )
+                self.state.prediction = self.predictor.predict(times)
+            self.timings_ms["bezier_solve"].append((time.perf_counter() - t0) * 1e3)
+
+    async def run(self) -> None:
+        """Feed the UKF's inputs and the pose history as samples arrive; publish the load."""
+        loop = asyncio.get_running_loop()
+        last_tension_t = last_vehicle_t = -np.inf
+        while True:
+            s = self.state
+            v = s.vehicle
+            if v.t > last_vehicle_t:
+                last_vehicle_t = v.t
+                self.poses.add(v)
+            tension = s.tension
+            if tension is not None and tension.t > last_tension_t:
+                last_tension_t = tension.t
+                self.ukf.add_input(tension.t, tension.tension_n, v.a_I)
+            estimate = self.ukf.estimate(loop.time())
+            if estimate is not None:
+                s.load = estimate
+            await asyncio.sleep(1.0 / INPUT_RATE_HZ)
+
+    def stats(self) -> dict[str, object]:
+        """Detection counts and median/p99 timings per stage [ms]."""
+        timing = {
+            name: {
+                "median": round(float(np.median(v)), 4),
+                "p99": round(float(np.percentile(v, 99)), 4),
+            }
+            for name, v in self.timings_ms.items()
+            if v
+        }
+        return {
+            "frames": self.frames,
+            "load_found": self.load_found,
+            "target_found": self.target_found,
+            "frames_without_pose": self.no_pose,
+            "redetections": self.tracker.stats.redetections,
+            "timing_ms": timing,
+        }
