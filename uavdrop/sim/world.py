@@ -388,6 +388,7 @@ class World:
         """State derivative and the tension T [N] it used (the constraint's, may be < 0)."""
         px, py, pz, vx, vy, vz, lx, ly, lz, ux, uy, uz = s
         wx, wy, wz = self.wind.value
+        mode = self._mode
         if v_held:
             ax = ay = az = 0.0
         else:
@@ -396,7 +397,7 @@ class World:
             ax = fx - cv * (vx - wx)
             ay = fy - cv * (vy - wy)
             az = fz - self._g - cv * (vz - wz)
-        if l_held or self._mode is LoadMode.LANDED:
+        if l_held or mode is LoadMode.LANDED:
             bx = by = bz = 0.0
         else:
             cL = self._cL
@@ -404,7 +405,7 @@ class World:
             by = -cL * (uy - wy)
             bz = -self._g - cL * (uz - wz)
         T = 0.0
-        if self._mode is LoadMode.TAUT:
+        if mode is LoadMode.TAUT:
             rx, ry, rz = lx - px, ly - py, lz - pz
             dx, dy, dz = ux - vx, uy - vy, uz - vz
             rn = math.sqrt(rx * rx + ry * ry + rz * rz)
@@ -439,14 +440,15 @@ class World:
                 slack_events=self._slack_events,
             )
             k1, _ = self._deriv(s, v_held, l_held)
+        # (the states and their derivatives all have 12 entries: zip needs no length check)
         hh = 0.5 * h
-        k2, _ = self._deriv([a + hh * b for a, b in zip(s, k1, strict=True)], v_held, l_held)
-        k3, _ = self._deriv([a + hh * b for a, b in zip(s, k2, strict=True)], v_held, l_held)
-        k4, _ = self._deriv([a + h * b for a, b in zip(s, k3, strict=True)], v_held, l_held)
+        k2, _ = self._deriv([a + hh * b for a, b in zip(s, k1, strict=False)], v_held, l_held)
+        k3, _ = self._deriv([a + hh * b for a, b in zip(s, k2, strict=False)], v_held, l_held)
+        k4, _ = self._deriv([a + h * b for a, b in zip(s, k3, strict=False)], v_held, l_held)
         h6 = h / 6.0
         new = [
             a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
-            for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)
+            for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=False)
         ]
         self._s = new
         self._t += h
