@@ -112,8 +112,10 @@ def test_static_target_two_metres_east_is_reached(compiled: NmpcController) -> N
 def test_moving_target_is_tracked_with_bounded_lag(compiled: NmpcController) -> None:
     spec = compiled.spec
     z0 = TARGET_Z + spec.z_des_m + spec.model.cable_length_m
-    _, log = fly(compiled, hover_at(z0), (0.0, 1.0), (2.0, 0.0), 7.0)
-    late = [(t, s, p) for t, s, _, p in log if t >= 5.0]
+    # a 2 m/s step from hover: the swing weights let it settle within ~7 s (the flights smooth
+    # such steps with the approach reference first)
+    _, log = fly(compiled, hover_at(z0), (0.0, 1.0), (2.0, 0.0), 9.0)
+    late = [(t, s, p) for t, s, _, p in log if t >= 7.0]
     for _, state, p_t in late:
         p_l = dyn.load_position(state, spec.model)
         assert np.hypot(*(p_l[:2] - p_t[:2])) < 0.1

@@ -81,14 +81,22 @@ def cost_gap(spec: OcpSpec, samples: Sequence[Sample]) -> tuple[float, float]:
     return gap, worst
 
 
-def flight_config(cfg: Config, stages: int) -> Config:
-    """``cfg`` flying the NMPC with N = ``stages``, no camera rendering, truth estimates."""
+NEVER_RELEASE_M = 1e-9
+"""release radius d of the benchmark flights: never met, so the whole duration is tracked [m]"""
+
+
+def flight_config(cfg: Config, stages: int, *, release: bool = True) -> Config:
+    """``cfg`` flying the NMPC with N = ``stages``, no camera rendering, truth estimates.
+
+    Without ``release`` the release condition is never met (d = NEVER_RELEASE_M).
+    """
     return replace(
         cfg,
         control=replace(cfg.control, kind="nmpc"),
         nmpc=replace(cfg.nmpc, stages=stages),
         sim=replace(cfg.sim, render_camera=False),
         estimation=replace(cfg.estimation, source="truth"),
+        release=cfg.release if release else replace(cfg.release, d_m=NEVER_RELEASE_M),
     )
 
 
@@ -111,16 +119,18 @@ def bench_nmpc_flight(
 ) -> dict[str, Any]:
     """One fast simulated flight of the default scenario with the NMPC at N = ``stages``.
 
-    Returns the step times (:func:`step_times`) of every solve, ``limit_hits`` (solves over
-    ``time_limit_ms``), ``fallbacks``, ``solves``, ``cost_gap_pct`` and ``max_state_gap_pct``
-    (:func:`cost_gap` on ``gap_samples`` states), ``backend``, and the flight's ``outcome``,
-    ``miss_distance_m`` and ``max_load_angle_deg``. ``duration_s`` caps the tracking time.
+    The load is never released: the vehicle tracks the target for the scenario's whole duration
+    (60 s, or ``duration_s``), which gives a few thousand solves. Returns the step times
+    (:func:`step_times`) of every solve (the preflight check's and the cold starts included),
+    ``limit_hits`` (solves over ``time_limit_ms``), ``fallbacks``, ``solves``, ``cost_gap_pct``
+    and ``max_state_gap_pct`` (:func:`cost_gap` on ``gap_samples`` states), and the flight's
+    ``outcome``, ``tracking_rms_m`` and ``max_load_angle_deg``.
     """
     from uavdrop.flight import fly_sim  # the whole flight stack, for this benchmark only
     from uavdrop.sim.scenario import load_scenario
 
     scenario = load_scenario(None, config_path, seed=seed)
-    scenario = replace(scenario, config=flight_config(scenario.config, stages))
+    scenario = replace(scenario, config=flight_config(scenario.config, stages, release=False))
     if duration_s is not None:
         scenario = replace(scenario, duration_s=duration_s)
     with recording_solves() as records:
@@ -141,7 +151,7 @@ def bench_nmpc_flight(
         "fallbacks": sum(r.result.fallback for r in mine),
         "stages": stages,
         "outcome": summary["outcome"],
-        "miss_distance_m": summary.get("miss_distance_m"),
+        "tracking_rms_m": summary.get("tracking_rms_m"),
         "max_load_angle_deg": summary.get("max_load_angle_deg"),
     }
 
@@ -243,7 +253,8 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
     ]
     for r in results.values():
         flight = (
-            f"{r['outcome']}, miss {r['miss_distance_m']} m, swing {r['max_load_angle_deg']} deg"
+            f"{r['outcome']}, tracking RMS {r['tracking_rms_m']} m, "
+            f"swing {r['max_load_angle_deg']} deg"
         )
         lines.append(
             f"N = {r['stages']:<2} {r['median_ms']:6.3f}ms {r['p99_ms']:6.3f}ms "
