@@ -46,7 +46,7 @@ CASES = {
         f'[[faults]]\nt_s = {FAULT_AT_S}\nkind = "nmpc_failure"\nduration_s = 3.0\n',
         "failsafe_landed",
         "failsafe",
-        "task control raised",
+        "controller failed",
     ),
     "controller-overrun": Case(
         f'[[faults]]\nt_s = {FAULT_AT_S}\nkind = "nmpc_overrun"\nduration_s = 3.0\nextra_ms = 30\n',

@@ -9,6 +9,7 @@ leave the vehicle holding position in the autopilot's own LOITER mode.
 from __future__ import annotations
 
 import asyncio
+import math
 import signal
 import time
 from collections.abc import Awaitable, Callable
@@ -203,6 +204,13 @@ class Application:
             sp = self.controller.update(now, self.state)
         except ControllerError as exc:
             self.trigger_failsafe(f"controller failed: {exc}")
+            return
+        if not all(math.isfinite(x) for x in (sp.roll, sp.pitch, sp.yaw, sp.climb_mps)):
+            # never send it (the link would refuse it anyway): a controller failure, not a crash
+            self.trigger_failsafe(
+                f"controller failed: non-finite setpoint roll {sp.roll}, pitch {sp.pitch}, "
+                f"yaw {sp.yaw}, climb {sp.climb_mps} m/s"
+            )
             return
         extra = self.fault_delay_s(now) if self.fault_delay_s is not None else 0.0
         if self.control_charge_s or extra:

@@ -74,6 +74,12 @@ def _parser() -> argparse.ArgumentParser:
         "--out", type=Path, help="result folder (default: [log] dir/campaign-<controller>-seed<S>)"
     )
     campaign.add_argument("--logs", action="store_true", help="write DIR/runs/<seed>/summary.json")
+    campaign.add_argument(
+        "--faults", action="store_true", help="fly the fault catalogue (docs/reliability.md)"
+    )
+    campaign.add_argument(
+        "--runs-per-fault", type=int, default=10, help="with --faults: seeded worlds per fault"
+    )
 
     bench = sub.add_parser("bench", help="benchmarks (wall time: run them on an idle machine)")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
@@ -121,6 +127,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_OK
         if args.command in log_commands.COMMANDS:
             return log_commands.run(args)
+        if args.command == "campaign" and args.faults:
+            from uavdrop.sim.fault_campaign import main as fault_campaign_main
+
+            return fault_campaign_main(args)
         if args.command == "campaign":
             from uavdrop.sim.campaign import main as campaign_main
 

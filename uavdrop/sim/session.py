@@ -105,6 +105,8 @@ class SimSession:
     camera: FrameSource | None = None
     """the rendered downward camera (faults applied), once started (None: render_camera off)"""
     metrics: Metrics = field(default_factory=Metrics)
+    gripper_opened_s: float | None = None
+    """when the simulated gripper first opened, from :meth:`start` [s] (None: never)"""
     errors: list[str] = field(default_factory=list)
     """simulated components that raised or stopped (a bug in the simulator, never expected)"""
     _rng: random.Random = field(default_factory=random.Random)
@@ -135,9 +137,9 @@ class SimSession:
         world = World.from_config(cfg)
         self.world = world
         faulty_ap_end = FaultyMavlinkStream(ap_end, self.fault_clock, self.seed)
-        self.autopilot = make_sim_autopilot(faulty_ap_end, cfg, world, on_release=world.release)
+        self.autopilot = make_sim_autopilot(faulty_ap_end, cfg, world, on_release=self._release)
         self.arduino = SimArduino(
-            cfg.sim, lambda: world.tension_n, seed=self.seed, on_release=world.release
+            cfg.sim, lambda: world.tension_n, seed=self.seed, on_release=self._release
         )
         if self.fast:
             board_end, link_end = memory_pipe()
@@ -173,6 +175,13 @@ class SimSession:
             task.add_done_callback(self._task_done)
         return app_end, link
 
+    def _release(self) -> None:
+        """The gripper opened (either backend): note when, then let the load fall."""
+        assert self.world is not None
+        if self.gripper_opened_s is None:
+            self.gripper_opened_s = asyncio.get_running_loop().time() - self.fault_clock.t0
+        self.world.release()
+
     def target_visible(self, t: float) -> bool:
         """Whether the camera could see the target at loop time ``t`` (camera faults)."""
         return not any(
@@ -192,8 +201,13 @@ class SimSession:
         assert self.autopilot is not None and self.arduino is not None
         pending = sorted(self.faults, key=lambda f: f.t_s)
         unplugged_until: float | None = None
+        gust_now: Fault | None = None
         while True:
             now = loop.time()
+            gust = self.fault_clock.active("gust", now)
+            if gust is not gust_now:
+                self._set_gust(gust)
+                gust_now = gust
             rel = now - self.fault_clock.t0
             while pending and pending[0].t_s <= rel:
                 fault = pending.pop(0)
@@ -210,6 +224,17 @@ class SimSession:
             if not self.fast and self.fault_clock.active("serial_garbage", now) is not None:
                 self.arduino.inject(garbage(self._rng))
             await asyncio.sleep(0.05)
+
+    def _set_gust(self, fault: Fault | None) -> None:
+        """Blow the ``gust`` fault's wind (None: stop it) on top of the world's own wind."""
+        assert self.world is not None
+        if fault is None:
+            self.world.wind.set_extra((0.0, 0.0, 0.0))
+            return
+        speed = float(fault.params.get("speed_mps", 10.0))
+        heading = math.radians(float(fault.params.get("direction_deg", 0.0)))
+        log.warning("fault: wind gust", speed_mps=speed, direction_deg=math.degrees(heading))
+        self.world.wind.set_extra((speed * math.cos(heading), speed * math.sin(heading), 0.0))
 
     def _task_done(self, task: asyncio.Task[Any]) -> None:
         if task.cancelled():
@@ -253,6 +278,9 @@ class SimSession:
             ),
             "target_speed_max_mps": round(m.target_speed_max_mps, 3),
             "slack_events": world.slack_events,
+            "gripper_opened_s": (
+                None if self.gripper_opened_s is None else round(self.gripper_opened_s, 3)
+            ),
             "sim_errors": list(self.errors),
         }
 

@@ -73,6 +73,7 @@ class Wind:
         self._decay = 1.0
         self._kick = 0.0
         self._gust = [s * self._normal() for s in self._sigma] if self.gusty else [0.0] * 3
+        self._extra: Vec3 = (0.0, 0.0, 0.0)
         self.value: Vec3 = (0.0, 0.0, 0.0)
         self._update_value()
 
@@ -105,6 +106,11 @@ class Wind:
             g[i] = g[i] * self._decay + self._sigma[i] * self._kick * self._normal()
         self._update_value()
 
+    def set_extra(self, extra_I: Vec3) -> None:
+        """Add a scripted wind ``extra_I`` (I, ENU) [m/s] on top of mean and gusts until reset."""
+        self._extra = extra_I
+        self._update_value()
+
     def _normal(self) -> float:
         if self._next >= len(self._normals):
             self._normals = self._rng.standard_normal(_BLOCK).tolist()
@@ -114,5 +120,5 @@ class Wind:
         return x
 
     def _update_value(self) -> None:
-        m, g = self.params.mean_I, self._gust
-        self.value = (m[0] + g[0], m[1] + g[1], m[2] + g[2])
+        m, g, e = self.params.mean_I, self._gust, self._extra
+        self.value = (m[0] + g[0] + e[0], m[1] + g[1] + e[1], m[2] + g[2] + e[2])
