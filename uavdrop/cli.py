@@ -17,6 +17,7 @@ from typing import Any
 from uavdrop.config import Config, ConfigError, describe, load_config
 from uavdrop.log import commands as log_commands
 from uavdrop.log.console import configure_logging
+from uavdrop.tools import commands as tool_commands
 
 EXIT_OK = 0
 EXIT_FLIGHT_FAILED = 1
@@ -52,6 +53,11 @@ def _parser() -> argparse.ArgumentParser:
         "--dry-run",
         action="store_true",
         help="connect, estimate, predict and solve; send no setpoint, never open the gripper",
+    )
+    mission.add_argument(
+        "--identify",
+        action="store_true",
+        help="fly the identification steps of `uavdrop identify --plan` instead, then land",
     )
 
     sim = sub.add_parser("sim", help="simulator components")
@@ -101,6 +107,7 @@ def _parser() -> argparse.ArgumentParser:
         "--gap-samples", type=int, default=20, help="states re-solved by ipopt for the cost gap"
     )
     log_commands.add_parsers(sub)
+    tool_commands.add_parsers(sub)
     return p
 
 
@@ -127,6 +134,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_OK
         if args.command in log_commands.COMMANDS:
             return log_commands.run(args)
+        if args.command in tool_commands.COMMANDS:
+            return tool_commands.run(args)
         if args.command == "campaign" and args.faults:
             from uavdrop.sim.fault_campaign import main as fault_campaign_main
 
@@ -174,6 +183,9 @@ def _fly(args: argparse.Namespace) -> int:
                 f"uavdrop: --{flag} needs --sim (it describes the simulated world)", file=sys.stderr
             )
             return EXIT_BAD_INPUT
+    if args.identify and args.dry_run:
+        print("uavdrop: --identify flies steps; it cannot be a --dry-run", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if args.seed is not None and args.seed < 0:
         print(f"uavdrop: --seed {args.seed}: must be a non-negative integer", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -187,9 +199,15 @@ def _fly(args: argparse.Namespace) -> int:
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
     summary = (
-        fly_sim(scenario, fast=args.fast, dry_run=args.dry_run, log_path=log_path)
+        fly_sim(
+            scenario,
+            fast=args.fast,
+            dry_run=args.dry_run,
+            log_path=log_path,
+            identify=args.identify,
+        )
         if args.sim
-        else fly_real(cfg, dry_run=args.dry_run, log_path=log_path)
+        else fly_real(cfg, dry_run=args.dry_run, log_path=log_path, identify=args.identify)
     )
     out.mkdir(parents=True, exist_ok=True)
     data = summary.as_dict()

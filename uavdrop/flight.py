@@ -32,6 +32,7 @@ from uavdrop.perception.camera import FrameSource, VideoCaptureSource
 from uavdrop.sim.scenario import Scenario
 from uavdrop.sim.session import SimSession
 from uavdrop.state import SharedState
+from uavdrop.tools.ident_mission import IdentifyMission, identification_plan
 
 
 def _idle_controller(cfg: Config) -> HoldController:
@@ -71,7 +72,7 @@ def make_mission(cfg: Config, app: Application, duration_s: float, dry_run: bool
 
 
 async def _fly_sim(
-    scenario: Scenario, fast: bool, dry_run: bool, log_path: Path | None
+    scenario: Scenario, fast: bool, dry_run: bool, log_path: Path | None, identify: bool
 ) -> FlightSummary:
     cfg = scenario.config
     state = SharedState()
@@ -82,7 +83,7 @@ async def _fly_sim(
         mav = make_autopilot_link(mav_stream, cfg, state)
         app, pipeline = build_app(cfg, state, mav, arduino, session.camera, fast=fast)
         session.attach(app)
-        mission = make_mission(cfg, app, scenario.duration_s, dry_run)
+        mission = _pick_mission(cfg, app, scenario.duration_s, dry_run, identify)
         if log_path is not None:
             recorder = attach_recorder(
                 app,
@@ -102,12 +103,26 @@ async def _fly_sim(
     return summary
 
 
+def _pick_mission(
+    cfg: Config, app: Application, duration_s: float, dry_run: bool, identify: bool
+) -> DropMission | IdentifyMission:
+    """The drop mission, or with ``identify`` the identification plan (``uavdrop.tools``)."""
+    if identify:
+        return IdentifyMission(identification_plan(cfg))
+    return make_mission(cfg, app, duration_s, dry_run)
+
+
 def _mission_figures(
     summary: FlightSummary,
     app: Application,
-    mission: DropMission,
+    mission: DropMission | IdentifyMission,
     pipeline: EstimationPipeline | None,
 ) -> None:
+    if isinstance(mission, IdentifyMission):
+        summary.extra.update(
+            {"identification_flown_s": round(mission.flown_s, 3), "end_reason": mission.end_reason}
+        )
+        return
     check = mission.release_check
     extra: dict[str, Any] = {
         "release_time_s": (
@@ -127,7 +142,9 @@ def _mission_figures(
     summary.extra.update(extra)
 
 
-async def _fly_real(cfg: Config, dry_run: bool, log_path: Path | None) -> FlightSummary:
+async def _fly_real(
+    cfg: Config, dry_run: bool, log_path: Path | None, identify: bool
+) -> FlightSummary:
     state = SharedState()
     stream = await open_stream(cfg.links.mavlink_url, cfg.links.mavlink_baud)
     device = cfg.camera.device
@@ -139,7 +156,7 @@ async def _fly_real(cfg: Config, dry_run: bool, log_path: Path | None) -> Flight
         mav = make_autopilot_link(stream, cfg, state, signing_key=key_for_links(cfg.links))
         arduino = ArduinoLink(cfg.links, state)
         app, pipeline = build_app(cfg, state, mav, arduino, camera, fast=False)
-        mission = make_mission(cfg, app, cfg.mission.track_timeout_s, dry_run)
+        mission = _pick_mission(cfg, app, cfg.mission.track_timeout_s, dry_run, identify)
         if log_path is not None:
             loop = asyncio.get_running_loop()
             recorder = attach_recorder(
@@ -160,12 +177,21 @@ async def _fly_real(cfg: Config, dry_run: bool, log_path: Path | None) -> Flight
 
 
 def fly_sim(
-    scenario: Scenario, *, fast: bool = False, dry_run: bool = False, log_path: Path | None = None
+    scenario: Scenario,
+    *,
+    fast: bool = False,
+    dry_run: bool = False,
+    log_path: Path | None = None,
+    identify: bool = False,
 ) -> FlightSummary:
-    """Fly ``scenario`` in the simulated world; ``fast`` runs it on a virtual clock."""
-    return clock.run(_fly_sim(scenario, fast, dry_run, log_path), virtual=fast)
+    """Fly ``scenario`` in the simulated world; ``fast`` runs it on a virtual clock;
+    ``identify`` flies the identification plan instead of the drop mission."""
+    return clock.run(_fly_sim(scenario, fast, dry_run, log_path, identify), virtual=fast)
 
 
-def fly_real(cfg: Config, *, dry_run: bool = False, log_path: Path | None = None) -> FlightSummary:
-    """Fly the real vehicle over the links of ``cfg``; ``dry_run`` sends nothing."""
-    return clock.run(_fly_real(cfg, dry_run, log_path))
+def fly_real(
+    cfg: Config, *, dry_run: bool = False, log_path: Path | None = None, identify: bool = False
+) -> FlightSummary:
+    """Fly the real vehicle over the links of ``cfg``; ``dry_run`` sends nothing;
+    ``identify`` flies the identification plan instead of the drop mission."""
+    return clock.run(_fly_real(cfg, dry_run, log_path, identify))

@@ -1,0 +1,234 @@
+"""Identification of the inner loops (Eq. 7-8): closed-form step responses, then a simulated
+identification flight whose true lags and dead times (``[sim.autopilot]``) are recovered."""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uavdrop import clock
+from uavdrop.cli import main
+from uavdrop.config import Config, ConfigError, load_config
+from uavdrop.flight import build_app
+from uavdrop.links.px4 import make_autopilot_link
+from uavdrop.log.attach import attach_recorder
+from uavdrop.log.reader import read_log
+from uavdrop.sim.session import SimSession
+from uavdrop.state import SharedState
+from uavdrop.tools.ident_mission import (
+    IdentifyMission,
+    PlanController,
+    identification_plan,
+    plan_duration_s,
+)
+from uavdrop.tools.identify import AxisData, IdentifyError, extract_axes, fit_axis, identify
+
+TRUE_TILT = {"tau_tilt_s": 0.2, "delay_tilt_s": 0.08}
+TRUE_CLIMB = {"tau_climb_s": 0.4, "delay_climb_s": 0.2}
+CONTROL_CHARGE_S = 0.002
+"""fast mode charges fast_control_ms before each setpoint goes out: part of the dead time"""
+T63_CLIMB = TRUE_CLIMB["tau_climb_s"] + TRUE_CLIMB["delay_climb_s"] + CONTROL_CHARGE_S
+"""63 % time of the simulated climb-rate step response [s]"""
+CLIMB_TOLERANCE = 0.08
+"""a first-order fit of the second-order climb loop is biased by a few per cent"""
+
+
+def step_response(t: np.ndarray, k: float, tau: float, delay: float, t_step: float) -> np.ndarray:
+    """Closed form of tau y' = K u(t - L) - y for a unit step at t_step, y(0) = 0."""
+    s = np.clip(t - t_step - delay, 0.0, None)
+    return k * (1.0 - np.exp(-s / tau))
+
+
+@pytest.mark.parametrize(
+    ("k", "tau", "delay"),
+    [(1.0, 0.145, 0.045), (0.8, 0.5, 0.0), (1.2, 0.3, 0.35)],
+    ids=["ardupilot-tilt", "no-dead-time", "long-dead-time"],
+)
+def test_fit_recovers_closed_form_steps(k: float, tau: float, delay: float) -> None:
+    t_u = np.arange(0.0, 8.0, 0.02)  # 50 Hz setpoints: 0, then 1 from 1 s, back to 0 at 4 s
+    u = ((t_u >= 1.0) & (t_u < 4.0)).astype(float)
+    t_y = np.arange(0.0, 8.0, 0.01) + 0.003
+    y = step_response(t_y, k, tau, delay, 1.0) - step_response(t_y, k, tau, delay, 4.0)
+    rng = np.random.default_rng(1)
+    noisy = y + rng.normal(0.0, 0.01, y.shape)
+    fit = fit_axis("roll", [AxisData(t_u, u, t_y, noisy)])
+    assert fit.k == pytest.approx(k, rel=0.02)
+    assert fit.tau_s == pytest.approx(tau, rel=0.03)
+    assert fit.delay_s == pytest.approx(delay, abs=0.005)
+    # the interval covers the truth and is honest about the noise
+    assert abs(fit.k - k) < 3 * fit.k_ci and 0 < fit.k_ci < 0.02
+    assert fit.rms == pytest.approx(0.01, rel=0.1)
+
+
+def test_fit_refuses_an_input_that_never_moves() -> None:
+    t = np.arange(0.0, 5.0, 0.02)
+    with pytest.raises(IdentifyError, match="never changes"):
+        fit_axis("pitch", [AxisData(t, np.zeros_like(t), t, np.zeros_like(t))])
+
+
+def _quick_config() -> Config:
+    return load_config(
+        overrides={
+            "sim": {
+                "autopilot": {"ekf_ready_s": 0.5, "land_speed_mps": 1.5, **TRUE_TILT, **TRUE_CLIMB},
+                "render_camera": False,
+                "wind": {"gust_intensity_mps": 0.0},
+            },
+            "estimation": {"source": "truth"},
+        }
+    )
+
+
+def _fly_plan(cfg: Config, path: Path) -> tuple[str, IdentifyMission]:
+    async def go() -> tuple[str, IdentifyMission]:
+        state = SharedState()
+        session = SimSession(cfg, fast=True, seed=3)
+        stream, arduino = await session.start(state)
+        recorder = None
+        try:
+            mav = make_autopilot_link(stream, cfg, state)
+            app, _ = build_app(cfg, state, mav, arduino, session.camera, fast=True)
+            session.attach(app)
+            mission = IdentifyMission(identification_plan(cfg, repeats=1, settle_s=2.5))
+            recorder = attach_recorder(app, path, session=session, mission=mission)
+            summary = await app.run(mission)
+            return summary.outcome, mission
+        finally:
+            if recorder is not None:
+                recorder.close()
+            await session.stop()
+
+    return clock.run(go(), virtual=True)
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("ident") / "ident.mcap"
+    outcome, mission = _fly_plan(_quick_config(), path)
+    assert outcome == "landed" and mission.end_reason == ""
+    return path
+
+
+def test_simulated_flight_recovers_the_true_loops(flown: Path) -> None:
+    fits = identify(read_log(flown))
+    delay_tilt = TRUE_TILT["delay_tilt_s"] + CONTROL_CHARGE_S
+    for axis in ("roll", "pitch", "yaw"):  # the simulated yaw turns with the tilt's lag
+        f = fits[axis]
+        assert f.k == pytest.approx(1.0, rel=0.05), axis
+        assert f.tau_s == pytest.approx(TRUE_TILT["tau_tilt_s"], rel=0.05), axis
+        assert f.delay_s == pytest.approx(delay_tilt, rel=0.05), axis
+        assert f.fit_percent > 95.0
+    # the simulated climb loop is second order (7 % overshoot, as on SITL): a first-order fit
+    # has no exact truth; its gain and lumped lag land near the 63 % time (delay + tau_climb)
+    climb = fits["climb"]
+    assert climb.k == pytest.approx(1.0, rel=0.05)
+    assert climb.tau_lumped_s == pytest.approx(T63_CLIMB, rel=CLIMB_TOLERANCE)
+
+
+@pytest.mark.parametrize("seed", [7], ids=["seed7"])
+def test_recovery_with_measurement_noise(flown: Path, seed: int) -> None:
+    """IMU-grade noise (0.3 deg, 0.03 m/s): the 5 % still holds on one repeat of the plan."""
+    rng = np.random.default_rng(seed)
+    data = extract_axes(read_log(flown))
+    for axis, sigma in (("roll", math.radians(0.3)), ("yaw", math.radians(0.3)), ("climb", 0.03)):
+        f = fit_axis(axis, [_noisy(d, sigma, rng) for d in data[axis]])
+        assert f.k == pytest.approx(1.0, rel=0.05), axis
+        assert f.rms == pytest.approx(sigma, rel=0.3), axis  # the noise, not model error
+        if axis == "climb":
+            assert f.tau_lumped_s == pytest.approx(T63_CLIMB, rel=CLIMB_TOLERANCE)
+        else:
+            assert f.tau_s == pytest.approx(TRUE_TILT["tau_tilt_s"], rel=0.05), axis
+            delay = TRUE_TILT["delay_tilt_s"] + CONTROL_CHARGE_S
+            assert f.delay_s == pytest.approx(delay, rel=0.05), axis
+
+
+def test_intervals_cover_the_truth_under_heavy_noise(flown: Path) -> None:
+    """1 deg of noise: the estimates wander by more than 5 %, and the 95 % intervals say so."""
+    rng = np.random.default_rng(11)
+    data = extract_axes(read_log(flown))["pitch"]
+    covered = 0
+    for _ in range(8):
+        f = fit_axis("pitch", [_noisy(d, math.radians(1.0), rng) for d in data])
+        assert f.tau_ci_s > 0.01  # wide: the plan is too short for this much noise
+        covered += abs(f.tau_s - TRUE_TILT["tau_tilt_s"]) <= 1.5 * f.tau_ci_s
+    assert covered >= 7
+
+
+def _noisy(d: AxisData, sigma: float, rng: np.random.Generator) -> AxisData:
+    return AxisData(d.t_u, d.u, d.t_y, d.y + rng.normal(0.0, sigma, d.y.shape))
+
+
+def test_cli_identify_writes_a_valid_fragment(
+    flown: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "vehicle.toml"
+    assert main(["identify", str(flown), "--json", "--out", str(out)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report["fits"]) == {"roll", "pitch", "yaw", "climb"}
+    fragment = out.read_text()
+    config = Path(__file__).resolve().parent.parent / "config.toml"
+    merged = tmp_path / "config.toml"
+    keys = tomllib.loads(fragment)["vehicle"]
+    text = config.read_text()
+    for key, value in keys.items():
+        text = "\n".join(
+            f"{key} = {value}" if line.split("=")[0].strip() == key and "[" not in line else line
+            for line in text.splitlines()
+        )
+    merged.write_text(text)
+    cfg = load_config(merged)
+    assert cfg.vehicle.tau_roll_s == pytest.approx(
+        TRUE_TILT["tau_tilt_s"] + TRUE_TILT["delay_tilt_s"] + CONTROL_CHARGE_S, rel=0.05
+    )
+
+
+def test_cli_identify_without_setpoints_is_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["identify", str(tmp_path / "none.mcap")]) == 2
+    assert "none.mcap" in capsys.readouterr().err
+
+
+def test_plan_is_small_symmetric_and_within_limits(capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = load_config()
+    plan = identification_plan(cfg)
+    tilts = [abs(s.value) for s in plan if s.axis in ("roll", "pitch")]
+    assert max(tilts) == pytest.approx(math.radians(6.0))
+    for axis in ("roll", "pitch", "climb"):  # doublets: no net velocity is commanded
+        assert sum(s.value * s.duration_s for s in plan if s.axis == axis) == pytest.approx(0.0)
+    assert plan[-1].value == 0.0  # ends level
+    assert main(["identify", "--plan"]) == 0
+    assert f"total {plan_duration_s(plan):.1f} s" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"tilt_deg": 15.0}, "tilt step"), ({"climb_mps": 3.0}, "climb step")],
+    ids=["tilt", "climb"],
+)
+def test_plan_refuses_big_steps(kwargs: dict[str, float], match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        identification_plan(load_config(), **kwargs)  # type: ignore[arg-type]
+
+
+def test_plan_controller_brakes_drift_between_steps() -> None:
+    from uavdrop.state import VehicleState
+
+    plan = identification_plan(load_config(), repeats=1)
+    ctl = PlanController(plan, t0=0.0, yaw0=0.0, z_ref_m=5.0)
+    state = SharedState()
+    # heading east (yaw 0), drifting east (forward) and north (left), 0.5 m low
+    state.vehicle = VehicleState(t=0.0, p_I=np.array([0, 0, 4.5]), v_I=np.array([1.0, 1.0, 0]))
+    during_roll = ctl.update(0.1, state)
+    assert during_roll.roll == pytest.approx(math.radians(6.0))
+    assert during_roll.pitch < 0  # braking the forward drift
+    back = ctl.update(3.5, state)  # the roll axis' return to level is exact; pitch brakes
+    assert back.roll == 0.0 and back.pitch < 0 and back.climb_mps > 0
+    after = ctl.update(plan_duration_s(plan) + 0.1, state)
+    assert after.roll > 0 and after.pitch < 0  # braking the northward (left) drift too
+    assert ctl.step_at(plan_duration_s(plan) + 0.1) is None

@@ -1,0 +1,1 @@
+"""Field tools: identification of the inner loops, camera and load-cell calibration."""
