@@ -363,11 +363,12 @@ class Renderer:
 
     def _target_polys(self, scene: SceneSnapshot, c_I: Vec, R_I_C: Vec) -> list[_Shape]:
         """The visible faces of the chassis and the box, far (chassis) to near, top last."""
-        corners = _target_corners(scene)
-        normals_I = _TARGET_NORMALS @ _rot_z_T(scene.target_heading)
-        quads_I = corners[_TARGET_FACE_IDX]
-        facing = np.einsum("ij,ij->i", normals_I, c_I - quads_I.mean(axis=1)) > 0.0
-        quads_C = ((corners - c_I) @ R_I_C)[_TARGET_FACE_IDX]
+        corners_T, centres_T = _target_model(tuple(scene.box_size_m), float(scene.box_height_m))
+        to_I = _rot_z_T(scene.target_heading)
+        offset = (float(scene.target_xy_I[0]), float(scene.target_xy_I[1]), 0.0)
+        normals_I = _TARGET_NORMALS @ to_I
+        facing = np.einsum("ij,ij->i", normals_I, c_I - (centres_T @ to_I + offset)) > 0.0
+        quads_C = ((corners_T @ to_I + offset - c_I) @ R_I_C)[_TARGET_FACE_IDX]
         visible = np.flatnonzero(facing & (quads_C[:, :, 2].min(axis=1) >= _NEAR_M))
         if len(visible) == 0:
             return []
@@ -466,9 +467,7 @@ class Renderer:
         segmentation = np.zeros((self.height, self.width), dtype=np.uint8)
         _paint(segmentation, shapes, outlines, label=True)
         top = np.array([*scene.target_xy_I[:2], scene.box_height_m])
-        length, width = scene.box_size_m
-        box = _cuboid(scene, length, width, 0.5 * scene.box_height_m, scene.box_height_m)
-        points = [top, *box]
+        points = [top, *_target_corners(scene)[8:]]
         if scene.p_L_I is not None:
             points.append(scene.p_L_I)
         proj = self.camera.project(np.vstack(points), scene.p_I, scene.R_I_B)
@@ -518,26 +517,36 @@ _TARGET_FACE_IDX = np.vstack([_CUBOID_FACE_IDX, _CUBOID_FACE_IDX + 8])
 _TARGET_NORMALS = np.vstack([_CUBOID_NORMALS, _CUBOID_NORMALS])
 
 
-def _cuboid(scene: SceneSnapshot, length: float, width: float, z0: float, z1: float) -> Vec:
-    """(8, 3) corners in I of a cuboid centred on the target, aligned with its heading."""
-    c, s = math.cos(scene.target_heading), math.sin(scene.target_heading)
-    x, y = float(scene.target_xy_I[0]), float(scene.target_xy_I[1])
-    dx, dy = 0.5 * length * _CUBOID_XY[:, 0], 0.5 * width * _CUBOID_XY[:, 1]
-    corners = np.empty((8, 3))
-    corners[:, 0] = x + c * dx - s * dy
-    corners[:, 1] = y + s * dx + c * dy
-    corners[:4, 2], corners[4:, 2] = z0, z1
-    return corners
+@functools.lru_cache(maxsize=8)
+def _target_model(box_size_m: tuple[float, float], box_height_m: float) -> tuple[Vec, Vec]:
+    """The target in its own frame (x along its heading, origin on the ground under the box
+    centre) [m]: (16, 3) corners, the chassis (0-7, ground to h/2) then the box on it (8-15),
+    and the (10, 3) centres of their faces (``_TARGET_FACE_IDX``)."""
+    length, width = box_size_m
+    h = box_height_m
+
+    def cuboid(length: float, width: float, z0: float, z1: float) -> Vec:
+        xy = 0.5 * _CUBOID_XY * (length, width)
+        return np.column_stack([xy, np.repeat([z0, z1], 4)])
+
+    corners = np.vstack(
+        [
+            cuboid(length + CHASSIS_MARGIN_M[0], width + CHASSIS_MARGIN_M[1], 0.0, 0.5 * h),
+            cuboid(length, width, 0.5 * h, h),
+        ]
+    )
+    centres = corners[_TARGET_FACE_IDX].mean(axis=1)
+    corners.setflags(write=False)
+    centres.setflags(write=False)
+    return corners, centres
 
 
 def _target_corners(scene: SceneSnapshot) -> Vec:
-    """(16, 3) corners in I: the chassis (0-7, ground to h/2) and the box on it (8-15)."""
-    length, width = scene.box_size_m
-    h = scene.box_height_m
-    chassis = _cuboid(
-        scene, length + CHASSIS_MARGIN_M[0], width + CHASSIS_MARGIN_M[1], 0.0, 0.5 * h
-    )
-    return np.vstack([chassis, _cuboid(scene, length, width, 0.5 * h, h)])
+    """(16, 3) corners in I of :func:`_target_model` placed at the scene's target."""
+    corners_T, _ = _target_model(tuple(scene.box_size_m), float(scene.box_height_m))
+    offset = (float(scene.target_xy_I[0]), float(scene.target_xy_I[1]), 0.0)
+    out: Vec = corners_T @ _rot_z_T(scene.target_heading) + offset
+    return out
 
 
 @functools.lru_cache(maxsize=32)
