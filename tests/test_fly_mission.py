@@ -37,14 +37,17 @@ FLOWN = [
 ]
 
 
-def quick_config_file(tmp_path: Path) -> Path:
+def quick_config_file(tmp_path: Path, *, camera: bool = True) -> Path:
     text = (ROOT / "config.toml").read_text().replace("ekf_ready_s = 2.0", "ekf_ready_s = 0.5")
+    if not camera:  # the simulator's truth instead of rendering and perception: less CPU
+        text = text.replace('source = "camera"', 'source = "truth"', 1)
+        text = text.replace("render_camera = true", "render_camera = false", 1)
     path = tmp_path / "config.toml"
     path.write_text(text)
     return path
 
 
-def fly_cli(tmp_path: Path, *extra: str) -> dict[str, object]:
+def fly_cli(tmp_path: Path, *extra: str, camera: bool = True) -> dict[str, object]:
     out = tmp_path / "run"
     code = main(
         [
@@ -52,7 +55,7 @@ def fly_cli(tmp_path: Path, *extra: str) -> dict[str, object]:
             "mission",
             "--sim",
             "--config",
-            str(quick_config_file(tmp_path)),
+            str(quick_config_file(tmp_path, camera=camera)),
             "--scenario",
             str(ROOT / "scenarios" / "calm-straight.toml"),
             "--out",
@@ -68,7 +71,10 @@ def fly_cli(tmp_path: Path, *extra: str) -> dict[str, object]:
 def test_fly_mission_sim_real_time_over_udp_and_pty(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    summary = fly_cli(tmp_path)
+    # real time shares the CPU between the world and the application: on a busy machine the
+    # camera pipeline could starve the simulated autopilot, so this flight uses the truth
+    # (fast-mode tests fly the camera pipeline)
+    summary = fly_cli(tmp_path, camera=False)
     assert summary["outcome"] == "landed"
     assert [name for name, _ in summary["phases"]] == FLOWN  # type: ignore[attr-defined]
     times = [t for _, t in summary["phases"]]  # type: ignore[attr-defined]

@@ -136,6 +136,8 @@ class Application:
         """the perception stage, called with each camera frame (None: frames are only counted)"""
         self.frames_received = 0
         """camera frames that reached the application (writer: the camera task)"""
+        self.fast = fast
+        """whether a virtual clock drives the loop (simulation only)"""
         self.control_charge_s = cfg.sim.fast_control_ms / 1e3 if fast else 0.0
         """virtual time a control step costs in fast mode, where computing takes none [s]"""
         self.streaming = False
@@ -147,7 +149,9 @@ class Application:
         self.supervisor = Supervisor(cfg.safety.stall_timeout_s, self._on_task_failure)
         self.t0 = 0.0
         self.extra_tasks: list[tuple[str, Callable[[], Any]]] = []
-        """(name, coroutine factory) of further tasks to run beside the core ones"""
+        """(name, coroutine factory) of further tasks to run beside the core ones, forever"""
+        self.one_shot_tasks: list[tuple[str, Callable[[], Any]]] = []
+        """(name, coroutine factory) of further tasks that end when their work is done"""
 
     # -- time and phases ---------------------------------------------------------------------
     def now(self) -> float:
@@ -215,7 +219,10 @@ class Application:
         extra = self.fault_delay_s(now) if self.fault_delay_s is not None else 0.0
         if self.control_charge_s or extra:
             await asyncio.sleep(self.control_charge_s + extra)
-        step_ms = (time.perf_counter() - start + self.control_charge_s + extra) * 1e3
+        # fast mode judges the charged (virtual) time only, so results do not depend on the
+        # machine's load; real time judges what the step really took
+        compute_s = 0.0 if self.fast else time.perf_counter() - start
+        step_ms = (compute_s + self.control_charge_s + extra) * 1e3
         if step_ms > self.cfg.nmpc.time_limit_ms:
             self.overruns += 1
             if self.overruns >= self.cfg.safety.max_consecutive_overruns:
@@ -290,6 +297,8 @@ class Application:
             sup.spawn("camera", self._camera_task(self.camera))
         for name, factory in self.extra_tasks:
             sup.spawn(name, factory())
+        for name, factory in self.one_shot_tasks:
+            sup.spawn(name, factory(), forever=False)
         interval = watchdog_interval_s()
         if interval is not None:
             sup.spawn("systemd_watchdog", self._systemd_watchdog_task(interval))

@@ -223,7 +223,7 @@ class DropMission:
     async def fly(self, app: Application) -> str:
         """Fly it; "landed" on a normal end (released or not; summary.json says which)."""
         app.set_phase(Phase.PREFLIGHT, "application started")
-        checks = await run_preflight(app)
+        checks = await run_preflight(app, dry_run=self.dry_run)
         failed = [c for c in checks if not c.ok]
         if failed or app.failsafe_event.is_set():
             why = "; ".join(f"{c.name}: {c.message}" for c in failed) or app.failsafe_reason
@@ -276,7 +276,7 @@ class DropMission:
     async def _phases(self, app: Application) -> str:
         cfg = app.cfg
         home = app.state.vehicle.p_I.copy()
-        self._tracker = make_tracker(cfg)
+        self._tracker = make_tracker(cfg, wall_clock_limits=not app.fast)
         self._enter(app, Phase.SEARCH, "at height with the load hanging")
         search = WaypointController(cfg, expanding_square(home, cfg.mission.search_leg_m))
         app.controller = search
@@ -412,7 +412,7 @@ class DropMission:
     async def _dry_run(self, app: Application) -> str:
         """Estimate, predict and solve at the control rate; send nothing, open nothing."""
         cfg = app.cfg
-        tracker = make_tracker(cfg)
+        tracker = make_tracker(cfg, wall_clock_limits=not app.fast)
         self._enter(app, Phase.TRACK, "dry run: computing without sending")
         period = 1.0 / cfg.control.rate_hz
         computed = would_release = 0
@@ -438,5 +438,5 @@ class DropMission:
             "release_condition_met": would_release,
             "first_release_condition_s": first_release,
         }
-        app.set_phase(Phase.LANDED, "dry run finished; nothing was sent")
+        app.set_phase(Phase.HOLD, "dry run finished; nothing was sent, the pilot has the vehicle")
         return "dry_run"

@@ -83,8 +83,11 @@ def config_sanity(cfg: Config) -> list[str]:
     return problems
 
 
-async def run_preflight(app: Application) -> list[Check]:
-    """Run every check; the list says which passed and why not."""
+async def run_preflight(app: Application, *, dry_run: bool = False) -> list[Check]:
+    """Run every check; the list says which passed and why not.
+
+    A dry run leaves the flight mode to the pilot: GUIDED is not requested.
+    """
     cfg, ap, state = app.cfg, app.autopilot, app.state
     checks: list[Check] = []
 
@@ -101,8 +104,11 @@ async def run_preflight(app: Application) -> list[Check]:
         return checks
     try:
         await ap.request_intervals()
-        await ap.set_mode("GUIDED")
-        add("guided", True, "GUIDED accepted")
+        if dry_run:
+            add("guided", True, "dry run: the mode stays the pilot's")
+        else:
+            await ap.set_mode("GUIDED")
+            add("guided", True, "GUIDED accepted")
     except CommandError as exc:
         add("guided", False, f"GUIDED not available: {exc}")
         return checks

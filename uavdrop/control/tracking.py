@@ -6,6 +6,8 @@ target prediction (or, before one exists, the newest target measurement).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from uavdrop.config import Config
@@ -118,6 +120,15 @@ class NmpcTracker:
 Tracker = PidTracker | NmpcTracker
 
 
-def make_tracker(cfg: Config) -> Tracker:
-    """The tracking controller of ``cfg.control.kind``."""
-    return NmpcTracker(cfg) if cfg.control.kind == "nmpc" else PidTracker(cfg)
+def make_tracker(cfg: Config, *, wall_clock_limits: bool = True) -> Tracker:
+    """The tracking controller of ``cfg.control.kind``.
+
+    Without ``wall_clock_limits`` (fast mode) the NMPC stops iterating on its iteration caps
+    only, never on the machine's time, so a simulated flight is the same on any machine.
+    """
+    if cfg.control.kind != "nmpc":
+        return PidTracker(cfg)
+    tracker = NmpcTracker(cfg)
+    if not wall_clock_limits:
+        tracker.nmpc.time_limit_ms = math.inf
+    return tracker

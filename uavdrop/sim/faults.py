@@ -214,23 +214,18 @@ def garbage(rng: random.Random) -> bytes:
     return bytes(rng.randrange(256) for _ in range(rng.randrange(1, 24)))
 
 
+def pilot_command(command: int, *params: float) -> bytes:
+    """A ground station's COMMAND_LONG to the simulated autopilot, as MAVLink bytes."""
+    mav = mavlink2.MAVLink(None, srcSystem=GCS_SYSTEM, srcComponent=GCS_COMPONENT)
+    p = [*params, *([0.0] * (7 - len(params)))]
+    return bytes(mav.command_long_encode(1, 1, command, 0, *p).pack(mav))
+
+
 def pilot_mode_command(mode: str) -> bytes:
     """A ground station's DO_SET_MODE to ArduCopter mode ``mode``, as MAVLink bytes."""
     number = MODE_NUMBERS.get(mode.upper())
     if number is None:
         raise ValueError(f"pilot mode {mode!r}: use one of {', '.join(MODE_NUMBERS)}")
-    mav = mavlink2.MAVLink(None, srcSystem=GCS_SYSTEM, srcComponent=GCS_COMPONENT)
-    msg = mav.command_long_encode(
-        1,
-        1,
-        mavlink2.MAV_CMD_DO_SET_MODE,
-        0,
-        mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-        number,
-        0,
-        0,
-        0,
-        0,
-        0,
+    return pilot_command(
+        mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number
     )
-    return bytes(msg.pack(mav))

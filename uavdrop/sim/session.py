@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import structlog
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from uavdrop.app import Application
 from uavdrop.config import Config
@@ -36,6 +37,7 @@ from uavdrop.sim.faults import (
     FaultyMavlinkStream,
     FaultySerialStream,
     garbage,
+    pilot_command,
     pilot_mode_command,
 )
 from uavdrop.sim.px4 import make_sim_autopilot
@@ -235,6 +237,21 @@ class SimSession:
         heading = math.radians(float(fault.params.get("direction_deg", 0.0)))
         log.warning("fault: wind gust", speed_mps=speed, direction_deg=math.degrees(heading))
         self.world.wind.set_extra((speed * math.cos(heading), speed * math.sin(heading), 0.0))
+
+    async def pilot_takes_off(self, alt_m: float) -> None:
+        """A simulated pilot arms, takes off to ``alt_m`` and holds in LOITER (for dry runs)."""
+        assert self.autopilot is not None
+        ap = self.autopilot
+        while not ap.ekf_ready:
+            await asyncio.sleep(0.1)
+        ap.handle_bytes(pilot_mode_command("GUIDED"), None)
+        while not ap.armed:
+            ap.handle_bytes(pilot_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), None)
+            await asyncio.sleep(0.5)
+        ap.handle_bytes(pilot_command(mavlink2.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, alt_m), None)
+        while ap.airframe.p_I[2] < 0.95 * alt_m:
+            await asyncio.sleep(0.1)
+        ap.handle_bytes(pilot_mode_command("LOITER"), None)
 
     def _task_done(self, task: asyncio.Task[Any]) -> None:
         if task.cancelled():
