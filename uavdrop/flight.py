@@ -83,6 +83,10 @@ async def _fly_sim(
         mav = make_autopilot_link(mav_stream, cfg, state)
         app, pipeline = build_app(cfg, state, mav, arduino, session.camera, fast=fast)
         session.attach(app)
+        if dry_run:  # a pilot flies the vehicle; the application only watches and computes
+            app.one_shot_tasks.append(
+                ("sim_pilot", lambda: session.pilot_takes_off(cfg.mission.takeoff_alt_m))
+            )
         mission = _pick_mission(cfg, app, scenario.duration_s, dry_run, identify)
         if log_path is not None:
             recorder = attach_recorder(
