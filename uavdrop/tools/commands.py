@@ -16,12 +16,12 @@ from uavdrop.config import ConfigError, load_config
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
-COMMANDS = ("identify",)
+COMMANDS = ("identify", "calibrate")
 """the subcommands :func:`run` handles"""
 
 
 def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add ``identify`` to the CLI's subcommands."""
+    """Add ``identify`` and ``calibrate`` to the CLI's subcommands."""
     ident = sub.add_parser(
         "identify", help="fit the inner loops of Eq. 7-8 (K, tau, dead time) from a flight log"
     )
@@ -33,12 +33,55 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     )
     ident.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
 
+    cal = sub.add_parser("calibrate", help="camera, camera mount and load-cell calibration")
+    cal_sub = cal.add_subparsers(dest="calibrate_command", required=True)
+    camera = cal_sub.add_parser("camera", help="intrinsics and distortion from checkerboards")
+    camera.add_argument("images", type=Path, nargs="+", help="checkerboard images")
+    camera.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
+    camera.add_argument("--square", type=float, default=0.025, help="square side [m]")
+    camera.add_argument("--out", type=Path, default=Path("camera.toml"), help="fragment to write")
+    mount = cal_sub.add_parser(
+        "mount", help="camera-to-body rotation from images of the load hanging at rest"
+    )
+    mount.add_argument("images", type=Path, nargs="+", help="images of the load at rest")
+    mount.add_argument(
+        "--attitude",
+        type=Path,
+        required=True,
+        help="CSV: image,roll_deg,pitch_deg,yaw_deg (the autopilot's ENU/FLU attitude per image)",
+    )
+    mount.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
+    mount.add_argument("--out", type=Path, default=Path("mount.toml"), help="fragment to write")
+    cell = cal_sub.add_parser("loadcell", help="tare and scale, stored in the board's EEPROM")
+    cell.add_argument("--port", required=True, help="the Arduino's serial port (or pty)")
+    cell.add_argument("--known-mass", type=float, help="the calibration mass [kg]")
+    cell.add_argument("--samples", type=int, default=80, help="samples per reading (80 Hz)")
+    only = cell.add_mutually_exclusive_group()
+    only.add_argument("--tare-only", action="store_true", help="set the zero, keep the scale")
+    only.add_argument("--scale-only", action="store_true", help="set the scale, keep the zero")
+    cell.add_argument(
+        "--yes", action="store_true", help="no prompts: the cell is already as asked (scripts)"
+    )
+    cell.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
+
 
 def run(args: argparse.Namespace) -> int:
     """Run ``args.command`` (one of :data:`COMMANDS`)."""
+    from uavdrop.tools.calibrate import CalibrationError
+    from uavdrop.tools.loadcell import LoadcellError
+
     try:
-        return _identify(args)
-    except ConfigError as exc:
+        if args.command == "identify":
+            return _identify(args)
+        if args.calibrate_command == "camera":
+            return _calibrate_camera(args)
+        if args.calibrate_command == "mount":
+            return _calibrate_mount(args)
+        return _calibrate_loadcell(args)
+    except LoadcellError as exc:
+        print(f"uavdrop: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except (ConfigError, CalibrationError) as exc:
         print(f"uavdrop: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
@@ -69,3 +112,114 @@ def _identify(args: argparse.Namespace) -> int:
         print("\n".join(report_lines(fits)))
         print(f"config fragment: {out}  (copy its [vehicle] keys into config.toml)")
     return EXIT_OK
+
+
+def _board(text: str) -> tuple[int, int]:
+    from uavdrop.tools.calibrate import CalibrationError
+
+    cols, _, rows = text.lower().partition("x")
+    if not (cols.isdigit() and rows.isdigit()) or int(cols) < 3 or int(rows) < 3:
+        raise CalibrationError(
+            f"--board {text}: give the inner corners as COLSxROWS, each 3 or more (e.g. 9x6)"
+        )
+    return int(cols), int(rows)
+
+
+def _calibrate_camera(args: argparse.Namespace) -> int:
+    from uavdrop.tools.calibrate import calibrate_camera, read_images
+
+    cols, rows = _board(args.board)
+    cal = calibrate_camera(read_images(args.images), cols, rows, args.square)
+    for name, err in cal.per_image_px.items():
+        print(f"{name}: reprojection error {err:.3f} px")
+    for name in cal.rejected:
+        print(f"{name}: no {cols}x{rows} board found, not used")
+    print(f"RMS reprojection error {cal.rms_px:.3f} px over {len(cal.per_image_px)} views")
+    args.out.write_text(cal.fragment(), encoding="utf-8")
+    print(cal.fragment(), end="")
+    print(f"config fragment: {args.out}  (copy its keys into [camera] of config.toml)")
+    return EXIT_OK
+
+
+def _calibrate_mount(args: argparse.Namespace) -> int:
+    import csv
+
+    from uavdrop.perception.detection import NotFound
+    from uavdrop.perception.geometry import CameraModel
+    from uavdrop.perception.load_detector import LoadDetector
+    from uavdrop.tools.calibrate import (
+        CalibrationError,
+        attitude_matrix,
+        calibrate_mount,
+        read_images,
+    )
+
+    cfg = load_config(args.config)
+    with args.attitude.open(encoding="utf-8") as f:
+        rows = {Path(r[0]).name: r[1:] for r in csv.reader(f) if r and not r[0].startswith("#")}
+    camera = CameraModel.from_config(cfg.camera)
+    detector = LoadDetector(camera, cfg.load.cable_length_m, cfg.perception)
+    pixels, attitudes = [], []
+    for name, image in read_images(args.images):
+        row = rows.get(Path(name).name)
+        if row is None or len(row) != 3:
+            raise CalibrationError(
+                f"{args.attitude}: no line 'image,roll_deg,pitch_deg,yaw_deg' for {Path(name).name}"
+            )
+        R_I_B = attitude_matrix(*(float(x) for x in row))
+        found = detector.detect(image, R_I_B)
+        if isinstance(found, NotFound):
+            print(f"{name}: load not found ({found}), not used")
+            continue
+        pixels.append(found.load_px)
+        attitudes.append(R_I_B)
+    cal = calibrate_mount(camera, pixels, attitudes, cfg.load.cable_length_m)
+    args.out.write_text(cal.fragment(), encoding="utf-8")
+    print(cal.fragment(), end="")
+    print(f"config fragment: {args.out}  (copy mount_rpy_deg into [camera] of config.toml)")
+    return EXIT_OK
+
+
+def _calibrate_loadcell(args: argparse.Namespace) -> int:
+    import asyncio
+    import dataclasses
+
+    from uavdrop.links.arduino import ArduinoLink
+    from uavdrop.state import SharedState
+    from uavdrop.tools.loadcell import LoadcellError, calibrate_loadcell
+
+    if args.yes and not (args.tare_only or args.scale_only):
+        raise LoadcellError(
+            "--yes needs --tare-only or --scale-only: the load must change between the readings"
+        )
+    cfg = load_config(args.config)
+    links = dataclasses.replace(cfg.links, arduino_port=args.port)
+
+    async def prompt(what: str) -> None:
+        if args.yes:
+            print(f"{what}: assumed done (--yes)")
+            return
+        await asyncio.to_thread(input, f"{what}, then press Enter: ")
+
+    async def go() -> int:
+        link = ArduinoLink(links, SharedState())
+        task = asyncio.create_task(link.run())
+        try:
+            cal = await calibrate_loadcell(
+                link,
+                prompt,
+                known_mass_kg=args.known_mass,
+                tare=not args.scale_only,
+                scale=not args.tare_only,
+                samples=args.samples,
+            )
+        finally:
+            task.cancel()
+        print(
+            f"stored: offset {cal.offset} counts (was {cal.previous[0]}), scale "
+            f"{cal.scale_nn} nN/count (was {cal.previous[1]}); noise {cal.noise_n * 1e3:.1f} mN"
+        )
+        print(cal.fragment(args.port), end="")
+        return EXIT_OK
+
+    return asyncio.run(go())
