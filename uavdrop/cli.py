@@ -106,6 +106,16 @@ def _parser() -> argparse.ArgumentParser:
     bench_nmpc.add_argument(
         "--gap-samples", type=int, default=20, help="states re-solved by ipopt for the cost gap"
     )
+    bench_fuzz = bench_sub.add_parser(
+        "fuzz", help="fuzz the Arduino line parser and the MAVLink intake (hypothesis)"
+    )
+    bench_fuzz.add_argument("--inputs", type=int, default=1_000_000, help="inputs per target")
+    bench_fuzz.add_argument(
+        "--target", choices=("arduino", "mavlink", "both"), default="both", help="which intake"
+    )
+    bench_fuzz.add_argument("--limit-ms", type=float, default=50.0, help="per-input time limit")
+    bench_fuzz.add_argument("--seed", type=int, default=0, help="hypothesis seed")
+    bench_fuzz.add_argument("--json", action="store_true", help="print JSON instead of lines")
     log_commands.add_parsers(sub)
     tool_commands.add_parsers(sub)
     return p
@@ -170,6 +180,10 @@ def _bench(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             gap_samples=args.gap_samples,
         )
+    if args.bench_command == "fuzz":
+        from uavdrop.links.fuzz import main as fuzz_main
+
+        return fuzz_main(args)
     return EXIT_BAD_INPUT  # pragma: no cover - argparse requires a bench
 
 

@@ -463,7 +463,8 @@ class MavlinkLink:
             log.debug("mavlink parse error", error=str(exc))
             return
         for msg in messages:
-            if msg.get_type() == "BAD_DATA":
+            if msg.get_type() == "BAD_DATA" or isinstance(msg, mavlink2.MAVLink_unknown):
+                # an unknown id cannot be checked (no CRC_EXTRA): a damaged id, or a foreign dialect
                 self.state.health.mavlink_errors += 1
                 continue
             if (
