@@ -39,6 +39,12 @@ def _parser() -> argparse.ArgumentParser:
     mission = fly_sub.add_parser("mission", help="arm, take off, fly the mission, land")
     mission.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
     mission.add_argument("--sim", action="store_true", help="fly the simulated world")
+    mission.add_argument(
+        "--sitl",
+        metavar="URL",
+        help="fly an external ArduPilot SITL's vehicle (e.g. tcp:127.0.0.1:5760) with the "
+        "simulated load, target, camera and Arduino (implies --sim, real time)",
+    )
     mission.add_argument("--fast", action="store_true", help="with --sim: virtual clock, no wait")
     mission.add_argument("--out", type=Path, help="folder for summary.json (default: [log] dir)")
     mission.add_argument(
@@ -106,6 +112,13 @@ def _parser() -> argparse.ArgumentParser:
     bench_nmpc.add_argument(
         "--gap-samples", type=int, default=20, help="states re-solved by ipopt for the cost gap"
     )
+    bench_perc = bench_sub.add_parser(
+        "perception", help="classical vs CNN detectors on held-out rendered frames, one core"
+    )
+    bench_perc.add_argument("--json", action="store_true", help="print JSON instead of lines")
+    bench_perc.add_argument("--sequences", type=int, default=12, help="held-out sequences")
+    bench_perc.add_argument("--frames", type=int, default=30, help="frames per sequence (30 Hz)")
+    bench_perc.add_argument("--seed", type=int, default=2024, help="seed of the held-out scenes")
     bench_fuzz = bench_sub.add_parser(
         "fuzz", help="fuzz the Arduino line parser and the MAVLink intake (hypothesis)"
     )
@@ -116,6 +129,12 @@ def _parser() -> argparse.ArgumentParser:
     bench_fuzz.add_argument("--limit-ms", type=float, default=50.0, help="per-input time limit")
     bench_fuzz.add_argument("--seed", type=int, default=0, help="hypothesis seed")
     bench_fuzz.add_argument("--json", action="store_true", help="print JSON instead of lines")
+    bench_kill = bench_sub.add_parser(
+        "durability", help="SIGKILL simulated flights at random moments; what the log kept"
+    )
+    bench_kill.add_argument("--kills", type=int, default=20, help="flights to kill")
+    bench_kill.add_argument("--seed", type=int, default=0, help="seed of the kill times")
+    bench_kill.add_argument("--json", action="store_true", help="print JSON instead of lines")
     log_commands.add_parsers(sub)
     tool_commands.add_parsers(sub)
     return p
@@ -170,6 +189,13 @@ def _bench(args: argparse.Namespace) -> int:
 
         print_report(bench_estimation(args.scenario, args.seed, args.duration), args.json)
         return EXIT_OK
+    if args.bench_command == "perception":
+        from uavdrop.perception.bench_heldout import bench_perception
+        from uavdrop.perception.bench_heldout import print_report as print_perception
+
+        result = bench_perception(args.sequences, args.frames, args.seed)
+        print_perception(result, args.json)
+        return EXIT_OK
     if args.bench_command == "nmpc":
         from uavdrop.control.nmpc_bench import main as bench_nmpc_main
 
@@ -180,6 +206,10 @@ def _bench(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             gap_samples=args.gap_samples,
         )
+    if args.bench_command == "durability":
+        from uavdrop.log.durability import main as durability_main
+
+        return durability_main(args)
     if args.bench_command == "fuzz":
         from uavdrop.links.fuzz import main as fuzz_main
 
@@ -191,6 +221,11 @@ def _fly(args: argparse.Namespace) -> int:
     from uavdrop.flight import fly_real, fly_sim
     from uavdrop.sim.scenario import load_scenario
 
+    if args.sitl:
+        if args.fast:
+            print("uavdrop: --sitl runs in real time; drop --fast", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        args.sim = True
     for flag in ("fast", "scenario", "seed"):
         if getattr(args, flag) not in (None, False) and not args.sim:
             print(
@@ -219,6 +254,7 @@ def _fly(args: argparse.Namespace) -> int:
             dry_run=args.dry_run,
             log_path=log_path,
             identify=args.identify,
+            sitl_url=args.sitl,
         )
         if args.sim
         else fly_real(cfg, dry_run=args.dry_run, log_path=log_path, identify=args.identify)

@@ -72,11 +72,19 @@ def make_mission(cfg: Config, app: Application, duration_s: float, dry_run: bool
 
 
 async def _fly_sim(
-    scenario: Scenario, fast: bool, dry_run: bool, log_path: Path | None, identify: bool
+    scenario: Scenario,
+    fast: bool,
+    dry_run: bool,
+    log_path: Path | None,
+    identify: bool,
+    *,
+    sitl_url: str | None = None,
 ) -> FlightSummary:
     cfg = scenario.config
     state = SharedState()
-    session = SimSession(cfg, fast=fast, seed=scenario.seed, faults=scenario.faults)
+    session = SimSession(
+        cfg, fast=fast, seed=scenario.seed, faults=scenario.faults, sitl_url=sitl_url
+    )
     mav_stream, arduino = await session.start(state)
     recorder = None
     try:
@@ -187,10 +195,16 @@ def fly_sim(
     dry_run: bool = False,
     log_path: Path | None = None,
     identify: bool = False,
+    sitl_url: str | None = None,
 ) -> FlightSummary:
     """Fly ``scenario`` in the simulated world; ``fast`` runs it on a virtual clock;
-    ``identify`` flies the identification plan instead of the drop mission."""
-    return clock.run(_fly_sim(scenario, fast, dry_run, log_path, identify), virtual=fast)
+    ``identify`` flies the identification plan instead of the drop mission; ``sitl_url``
+    flies an external SITL's vehicle with the simulated load, target, camera and Arduino."""
+    if sitl_url is not None and fast:
+        raise ValueError("a SITL runs in real time: --sitl cannot be combined with --fast")
+    return clock.run(
+        _fly_sim(scenario, fast, dry_run, log_path, identify, sitl_url=sitl_url), virtual=fast
+    )
 
 
 def fly_real(

@@ -43,6 +43,7 @@ from uavdrop.sim.faults import (
 from uavdrop.sim.px4 import make_sim_autopilot
 from uavdrop.sim.renderer import SceneSnapshot
 from uavdrop.sim.scenario import Fault
+from uavdrop.sim.sitl import SitlCoupler, TeeStream
 from uavdrop.sim.truth import provide_truth
 from uavdrop.sim.world import World
 from uavdrop.state import Phase, SharedState
@@ -100,6 +101,10 @@ class SimSession:
     seed: int = 0
     faults: tuple[Fault, ...] = ()
     """the scenario's timed faults, counted from :meth:`start`"""
+    sitl_url: str | None = None
+    """fly an external SITL's vehicle (one-way coupling, ``sim/sitl.py``) instead of ours"""
+    sitl: SitlCoupler | None = None
+    """the coupling to the SITL, once started"""
     fault_clock: FaultClock = field(init=False)
     world: World | None = None
     autopilot: SimAutopilot | None = None
@@ -126,6 +131,8 @@ class SimSession:
         self.fault_clock = FaultClock(self.faults, loop.time())
         ap_end: ByteStream
         app_end: ByteStream
+        if self.sitl_url is not None:
+            return await self._start_sitl(state, self.sitl_url)
         if self.fast:
             ap_end, app_end = memory_pipe()
         else:
@@ -140,6 +147,16 @@ class SimSession:
         self.world = world
         faulty_ap_end = FaultyMavlinkStream(ap_end, self.fault_clock, self.seed)
         self.autopilot = make_sim_autopilot(faulty_ap_end, cfg, world, on_release=self._release)
+        self._tasks.append(loop.create_task(self.autopilot.run(), name="sim_autopilot"))
+        link = self._start_world(state, world)
+        for task in self._tasks:
+            task.add_done_callback(self._task_done)
+        return app_end, link
+
+    def _start_world(self, state: SharedState, world: World) -> ArduinoLink:
+        """The Arduino, camera, truth, monitor and fault tasks around ``world``; the link."""
+        cfg = self.cfg
+        loop = asyncio.get_running_loop()
         self.arduino = SimArduino(
             cfg.sim, lambda: world.tension_n, seed=self.seed, on_release=self._release
         )
@@ -161,8 +178,7 @@ class SimSession:
                 ),
             )
             self.camera = FaultyCamera(source, clock)
-        self._tasks = [
-            loop.create_task(self.autopilot.run(), name="sim_autopilot"),
+        self._tasks += [
             loop.create_task(self.arduino.run(), name="sim_arduino"),
             loop.create_task(self._monitor(state), name="sim_monitor"),
             loop.create_task(self._timed_faults(), name="sim_faults"),
@@ -173,9 +189,7 @@ class SimSession:
                     provide_truth(world, state, cfg, self.target_visible), name="truth"
                 )
             )
-        for task in self._tasks:
-            task.add_done_callback(self._task_done)
-        return app_end, link
+        return link
 
     def _release(self) -> None:
         """The gripper opened (either backend): note when, then let the load fall."""
@@ -183,6 +197,21 @@ class SimSession:
         if self.gripper_opened_s is None:
             self.gripper_opened_s = asyncio.get_running_loop().time() - self.fault_clock.t0
         self.world.release()
+
+    async def _start_sitl(self, state: SharedState, url: str) -> tuple[ByteStream, ArduinoLink]:
+        """The world around an external SITL: its telemetry moves our pinned vehicle."""
+        cfg = self.cfg
+        world = World.from_config(cfg)
+        self.world = world
+        coupler = SitlCoupler(world, cfg.sim.physics_hz)
+        self.sitl = coupler
+        stream = TeeStream(await open_stream(url, cfg.links.mavlink_baud), coupler)
+        self._streams.append(stream)
+        link = self._start_world(state, world)
+        self._tasks.append(asyncio.get_running_loop().create_task(coupler.run(), name="sitl"))
+        for task in self._tasks:
+            task.add_done_callback(self._task_done)
+        return stream, link
 
     def target_visible(self, t: float) -> bool:
         """Whether the camera could see the target at loop time ``t`` (camera faults)."""
@@ -200,7 +229,7 @@ class SimSession:
     async def _timed_faults(self) -> None:
         """Faults that happen at an instant: pilot takeover; on a pty, unplug and garbage."""
         loop = asyncio.get_running_loop()
-        assert self.autopilot is not None and self.arduino is not None
+        assert self.arduino is not None
         pending = sorted(self.faults, key=lambda f: f.t_s)
         unplugged_until: float | None = None
         gust_now: Fault | None = None
@@ -213,7 +242,7 @@ class SimSession:
             rel = now - self.fault_clock.t0
             while pending and pending[0].t_s <= rel:
                 fault = pending.pop(0)
-                if fault.kind == "pilot_takeover":
+                if fault.kind == "pilot_takeover" and self.autopilot is not None:
                     mode = str(fault.params.get("mode", "LOITER"))
                     log.warning("fault: pilot takes over", mode=mode)
                     self.autopilot.handle_bytes(pilot_mode_command(mode), None)
@@ -299,6 +328,7 @@ class SimSession:
                 None if self.gripper_opened_s is None else round(self.gripper_opened_s, 3)
             ),
             "sim_errors": list(self.errors),
+            **({"sitl_messages": self.sitl.messages} if self.sitl is not None else {}),
         }
 
     async def stop(self) -> None:

@@ -267,6 +267,19 @@ class World:
 
     # --- the gripper ---------------------------------------------------------------------------
 
+    def drive_vehicle(self, p_I: Sequence[float], v_I: Sequence[float]) -> None:
+        """Place a ``pinned`` vehicle where an external simulator says it is [m, m/s in I].
+
+        The one-way coupling of SITL flights: the load, the cable and the camera follow the
+        vehicle's reported motion (through the cable constraint at the next step); the vehicle
+        does not feel the load. Raises RuntimeError unless the world is pinned.
+        """
+        if not self.pinned:
+            raise RuntimeError("drive_vehicle needs a pinned world (World(..., pinned=True))")
+        self._s[0:3] = _vec3("p_I", p_I)
+        self._s[3:6] = _vec3("v_I", v_I)
+        self._airborne = self._s[2] > 0
+
     def release(self) -> None:
         """Open the gripper: the load falls from now on (a second call does nothing)."""
         if self._mode in (LoadMode.RELEASED, LoadMode.LANDED):
