@@ -135,6 +135,12 @@ def _parser() -> argparse.ArgumentParser:
     bench_kill.add_argument("--kills", type=int, default=20, help="flights to kill")
     bench_kill.add_argument("--seed", type=int, default=0, help="seed of the kill times")
     bench_kill.add_argument("--json", action="store_true", help="print JSON instead of lines")
+    bench_kill = bench_sub.add_parser(
+        "durability", help="SIGKILL simulated flights at random moments; what the log kept"
+    )
+    bench_kill.add_argument("--kills", type=int, default=20, help="flights to kill")
+    bench_kill.add_argument("--seed", type=int, default=0, help="seed of the kill times")
+    bench_kill.add_argument("--json", action="store_true", help="print JSON instead of lines")
     log_commands.add_parsers(sub)
     tool_commands.add_parsers(sub)
     return p
@@ -206,6 +212,10 @@ def _bench(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             gap_samples=args.gap_samples,
         )
+    if args.bench_command == "durability":
+        from uavdrop.log.durability import main as durability_main
+
+        return durability_main(args)
     if args.bench_command == "durability":
         from uavdrop.log.durability import main as durability_main
 

@@ -5,7 +5,9 @@
 same N worlds for every case, so cases compare pair-wise). Each run is a scenario file
 ``DIR/scenarios/<case>-<seed>.toml`` whose ``[[faults]]`` inject the fault on the real links
 (:mod:`uavdrop.sim.faults`), flown in fast mode by the campaign's parallel runner, so any run can
-be re-flown alone with ``uavdrop fly mission --sim --fast --scenario <file>``.
+be re-flown alone with ``uavdrop fly mission --sim --fast --scenario <file>``. Each run's summary
+lands in ``DIR/runs/<case>-<seed>.json`` as it ends; a campaign started again on the same
+``--out`` reuses them (an interrupted campaign resumes). The quick runs fly first.
 
 Cases that do not concern the camera fly with ``[estimation] source = "truth"`` and the renderer
 off (ten times faster); the camera cases (frozen, lost, occluded, the target leaving the view and
@@ -86,6 +88,11 @@ class FaultCase:
     """whether the fault, while active, takes away what the interlock's conditions rely on"""
     fault_at_s: float | None = FAULT_AT_S
     """when the fault starts (None: found in the flight, see :func:`fault_start`)"""
+
+    @property
+    def camera(self) -> bool:
+        """Whether it flies the camera pipeline (rendered frames), the slow kind of run."""
+        return dict(self.config.get("estimation", {})).get("source") != "truth"
 
     def faults_for(self, seed: int) -> list[dict[str, Any]]:
         """The fault tables of run ``seed`` (the gust blows from a seeded direction)."""
@@ -373,6 +380,7 @@ def run_fault_campaign(
     if not (config_path.exists() and config_path.samefile(source_config)):
         config_path.write_bytes(source_config.read_bytes())
     seeds = run_seeds(seed, runs_per_fault)
+    (out / "runs").mkdir(exist_ok=True)
     tasks: list[RunTask] = []
     case_of: dict[int, FaultCase] = {}
     for case in cases:
@@ -384,8 +392,15 @@ def run_fault_campaign(
             tasks.append(RunTask(len(tasks), run_seed, path, config_path, fly_fast))
     verdicts: dict[int, Verdict] = {}
 
-    def on_done(task: RunTask, outcome: RunOutcome) -> None:
+    def record_path(task: RunTask) -> Path:
+        return out / "runs" / f"{case_of[task.index].name}-{task.seed}.json"
+
+    def on_done(task: RunTask, outcome: RunOutcome, *, flown: bool = True) -> None:
         case = case_of[task.index]
+        if flown:
+            record: dict[str, Any] = {"summary": outcome.summary, "error": outcome.error}
+            record["wall_time_s"] = outcome.wall_time_s
+            record_path(task).write_text(json.dumps(record) + "\n", encoding="utf-8")
         verdict = judge(case, outcome)
         verdicts[task.index] = verdict
         if progress is not None:
@@ -398,7 +413,17 @@ def run_fault_campaign(
             )
 
     start = time.perf_counter()
-    _fly_all(tasks, min(jobs or default_jobs(), len(tasks)), on_done)
+    to_fly = []
+    for task in tasks:  # a run flown before in ``out`` (an interrupted campaign) is reused
+        path = record_path(task)
+        if path.exists():
+            old = json.loads(path.read_text(encoding="utf-8"))
+            on_done(task, RunOutcome(old["summary"], old["error"], old["wall_time_s"]), flown=False)
+        else:
+            to_fly.append(task)
+    to_fly.sort(key=lambda t: case_of[t.index].camera)  # the quick runs first
+    if to_fly:
+        _fly_all(to_fly, min(jobs or default_jobs(), len(to_fly)), on_done)
     entries = [
         summarize_case(case, [verdicts[i] for i in range(len(tasks)) if case_of[i] is case])
         for case in cases
