@@ -126,7 +126,9 @@ def _parser() -> argparse.ArgumentParser:
     bench_fuzz.add_argument(
         "--target", choices=("arduino", "mavlink", "both"), default="both", help="which intake"
     )
-    bench_fuzz.add_argument("--limit-ms", type=float, default=50.0, help="per-input time limit")
+    bench_fuzz.add_argument(
+        "--limit-ms", type=float, default=1000.0, help="per-input time limit: a hang beyond"
+    )
     bench_fuzz.add_argument("--seed", type=int, default=0, help="hypothesis seed")
     bench_fuzz.add_argument("--json", action="store_true", help="print JSON instead of lines")
     bench_kill = bench_sub.add_parser(

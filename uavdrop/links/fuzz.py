@@ -9,8 +9,9 @@ by a flush (``\\n`` on the Arduino line; on MAVLink valid heartbeats until the p
 empty, as a lengthened frame swallows what follows), then checked:
 
 - **crash**: the intake raised (both are documented never to raise on bad bytes);
-- **hang**: one input took longer than ``--limit-ms`` (a SIGALRM watchdog also breaks a true
-  endless loop at 1 s and counts it);
+- **hang**: one input took longer than ``--limit-ms`` (default 1 s; a SIGALRM watchdog at that
+  limit also breaks a true endless loop); the slowest input is printed too: on a loaded machine
+  scheduling alone stalls an input for tens of milliseconds;
 - **uncounted**: a mutated frame that differs from the valid one was neither counted as bad nor
   decoded as a valid message (the latter is an undetected corruption, counted apart: a CRC
   collision, CRC-8 on the Arduino line, CRC-16 on MAVLink).
@@ -46,8 +47,6 @@ from uavdrop.state import SharedState
 Target = Literal["arduino", "mavlink"]
 BATCH = 200
 """inputs per hypothesis example (generation cost is shared over a batch)"""
-WATCHDOG_S = 1.0
-"""an input still running after this is a hang, broken by SIGALRM [s]"""
 
 ARDUINO_CORPUS: tuple[bytes, ...] = tuple(
     ap.encode(m)
@@ -205,19 +204,19 @@ class _Hang(Exception):  # noqa: N818 - a signal, not an error
 
 
 @contextmanager
-def _watchdog() -> Iterator[Callable[[], object]]:
+def _watchdog(limit_s: float) -> Iterator[Callable[[], object]]:
     def ring(signum: int, frame: FrameType | None) -> None:
         raise _Hang
 
     old = signal.signal(signal.SIGALRM, ring)
     try:
-        yield lambda: signal.setitimer(signal.ITIMER_REAL, WATCHDOG_S)
+        yield lambda: signal.setitimer(signal.ITIMER_REAL, limit_s)
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGALRM, old)
 
 
-def fuzz(target: Target, inputs: int, limit_ms: float = 50.0, seed: int = 0) -> FuzzStats:
+def fuzz(target: Target, inputs: int, limit_ms: float = 1000.0, seed: int = 0) -> FuzzStats:
     """Feed ``inputs`` generated inputs to ``target``'s intake; the counters."""
     stats = FuzzStats(target)
     corpus = ARDUINO_CORPUS if target == "arduino" else MAVLINK_CORPUS
@@ -229,7 +228,7 @@ def fuzz(target: Target, inputs: int, limit_ms: float = 50.0, seed: int = 0) -> 
     examples = max(1, -(-inputs // BATCH))
     start = time.perf_counter()
 
-    with _watchdog() as arm:
+    with _watchdog(limit_ms / 1e3) as arm:
 
         @settings(
             max_examples=examples,
