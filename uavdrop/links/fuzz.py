@@ -93,7 +93,8 @@ class FuzzStats:
     uncounted: int = 0
     """mutated frames neither counted as bad nor decoded"""
     undetected: int = 0
-    """mutated frames that decoded as a valid message (checksum collisions)"""
+    """mutated frames that decoded as a valid message (a splice that is a whole valid frame, an
+    equivalent spelling such as a lower-case checksum, or a checksum collision)"""
     bad_counted: int = 0
     """bad lines or frames the intake counted"""
     slowest_ms: float = 0.0
@@ -139,15 +140,17 @@ def mavlink_link() -> tuple[MavlinkLink, SharedState]:
 
 
 def check_mavlink(link: MavlinkLink, state: SharedState, data: bytes) -> Verdict:
-    """Feed ``data`` then valid heartbeats to ``link``; its errors and messages.
+    """Feed ``data`` then valid heartbeats to ``link``; its errors and the valid frames decoded
+    (from any system: a frame of another system id is valid, and ignored by the link).
 
     The heartbeats resynchronise the parser, so each input starts from a clean state.
     """
+    parser = link._mav  # its counters: frames decoded from any system; bytes still waiting
     before = state.health.mavlink_errors
-    received = sum(link.received.values())
+    packets = parser.total_packets_received
     link.feed(data, 0.0)
-    decoded = sum(link.received.values()) - received
-    parser = link._mav  # how many bytes still wait for the rest of a frame
+    bad = state.health.mavlink_errors - before  # bad data, unknown ids, unusable messages
+    decoded = max(0, parser.total_packets_received - packets - bad)
     for _ in range(_FLUSH_FRAMES):
         if parser.buf_len() == 0:
             break
