@@ -176,3 +176,8 @@ def test_the_gust_fault_blows_along_its_bearing() -> None:
     session._set_gust(None)
     assert session.world.wind.velocity_I == pytest.approx(before)
     assert math.isfinite(float(extra[0]))
+
+
+def test_the_normal_return_after_a_release_is_no_failsafe() -> None:
+    v = verdict_of("gust_beyond_design", released(20.0, 0.1))
+    assert v.unsafe_release is None and v.time_to_failsafe_s is None

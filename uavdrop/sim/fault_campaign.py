@@ -25,7 +25,8 @@ A run is judged from its summary (see :func:`judge`):
   application task died (the supervisor's ``task <name> raised|stopped``); the deliberate
   failsafes (link loss, overrun, non-finite estimates, controller failure reported as such) are
   not exceptions;
-- **time to failsafe**: from the fault's start to the first ``failsafe`` or ``return`` phase.
+- **time to failsafe**: from the fault's start to the first ``failsafe`` phase, or ``return``
+  phase other than the normal one after the egress, at or after the fault's start.
 """
 
 from __future__ import annotations
@@ -252,12 +253,17 @@ def judge(case: FaultCase, outcome: RunOutcome) -> Verdict:
     phases = [(str(name), float(t)) for name, t in s.get("phases", [])]
     final = phases[-1][0] if phases else "none"
     start = fault_start(case, s)
-    failsafe_t = next((t for name, t in phases if name in _FAILSAFE_PHASES), None)
-    ttf = (
-        None
-        if start is None or failsafe_t is None or failsafe_t < start
-        else round(failsafe_t - start, 3)
+    failsafe_t = next(
+        (
+            t
+            for i, (name, t) in enumerate(phases)
+            if start is not None
+            and t >= start
+            and (name == "failsafe" or (name == "return" and phases[i - 1][0] != "egress"))
+        ),
+        None,
     )
+    ttf = None if start is None or failsafe_t is None else round(failsafe_t - start, 3)
     unhandled = _unhandled(s)
     reason = str(s.get("failsafe_reason") or s.get("end_reason") or "")
     reason = _NUMBER.sub("#", reason)
