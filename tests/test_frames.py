@@ -74,3 +74,13 @@ def test_load_angles_and_rates_invert_eq2_eq3() -> None:
     ) / (2 * h)
     assert frames.load_angle_jacobian(phi, theta) @ np.array([dphi, dtheta]) == pytest.approx(ndot)
     assert frames.load_angle_rates(phi, theta, ndot) == pytest.approx((dphi, dtheta), rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    "rpy", [(0.1, 0.2, 0.3), (-1.0, 1.2, -3.0), (0.5, -0.4, 2.9)], ids=["small", "large", "mixed"]
+)
+def test_euler_matrix_is_yaw_pitch_roll_composition(rpy: tuple[float, float, float]) -> None:
+    roll, pitch, yaw = rpy
+    expected = frames.rot_z(yaw) @ frames.rot_y(pitch) @ frames.rot_x(roll)
+    assert frames.euler_to_matrix(*rpy) == pytest.approx(expected, abs=1e-15)
+    assert frames.matrix_to_euler(expected) == pytest.approx(rpy)

@@ -12,6 +12,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import cv2
+
 from uavdrop import clock
 from uavdrop.app import Application, FlightSummary
 from uavdrop.config import Config
@@ -81,6 +83,8 @@ async def _fly_sim(
     sitl_url: str | None = None,
 ) -> FlightSummary:
     cfg = scenario.config
+    if fast:  # one OpenCV thread: on a 2-core companion two cost more than they give
+        cv2.setNumThreads(1)
     state = SharedState()
     session = SimSession(
         cfg, fast=fast, seed=scenario.seed, faults=scenario.faults, sitl_url=sitl_url

@@ -38,8 +38,20 @@ def rot_z(a: float) -> Vec:
 
 
 def euler_to_matrix(roll: float, pitch: float, yaw: float) -> Vec:
-    """Z-Y-X Euler angles [rad] to the rotation matrix R (the paper's ^I R_B for ENU/FLU)."""
-    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+    """Z-Y-X Euler angles [rad] to the rotation matrix R (the paper's ^I R_B for ENU/FLU).
+
+    Written out as Rz(yaw) Ry(pitch) Rx(roll): called on every physics step and message.
+    """
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def matrix_to_euler(R: Vec) -> tuple[float, float, float]:
