@@ -137,12 +137,6 @@ def _parser() -> argparse.ArgumentParser:
     bench_kill.add_argument("--kills", type=int, default=20, help="flights to kill")
     bench_kill.add_argument("--seed", type=int, default=0, help="seed of the kill times")
     bench_kill.add_argument("--json", action="store_true", help="print JSON instead of lines")
-    bench_kill = bench_sub.add_parser(
-        "durability", help="SIGKILL simulated flights at random moments; what the log kept"
-    )
-    bench_kill.add_argument("--kills", type=int, default=20, help="flights to kill")
-    bench_kill.add_argument("--seed", type=int, default=0, help="seed of the kill times")
-    bench_kill.add_argument("--json", action="store_true", help="print JSON instead of lines")
     log_commands.add_parsers(sub)
     tool_commands.add_parsers(sub)
     return p
