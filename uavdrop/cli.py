@@ -212,10 +212,6 @@ def _bench(args: argparse.Namespace) -> int:
         from uavdrop.log.durability import main as durability_main
 
         return durability_main(args)
-    if args.bench_command == "durability":
-        from uavdrop.log.durability import main as durability_main
-
-        return durability_main(args)
     if args.bench_command == "fuzz":
         from uavdrop.links.fuzz import main as fuzz_main
 
