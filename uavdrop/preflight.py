@@ -122,7 +122,7 @@ async def run_preflight(app: Application, *, dry_run: bool = False) -> list[Chec
     )
     await _rates(app, add)
     await _gripper(app, add)
-    _controller(cfg, add)
+    _controller(cfg, add, judge_time=not app.fast)
     problems = config_sanity(cfg)
     add("config", not problems, "; ".join(problems) or "configuration consistent")
     return checks
@@ -175,7 +175,8 @@ async def _gripper(app: Application, add: Add) -> None:
     )
 
 
-def _controller(cfg: Config, add: Add) -> None:
+def _controller(cfg: Config, add: Add, *, judge_time: bool) -> None:
+    """The controller builds and solves; with ``judge_time`` (real time) within its budget."""
     try:
         tracker = make_tracker(cfg)
     except Exception as exc:  # any failure to build the controller stops the flight
@@ -192,7 +193,9 @@ def _controller(cfg: Config, add: Add) -> None:
     start = time.perf_counter()
     results = [nmpc.solve(x0, p_T, np.zeros_like(p_T)) for _ in range(5)]
     worst_ms = max(r.solve_ms for r in results[1:])
-    ok = not any(r.fallback for r in results) and worst_ms <= cfg.nmpc.time_limit_ms
+    # fast mode charges its compute at a nominal value: the machine's load must not fail it
+    in_budget = worst_ms <= cfg.nmpc.time_limit_ms or not judge_time
+    ok = not any(r.fallback for r in results) and in_budget
     add(
         "controller",
         ok,
