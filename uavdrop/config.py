@@ -308,7 +308,12 @@ class PerceptionConfig:
     need them tuned on recorded frames.
     """
 
-    detector: Literal["classical"] = spec("detector models: colour/contrast rules")
+    detector: Literal["classical", "cnn"] = spec(
+        "detector models: colour/contrast rules, or the shipped CNNs (perception/cnn.py)"
+    )
+    cnn_model_dir: str = spec(
+        "directory holding cable_seg.onnx and target_det.onnx; empty: the shipped models"
+    )
     redetect_every_frames: int = spec(
         "the target detector re-checks the whole frame every K tracked frames [-]", ge=1, le=1000
     )

@@ -24,10 +24,9 @@ from uavdrop.config import Config
 from uavdrop.estimation.load_ukf import LoadUKF
 from uavdrop.estimation.pose_history import PoseHistory
 from uavdrop.perception.camera import Frame
+from uavdrop.perception.cnn import make_detectors
 from uavdrop.perception.detection import NotFound
 from uavdrop.perception.geometry import CameraModel
-from uavdrop.perception.load_detector import LoadDetector
-from uavdrop.perception.target_detector import TargetTracker
 from uavdrop.prediction.bezier import BezierPredictor
 from uavdrop.state import SharedState, TargetTrack, Vec
 
@@ -57,8 +56,7 @@ class EstimationPipeline:
         self.state = state
         self.fast = fast
         camera = CameraModel.from_config(cfg.camera)
-        self.loads = LoadDetector(camera, cfg.load.cable_length_m, cfg.perception)
-        self.tracker = TargetTracker(camera, cfg.target, cfg.perception)
+        self.loads, self.tracker = make_detectors(cfg, camera)
         self.ukf = LoadUKF(cfg.load, cfg.estimation.ukf)
         self.predictor = BezierPredictor(cfg.bezier, cfg.target.height_m)
         self.poses = PoseHistory()

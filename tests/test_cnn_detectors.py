@@ -1,0 +1,197 @@
+"""The shipped CNN detectors (perception/cnn.py): they load, find the load and the target on
+rendered frames near the renderer's labels, decode the heat-map as specified, and a missing or
+corrupt model gives a clear error and the classical detectors with a warning. Needs only the
+inference dependencies (OpenCV), not PyTorch."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uavdrop.config import Config, ConfigError, default_config_path, load_config
+from uavdrop.perception import cnn
+from uavdrop.perception.bench import bench_frames
+from uavdrop.perception.detection import NotFound
+from uavdrop.perception.geometry import CameraModel
+from uavdrop.perception.load_detector import ClassicalCableSegmenter, LoadDetector
+from uavdrop.perception.target_detector import ClassicalTargetDetector
+from uavdrop.sim.renderer import RenderedFrame, SceneSnapshot
+
+CONFIG = load_config()
+CAMERA = CameraModel.from_config(CONFIG.camera)
+# the box top's length and width in pixels from the bench's 5 m above it: f l / 5 m
+BOX_PX = (
+    CONFIG.camera.fx_px * CONFIG.target.box_size_m[0] / 5.0,
+    CONFIG.camera.fx_px * CONFIG.target.box_size_m[1] / 5.0,
+)
+
+
+def cnn_config(model_dir: Path | str = "") -> Config:
+    return dataclasses.replace(
+        CONFIG,
+        perception=dataclasses.replace(
+            CONFIG.perception, detector="cnn", cnn_model_dir=str(model_dir)
+        ),
+    )
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[tuple[SceneSnapshot, RenderedFrame]]:
+    # the shipped image formation; texture seed 21 is not one of the training set
+    return bench_frames(CONFIG, 24, seed=21)
+
+
+def test_shipped_models_are_small_and_recorded() -> None:
+    sizes = [(cnn.MODEL_DIR / name).stat().st_size for name in (cnn.SEG_MODEL, cnn.DET_MODEL)]
+    assert 0 < sum(sizes) <= 5 * 1024 * 1024
+    record = (cnn.MODEL_DIR / cnn.RECORD).read_text()
+    assert '"torch"' in record and '"held_out"' in record
+
+
+def test_cnn_load_pixel_near_the_label(
+    frames: list[tuple[SceneSnapshot, RenderedFrame]],
+) -> None:
+    loads = LoadDetector(
+        CAMERA, CONFIG.load.cable_length_m, CONFIG.perception, cnn.CnnCableSegmenter()
+    )
+    errors = []
+    for scene, frame in frames:
+        assert frame.labels is not None and frame.labels.load_px is not None
+        found = loads.detect(frame.image, scene.R_I_B)
+        assert not isinstance(found, NotFound), found.reason
+        errors.append(math.dist(found.load_px, frame.labels.load_px))
+    assert float(np.median(errors)) <= 3.0
+    assert max(errors) <= 8.0
+
+
+def test_cnn_target_centre_near_the_label(
+    frames: list[tuple[SceneSnapshot, RenderedFrame]],
+) -> None:
+    detector = cnn.CnnTargetDetector()
+    errors = []
+    for _, frame in frames:
+        labels = frame.labels
+        assert labels is not None and labels.target_centre_px is not None
+        found = detector.detect(frame.image, BOX_PX)
+        assert found is not None
+        errors.append(math.dist(found.centre_px, labels.target_centre_px))
+        x, y, w, h = found.box
+        assert labels.box_rect is not None
+        assert box_iou(found.box, labels.box_rect) >= 0.4
+        assert x <= found.centre_px[0] <= x + w and y <= found.centre_px[1] <= y + h
+    assert float(np.median(errors)) <= 4.0
+    assert max(errors) <= 12.0
+
+
+def box_iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
+    iw = max(0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    ih = max(0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = iw * ih
+    return inter / (a[2] * a[3] + b[2] * b[3] - inter)
+
+
+def test_no_target_in_a_plain_frame() -> None:
+    grey = np.full((480, 640, 3), 110, dtype=np.uint8)
+    assert cnn.CnnTargetDetector().detect(grey, BOX_PX) is None
+
+
+def test_wrong_frame_size_is_refused() -> None:
+    with pytest.raises(ValueError, match="640x480 frames, got 320x240"):
+        cnn.CnnTargetDetector().detect(np.zeros((240, 320, 3), np.uint8), (20.0, 15.0))
+
+
+def heat_output(peaks: list[tuple[int, int, float]]) -> np.ndarray:
+    """A target-net output with heat logits ``logit`` at cells (row, col), zero offsets
+    (sigmoid 0.5) and size outputs 1.0 (64 px)."""
+    rows, cols = cnn.DET_GRID
+    out = np.zeros((5, rows, cols), dtype=np.float32)
+    out[0] = -10.0
+    out[3:5] = 1.0
+    for r, c, logit in peaks:
+        out[0, r, c] = logit
+    return out
+
+
+def test_decode_centre_closed_form() -> None:
+    found = cnn.decode_centre(heat_output([(10, 20, 3.0), (40, 60, 1.0)]))
+    assert found is not None
+    (u, v), size, confidence = found
+    # cell (row 10, col 20) of 8 px with offset 0.5: centre (20.5 * 8 - 0.5, 10.5 * 8 - 0.5)
+    assert (u, v) == pytest.approx((163.5, 83.5))
+    assert size == pytest.approx((64.0, 64.0))
+    assert confidence == pytest.approx(1.0 / (1.0 + math.exp(-3.0)))
+
+
+@pytest.mark.parametrize(
+    ("roi", "expected"),
+    [
+        ((400, 300, 160, 120), (483.5, 323.5)),  # holds only the weaker peak
+        ((0, 0, 100, 100), None),  # holds neither
+        ((600, 440, 100, 100), None),  # reaches beyond the image
+    ],
+    ids=["weaker-peak", "empty", "past-the-edge"],
+)
+def test_decode_centre_in_roi(
+    roi: tuple[int, int, int, int], expected: tuple[float, float] | None
+) -> None:
+    found = cnn.decode_centre(heat_output([(10, 20, 3.0), (40, 60, 1.0)]), roi)
+    if expected is None:
+        assert found is None
+    else:
+        assert found is not None and found[0] == pytest.approx(expected)
+
+
+def test_decode_centre_below_threshold() -> None:
+    assert cnn.decode_centre(heat_output([(10, 20, -1.0)])) is None  # p = 0.27 < 0.35
+
+
+def test_missing_model_falls_back_to_classical(tmp_path: Path) -> None:
+    with pytest.warns(RuntimeWarning, match=r"cable_seg\.onnx does not exist.*classical"):
+        loads, tracker = cnn.make_detectors(cnn_config(tmp_path), CAMERA)
+    assert isinstance(loads.segmenter, ClassicalCableSegmenter)
+    assert isinstance(tracker.detector, ClassicalTargetDetector)
+
+
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [
+        (b"not an onnx file\x00\x01", "cannot be read by OpenCV's dnn"),
+        (b"", "cannot be read by OpenCV's dnn"),
+        (None, r"gives outputs of shape \(1, 5, 120, 160\), expected \(1, 3, 240, 320\)"),
+    ],
+    ids=["garbage", "empty", "wrong-network"],
+)
+def test_corrupt_model_is_a_clear_error_and_falls_back(
+    tmp_path: Path, content: bytes | None, match: str
+) -> None:
+    shutil.copy(cnn.MODEL_DIR / cnn.DET_MODEL, tmp_path / cnn.DET_MODEL)
+    seg = tmp_path / cnn.SEG_MODEL
+    if content is None:  # a readable ONNX file of the other network
+        shutil.copy(cnn.MODEL_DIR / cnn.DET_MODEL, seg)
+    else:
+        seg.write_bytes(content)
+    with pytest.raises(cnn.ModelLoadError, match=match):
+        cnn.CnnCableSegmenter(tmp_path)
+    with pytest.warns(RuntimeWarning, match=match):
+        loads, tracker = cnn.make_detectors(cnn_config(tmp_path), CAMERA)
+    assert isinstance(loads.segmenter, ClassicalCableSegmenter)
+    assert isinstance(tracker.detector, ClassicalTargetDetector)
+
+
+def test_cnn_detectors_are_built_from_config() -> None:
+    loads, tracker = cnn.make_detectors(cnn_config(), CAMERA)
+    assert isinstance(loads.segmenter, cnn.CnnCableSegmenter)
+    assert isinstance(tracker.detector, cnn.CnnTargetDetector)
+
+
+def test_unknown_detector_kind_is_refused(tmp_path: Path) -> None:
+    text = default_config_path().read_text().replace('detector = "classical"', 'detector = "yolo"')
+    path = tmp_path / "config.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="detector"):
+        load_config(path)
