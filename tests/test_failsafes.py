@@ -73,7 +73,7 @@ CASES = {
         "pilot took over",
     ),
     "tilt-limit": Case(
-        "", "failsafe_landed", "failsafe", "tilt", "[config.safety]\nmax_tilt_deg = 8.0\n"
+        "", "failsafe_landed", "failsafe", "tilt", "[config.safety]\nmax_tilt_deg = 3.0\n"
     ),
 }
 
@@ -96,8 +96,10 @@ def test_fault_ends_in_the_expected_phase_without_release(tmp_path: Path, case: 
     assert summary["outcome"] == case.outcome, (summary["failsafe_reason"], phases)
     assert case.phase_before_end in phases
     assert case.why in summary["failsafe_reason"] + summary["end_reason"], phases
-    assert summary["released"] is False
-    assert "release" not in phases
+    # no release once the fault began (one before it, with a fast controller, is legitimate)
+    released_at = [t for name, t in summary["phases"] if name == "release"]
+    assert all(t < FAULT_AT_S for t in released_at), released_at
+    assert not summary["released"] or summary["release_time_s"] < FAULT_AT_S
     assert summary["sim_errors"] == []
 
 

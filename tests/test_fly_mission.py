@@ -212,7 +212,7 @@ def test_pilot_taking_over_stops_the_setpoint_stream() -> None:
     app, outcome, session = clock.run(go(), virtual=True)
     assert outcome == "pilot_takeover"
     assert "pilot took over" in app.failsafe_reason
-    assert seen_after[0] <= 1.2  # noticed with the next HEARTBEAT (1 Hz)
+    assert seen_after[0] <= 0.3  # noticed with the next HEARTBEAT (asked for at 5 Hz)
     assert app.state.health.setpoints_sent == at_detection[0]
     assert session.autopilot is not None and session.autopilot.mode == "LOITER"
     assert session.autopilot.armed  # we never land or disarm a pilot's vehicle

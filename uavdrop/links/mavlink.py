@@ -70,6 +70,8 @@ COPTER_MODES: dict[str, int] = {
 AUTOPILOT_COMPONENT = mavlink2.MAV_COMP_ID_AUTOPILOT1
 ATTITUDE_THRUST_MASK = 0b0000_0111
 """SET_ATTITUDE_TARGET type_mask: the three body rates ignored, attitude and thrust used"""
+HEARTBEAT_REQUEST_HZ = 5.0
+"""autopilot heartbeat rate asked for, so a pilot's mode change is seen within 0.2 s [Hz]"""
 SYS_STATUS_HZ = 1.0
 """requested SYS_STATUS (battery) rate [Hz]: slow data, kept off the telemetry budget"""
 POSITION_FRESH_S = 1.0
@@ -408,6 +410,15 @@ class MavlinkLink:
                 continue
             self.imu_message = name
             break
+        try:  # a mode change (a pilot taking over) must be seen in well under a second
+            await self._command_ok(
+                "message interval of HEARTBEAT",
+                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+                1e6 / HEARTBEAT_REQUEST_HZ,
+            )
+        except CommandError as exc:
+            log.warning("faster heartbeat refused: mode changes seen within 1 s", error=str(exc))
         try:
             await self._command_ok(
                 "message interval of SYS_STATUS",

@@ -216,6 +216,7 @@ class SimAutopilot:
         self._intervals = dict(DEFAULT_INTERVALS_S)
         self._due = dict.fromkeys(self._intervals, 0.0)
         self._heartbeat_due = 0.0
+        self._heartbeat_period = HEARTBEAT_PERIOD_S
         self._next_due = 0.0  # earliest of the dues above (enabled streams only)
         self.rejected_setpoints = 0
         """SET_ATTITUDE_TARGET messages dropped as invalid"""
@@ -536,6 +537,9 @@ class SimAutopilot:
             return ACCEPTED
         if cmd == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(msg.param1), float(msg.param2)
+            if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT and interval_us > 0:
+                self._heartbeat_period = interval_us / 1e6
+                return ACCEPTED
             if msg_id not in self._intervals:
                 return FAILED
             if interval_us == 0:
@@ -649,7 +653,7 @@ class SimAutopilot:
         if t + 1e-9 < self._next_due:
             return
         if t >= self._heartbeat_due:
-            self._heartbeat_due = t + HEARTBEAT_PERIOD_S
+            self._heartbeat_due = t + self._heartbeat_period
             self._send(self._heartbeat())
         for msg_id, interval in self._intervals.items():
             if interval <= 0 or t + 1e-9 < self._due[msg_id]:
