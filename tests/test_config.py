@@ -40,7 +40,7 @@ def test_shipped_config_loads_with_units_converted() -> None:
             r"\[vehicle\] mass_kg = -1.0: out of range, allowed > 0",
         ),
         ("stages = 20", "stages = 20.5", r"\[nmpc\] stages = 20.5: must be an integer"),
-        ('kind = "pid"', 'kind = "lqr"', r"\[control\] kind = 'lqr': must be one of 'nmpc', 'pid'"),
+        ('kind = "nmpc"', 'kind = "lqr"', r"\[control\] kind = 'lqr': must be one of 'nmpc', 'pid'"),
         ("p_C_B_m = [0.15, 0.0, -0.05]", "p_C_B_m = [0.15, 0.0]", r"p_C_B_m.*list of 3 numbers"),
         ("gripper_latency_s = 0.05", "gripper_latency_s = nan",
          r"\[release\] gripper_latency_s = nan: must be finite"),

@@ -248,6 +248,11 @@ class ReleaseConfig:
     )
     max_estimate_age_s: float = spec("oldest estimate a release may rely on [s]", gt=0, le=5)
     min_height_m: float = spec("lowest vehicle height above ground for a release [m]", ge=0)
+    min_track_s: float = spec(
+        "time in the track phase before the release is checked (a fresh track predicts badly) [s]",
+        ge=0,
+        le=60,
+    )
     rule: Literal["ballistic", "simple"] = spec(
         "'ballistic': Eq. 17-18 on the predicted target; 'simple': load over the target, slow"
     )

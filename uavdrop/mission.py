@@ -326,6 +326,8 @@ class DropMission:
 
     async def _check_release(self, app: Application) -> bool:
         s = app.state
+        if app.now() - self._entered < app.cfg.release.min_track_s:
+            return False  # a freshly (re)acquired track: its prediction rests on few samples
         check = self.rule.check(app.now(), s.vehicle, s.load, s.prediction)
         s.release = check
         if not check.fire:

@@ -108,6 +108,9 @@ class EstimationPipeline:
             self.target_found += 1
             self.state.target = TargetTrack(t=r.t_capture, p_T_I=r.p_T_I, confidence=r.confidence)
             t0 = time.perf_counter()
+            newest = self.predictor.window.newest_t if len(self.predictor.window) else None
+            if newest is not None and r.t_capture - newest > self.cfg.mission.target_lost_s:
+                self.predictor.reset()  # the target was lost: its old track predicts nothing
             if self.predictor.add(r.t_capture, r.p_T_I):
                 times = r.t_capture + np.linspace(
                     0.0, self.cfg.bezier.horizon_s, PREDICTION_SAMPLES
