@@ -3,8 +3,11 @@
 
 Needs the ``train`` extra (``pip install -e '.[train]'``: PyTorch CPU and onnx). Writes
 ``uavdrop/perception/models/{cable_seg,target_det}.onnx`` and ``training.json`` (data sizes,
-seeds, epochs, losses, held-out scores, date, versions). Seeded; on a 2-core CPU the default
-run takes about 20 minutes.
+seeds, epochs, losses, held-out scores, date, versions). Seeded. On the shared 2-core machine:
+rendering the 2880 + 288 frames ~6 min, the segmentation net ~4 min (8 epochs), the target net
+~8 min (24 epochs); PyTorch runs on one thread (a second one spins on a busy machine).
+``--cache FILE.npz`` keeps the rendered sets; ``--nets det`` retrains one net and keeps the
+other's file and record entry.
 
 Two nets, both MobileNet-style (depthwise-separable convolutions, batch norm folded at export):
 
@@ -407,9 +410,10 @@ def main() -> int:
     parser.add_argument("--frames-per-sequence", type=int, default=12)
     parser.add_argument("--held-out-sequences", type=int, default=24)
     parser.add_argument("--epochs-seg", type=int, default=8)
-    parser.add_argument("--epochs-det", type=int, default=8)
+    parser.add_argument("--epochs-det", type=int, default=24)
     parser.add_argument("--seed", type=int, default=8)
     parser.add_argument("--cache", type=Path, help="npz file to keep the rendered sets in")
+    parser.add_argument("--nets", choices=("both", "seg", "det"), default="both")
     args = parser.parse_args()
     # one thread: on a shared 2-core machine a second OpenMP thread spins and runs ~5x slower
     torch.set_num_threads(1)
@@ -436,39 +440,47 @@ def main() -> int:
                 **{f"train_{k}": v for k, v in train.items()},
                 **{f"held_{k}": v for k, v in held.items()},
             )
+    for data in (train, held):  # the cache holds the plain 160x120 frames
+        data["det_in"] = np.stack([cnn.normalise_brightness(im) for im in data["det_in"]])
     t_data = time.perf_counter() - t_start
-    seg, seg_losses = train_seg(train, args.epochs_seg, args.seed)
-    t_seg = time.perf_counter() - t_start - t_data
-    seg_held = seg_scores(seg, held)
-    print("held-out segmentation:", seg_held, flush=True)
-    det, det_losses_ = train_det(train, args.epochs_det, args.seed)
-    t_det = time.perf_counter() - t_start - t_data - t_seg
-    det_held = det_scores(det, held)
-    print("held-out detection:", det_held, flush=True)
     MODELS.mkdir(parents=True, exist_ok=True)
-    seg_diff = export(seg, cnn.SEG_INPUT, MODELS / cnn.SEG_MODEL, held["seg_in"][:8])
-    det_diff = export(det, cnn.DET_INPUT, MODELS / cnn.DET_MODEL, held["det_in"][:8])
-    print(f"OpenCV dnn vs PyTorch, largest output difference: {seg_diff:.2e}, {det_diff:.2e}")
-    record = {
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "torch": torch.__version__,
-        "python": platform.python_version(),
-        "command": " ".join(sys.argv),
-        "seed": args.seed,
-        "training_set": {
-            "variation": "uavdrop.perception.scenes.TRAINING",
-            "sequences": args.train_sequences,
-            "frames": len(train["seg_in"]),
-            "frame_step": step,
+    record_path = MODELS / cnn.RECORD
+    # training one net keeps the other's file and its entry in the record
+    record = (
+        json.loads(record_path.read_text()) if args.nets != "both" and record_path.exists() else {}
+    )
+    record.update(
+        {
+            "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "torch": torch.__version__,
+            "python": platform.python_version(),
+            "command": " ".join(sys.argv),
             "seed": args.seed,
-        },
-        "held_out_set": {
-            "variation": "uavdrop.perception.scenes.HELD_OUT",
-            "sequences": args.held_out_sequences,
-            "frames": len(held["seg_in"]),
-            "seed": args.seed + 1,
-        },
-        "cable_seg": {
+            "training_set": {
+                "variation": "uavdrop.perception.scenes.TRAINING",
+                "sequences": args.train_sequences,
+                "frames": len(train["seg_in"]),
+                "frame_step": step,
+                "seed": args.seed,
+            },
+            "held_out_set": {
+                "variation": "uavdrop.perception.scenes.HELD_OUT",
+                "sequences": args.held_out_sequences,
+                "frames": len(held["seg_in"]),
+                "seed": args.seed + 1,
+            },
+            "render_s": round(t_data, 1),
+        }
+    )
+    if args.nets in ("both", "seg"):
+        t0 = time.perf_counter()
+        seg, seg_losses = train_seg(train, args.epochs_seg, args.seed)
+        t_seg = time.perf_counter() - t0
+        seg_held = seg_scores(seg, held)
+        print("held-out segmentation:", seg_held, flush=True)
+        seg_diff = export(seg, cnn.SEG_INPUT, MODELS / cnn.SEG_MODEL, held["seg_in"][:8])
+        print(f"OpenCV dnn vs PyTorch, largest output difference: {seg_diff:.2e}")
+        record["cable_seg"] = {
             "file": cnn.SEG_MODEL,
             "input_wh": cnn.SEG_INPUT,
             "parameters": sum(p.numel() for p in seg.parameters()),
@@ -481,10 +493,20 @@ def main() -> int:
             "held_out": seg_held,
             "opencv_dnn_max_abs_diff": seg_diff,
             "train_s": round(t_seg, 1),
-        },
-        "target_det": {
+            "date": record["date"],
+        }
+    if args.nets in ("both", "det"):
+        t0 = time.perf_counter()
+        det, det_losses_ = train_det(train, args.epochs_det, args.seed)
+        t_det = time.perf_counter() - t0
+        det_held = det_scores(det, held)
+        print("held-out detection:", det_held, flush=True)
+        det_diff = export(det, cnn.DET_INPUT, MODELS / cnn.DET_MODEL, held["det_in"][:8])
+        print(f"OpenCV dnn vs PyTorch, largest output difference: {det_diff:.2e}")
+        record["target_det"] = {
             "file": cnn.DET_MODEL,
             "input_wh": cnn.DET_INPUT,
+            "input_normalisation": "frame brightness scaled to a mean of cnn.DET_MEAN_DN",
             "parameters": sum(p.numel() for p in det.parameters()),
             "epochs": args.epochs_det,
             "batch": 32,
@@ -494,10 +516,9 @@ def main() -> int:
             "held_out": det_held,
             "opencv_dnn_max_abs_diff": det_diff,
             "train_s": round(t_det, 1),
-        },
-        "render_s": round(t_data, 1),
-        "total_s": round(time.perf_counter() - t_start, 1),
-    }
+            "date": record["date"],
+        }
+    record["total_s"] = round(time.perf_counter() - t_start, 1)
     (MODELS / cnn.RECORD).write_text(json.dumps(record, indent=2) + "\n")
     print(json.dumps(record, indent=2))
     return 0

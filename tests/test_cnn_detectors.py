@@ -88,6 +88,18 @@ def test_cnn_target_centre_near_the_label(
     assert max(errors) <= 12.0
 
 
+def test_roi_window_agrees_with_the_whole_frame(
+    frames: list[tuple[SceneSnapshot, RenderedFrame]],
+) -> None:
+    whole, window = cnn.CnnTargetDetector(), cnn.CnnTargetDetector()
+    for _, frame in frames[::4]:
+        found = whole.detect(frame.image, BOX_PX)
+        assert found is not None
+        again = window.detect(frame.image, BOX_PX, found.box)  # a fresh image: the window
+        assert again is not None
+        assert math.dist(found.centre_px, again.centre_px) <= 2.0
+
+
 def box_iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
     iw = max(0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
     ih = max(0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))

@@ -8,11 +8,11 @@ training.json`` records how). They sit behind the protocols of ``detection.py``:
   shrunk to 320x240, per-pixel softmax of (background, cable, load) logits, the two scores
   enlarged back to the frame; the load detector then fits the cable and finds the load on them;
 - :class:`CnnTargetDetector` (:class:`~uavdrop.perception.detection.TargetDetectorModel`): the
-  frame shrunk to 160x120, a heat-map of the box-top centre on an 80x60 grid (one cell is
-  ``DET_STRIDE_PX`` pixels of the frame), the sub-cell offset and the box's bounding size at
-  the peak. It seeds and re-checks the KCF tracker as the classical detector does; with a
-  ROI it reports the strongest peak inside it. The heat-map of the last image is reused when
-  the tracker asks about the same image again (whole frame, then its ROI).
+  frame shrunk to 160x120 and its brightness normalised, a heat-map of the box-top centre on an
+  80x60 grid (one cell is ``DET_STRIDE_PX`` pixels of the frame), the sub-cell offset and the
+  box's bounding size at the peak. It seeds and re-checks the KCF tracker as the classical
+  detector does; with a ROI it reports the strongest peak inside it. The heat-map of the last
+  image is reused when the tracker asks about the same image again (whole frame, then ROI).
 
 OpenCV's dnn runs these nets (checked against PyTorch by the training script's export and by
 the tests), so no new dependency is needed. A missing or unreadable model file raises
@@ -63,6 +63,15 @@ DET_GRID = (FRAME[1] // DET_STRIDE_PX, FRAME[0] // DET_STRIDE_PX)
 """(rows, cols) of the target heat-map"""
 DET_SIZE_SCALE_PX = 64.0
 """the net's size outputs are the box's bounding width and height over this [frame px]"""
+ROI_CROP_IN = (64, 48)
+"""window of the target net's input searched around a tracked ROI [input px] (256x192 of the
+frame): a sixth of the whole frame's cost"""
+ROI_MAX_PX = (160, 120)
+"""a tracked ROI larger than this [frame px] is searched in the whole frame"""
+_IN_PER_CELL = DET_INPUT[0] // DET_GRID[1]  # input px per heat-map cell (2)
+_ALIGN_IN = 8  # the target net's coarsest stride [input px]
+DET_MEAN_DN = 100.0
+"""mean brightness the target net's input is scaled to [DN]"""
 DET_THRESHOLD = 0.35
 """a heat-map peak at least this high is a detection [probability]"""
 
@@ -77,8 +86,17 @@ def seg_input(image: Image) -> Image:
 
 
 def det_input(image: Image) -> Image:
-    """The 160x120 BGR image the target net sees."""
-    return cast(Image, cv2.resize(image, DET_INPUT, interpolation=cv2.INTER_AREA))
+    """The 160x120 BGR image the target net sees, brightness normalised."""
+    return normalise_brightness(
+        cast(Image, cv2.resize(image, DET_INPUT, interpolation=cv2.INTER_AREA))
+    )
+
+
+def normalise_brightness(image: Image) -> Image:
+    """``image`` scaled so that its mean over all pixels and channels is ``DET_MEAN_DN``
+    (an auto-exposure: the target net is thereby blind to the overall exposure gain)."""
+    mean = float(np.mean(cv2.mean(image)[:3]))
+    return cast(Image, cv2.convertScaleAbs(image, alpha=DET_MEAN_DN / max(mean, 1.0)))
 
 
 def decode_centre(
@@ -176,6 +194,10 @@ class CnnTargetDetector:
 
     def __init__(self, model_dir: Path = MODEL_DIR, threshold: float = DET_THRESHOLD) -> None:
         self._net = load_net(model_dir / DET_MODEL, DET_INPUT, (5, *DET_GRID))
+        # the same net on a window around the tracked ROI: its own instance, so that neither
+        # is reshaped between calls
+        crop_grid = (ROI_CROP_IN[1] // _IN_PER_CELL, ROI_CROP_IN[0] // _IN_PER_CELL)
+        self._crop_net = load_net(model_dir / DET_MODEL, ROI_CROP_IN, (5, *crop_grid))
         self.threshold = threshold
         self._last: tuple[Image, NDArray[np.float32]] | None = None
 
@@ -195,6 +217,8 @@ class CnnTargetDetector:
             )
         if self._last is not None and self._last[0] is image:
             out = self._last[1]
+        elif roi is not None and roi[2] <= ROI_MAX_PX[0] and roi[3] <= ROI_MAX_PX[1]:
+            out = self._around(det_input(image), roi)
         else:
             out = _forward(self._net, det_input(image))
             self._last = (image, out)
@@ -214,6 +238,24 @@ class CnnTargetDetector:
         return TargetDetection(
             centre_px=(u, v), box=(x0, y0, x1 - x0, y1 - y0), confidence=confidence
         )
+
+    def _around(self, small: Image, roi: Rect) -> NDArray[np.float32]:
+        """The net's output on a ``ROI_CROP_IN`` window of its input ``small`` around ``roi``,
+        as a whole-frame output whose cells outside the window never peak."""
+        scale = FRAME[0] // DET_INPUT[0]  # frame px per input px
+        cw, ch = ROI_CROP_IN
+        # window corners on multiples of the net's coarsest stride: the window's features are
+        # then the whole frame's (up to the context the window cuts off)
+        cx = (roi[0] + 0.5 * roi[2]) / scale
+        cy = (roi[1] + 0.5 * roi[3]) / scale
+        x0 = min(max(0, round((cx - 0.5 * cw) / _ALIGN_IN) * _ALIGN_IN), DET_INPUT[0] - cw)
+        y0 = min(max(0, round((cy - 0.5 * ch) / _ALIGN_IN) * _ALIGN_IN), DET_INPUT[1] - ch)
+        part = _forward(self._crop_net, np.ascontiguousarray(small[y0 : y0 + ch, x0 : x0 + cw]))
+        out = np.zeros((5, *DET_GRID), dtype=np.float32)
+        out[0] = -30.0
+        r0, c0 = y0 // _IN_PER_CELL, x0 // _IN_PER_CELL
+        out[:, r0 : r0 + part.shape[1], c0 : c0 + part.shape[2]] = part
+        return out
 
 
 def make_detectors(cfg: Config, camera: CameraModel) -> tuple[LoadDetector, TargetTracker]:
