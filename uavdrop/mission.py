@@ -25,16 +25,15 @@ from __future__ import annotations
 import asyncio
 import math
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 import structlog
 
-from uavdrop.app import Application, Controller
+from uavdrop.app import Application, Controller, GripperLike
 from uavdrop.config import Config
 from uavdrop.control.hold import HoldController
 from uavdrop.control.pid import CascadedPid
-from uavdrop.control.release import ReleaseCheck, ReleaseRule
+from uavdrop.control.release import G_MPS2, ReleaseCheck, ReleaseRule
 from uavdrop.control.tracking import make_tracker
 from uavdrop.links.autopilot import CommandError
 from uavdrop.preflight import run_preflight
@@ -63,13 +62,6 @@ class MissionAborted(Exception):  # noqa: N818 - an outcome, not an error
         """short machine-readable outcome for summary.json"""
         self.why = why
         """what went wrong, for the log"""
-
-
-class Gripper(Protocol):
-    """Whatever opens the gripper (the Arduino's servo, or the autopilot's gripper)."""
-
-    async def open_gripper(self) -> bool:
-        """Open; True once acknowledged."""
 
 
 def hold_here(app: Application, climb_m: float = 0.0) -> HoldController:
@@ -170,7 +162,7 @@ class ReleaseInterlock:
     """The only path to the gripper: opens it only in the release phase, high enough, on a
     fresh check whose rule fired. Everything else is refused and counted."""
 
-    gripper: Gripper
+    gripper: GripperLike
     refused: int = 0
     """open requests refused by the interlock"""
     refusals: list[str] = field(default_factory=list)
@@ -201,7 +193,7 @@ class DropMission:
     """The whole mission; see the module docstring for its phases and transitions."""
 
     rule: ReleaseRule
-    gripper: Gripper
+    gripper: GripperLike
     duration_s: float
     """longest time after take-off before it returns with the load [s]"""
     dry_run: bool = False
@@ -264,7 +256,7 @@ class DropMission:
             raise MissionAborted("takeoff_not_reached", f"did not reach {0.95 * alt:.1f} m")
         await asyncio.sleep(1.0)  # let the load settle on the cable
         tension = app.state.tension
-        weight = cfg.load.mass_kg * 9.80665
+        weight = cfg.load.mass_kg * G_MPS2
         tol = cfg.mission.load_tension_tolerance
         if tension is None or abs(tension.tension_n - weight) > tol * weight:
             got = "no sample" if tension is None else f"{tension.tension_n:.2f} N"

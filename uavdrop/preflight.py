@@ -20,6 +20,7 @@ import structlog
 
 from uavdrop.app import Application
 from uavdrop.config import Config
+from uavdrop.control.release import G_MPS2
 from uavdrop.control.tracking import NmpcTracker, make_tracker
 from uavdrop.links.autopilot import CommandError
 from uavdrop.model.dynamics import NX
@@ -31,7 +32,6 @@ RATE_WINDOW_S = 1.0
 """how long message and frame rates are counted [s]"""
 RATE_FRACTION = 0.8
 """a rate counts as met at this share of the configured one"""
-G_MPS2 = 9.80665
 
 Add = Callable[[str, bool, str], bool]
 """records one check: (name, ok, message) -> ok"""

@@ -20,14 +20,13 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from uavdrop.app import Controller
+from uavdrop.links.mavlink import COPTER_MODES
 from uavdrop.links.transport import ByteStream
 from uavdrop.perception.camera import Frame, FrameSource
 from uavdrop.sim.scenario import Fault
 from uavdrop.state import Setpoint, SharedState
 
 GCS_SYSTEM, GCS_COMPONENT = 255, 190
-MODE_NUMBERS = {"STABILIZE": 0, "LOITER": 5, "RTL": 6, "LAND": 9, "GUIDED": 4, "ALT_HOLD": 2}
-"""ArduCopter custom modes a simulated pilot may select"""
 
 
 @dataclass
@@ -223,9 +222,9 @@ def pilot_command(command: int, *params: float) -> bytes:
 
 def pilot_mode_command(mode: str) -> bytes:
     """A ground station's DO_SET_MODE to ArduCopter mode ``mode``, as MAVLink bytes."""
-    number = MODE_NUMBERS.get(mode.upper())
+    number = COPTER_MODES.get(mode.upper())
     if number is None:
-        raise ValueError(f"pilot mode {mode!r}: use one of {', '.join(MODE_NUMBERS)}")
+        raise ValueError(f"pilot mode {mode!r}: use one of {', '.join(COPTER_MODES)}")
     return pilot_command(
         mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number
     )
