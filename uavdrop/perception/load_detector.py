@@ -21,6 +21,14 @@ Pipeline, for any :class:`~uavdrop.perception.detection.CableSegmenter`:
 Working in undistorted ray directions makes the straight-line model exact through the lens.
 Only the attitude R_I_B matters for n_I (the cable's upper end is the body origin and the camera
 is body-fixed), so the detector takes no position.
+
+Step 2 needs the mount: B's projection lies far off the optical axis (with the shipped p_C_B,
+behind the camera), where a mount error of a few degrees moves it by hundreds of pixels, and
+then no line through it follows the cable. To calibrate the mount (``uavdrop calibrate mount``),
+``mount_known=False`` takes the cable as the strongest straight line anywhere in the frame
+instead (a Hough vote over the undistorted image, refined by a free plane fit); its far end is
+still the end away from B's nominal direction, which a few degrees do not change, and the load
+pixel found does not depend on the mount.
 """
 
 from __future__ import annotations
@@ -62,6 +70,7 @@ MIN_LOAD_PX = 12
 BORDER_PX = 2
 """blob pixels this close to the image border are cut by it [px]"""
 _PHI_BIN = 0.002  # histogram bin of the cable-plane angle [rad]
+_HOUGH_THETA_BINS = 360  # directions of the free line search (0.5 deg apart)
 _BLACKHAT_KERNEL = cv2.getStructuringElement(cv2.MORPH_RECT, (7, 7))  # wider than the cable
 
 
@@ -120,14 +129,19 @@ class LoadDetector:
         cable_length_m: float,
         cfg: PerceptionConfig,
         segmenter: CableSegmenter | None = None,
+        *,
+        mount_known: bool = True,
     ) -> None:
-        """``segmenter`` defaults to :class:`ClassicalCableSegmenter` with ``cfg``'s thresholds."""
+        """``segmenter`` defaults to :class:`ClassicalCableSegmenter` with ``cfg``'s thresholds;
+        ``mount_known=False`` searches the cable's line over the whole frame (see the module doc):
+        for calibrating the mount, not for flight, where the line through B rejects clutter."""
         if not math.isfinite(cable_length_m) or cable_length_m <= 0.0:
             raise ValueError(f"cable_length_m must be a length > 0 m, got {cable_length_m!r}")
         self.camera = camera
         self.cable_length_m = float(cable_length_m)
         self.cfg = cfg
         self.segmenter: CableSegmenter = segmenter or ClassicalCableSegmenter(cfg)
+        self.mount_known = mount_known
         self._min_n_z = -math.cos(math.radians(cfg.max_load_angle_deg))
         self._setup_rays()
 
@@ -156,6 +170,8 @@ class LoadDetector:
         self._phi = np.arctan2(rays @ e2, rays @ e1)
         self._cos_anchor = rays @ a
         self._axes = (a, e1, e2)
+        # the cable plane's normal is fitted within span(e1, e2) (through B) or freely
+        self._fit_basis = np.column_stack([e1, e2]) if self.mount_known else np.eye(3)
         self._focal_px = 0.5 * float(cam.K[0, 0] + cam.K[1, 1])
         self._n_bins = math.ceil(2.0 * math.pi / _PHI_BIN)
 
@@ -211,24 +227,19 @@ class LoadDetector:
         idx = np.flatnonzero(cable.ravel() >= SCORE_THRESHOLD)
         if len(idx) < MIN_CABLE_PX:
             return NotFound(f"no cable in view ({len(idx)} cable pixels, need {MIN_CABLE_PX})")
-        phi = self._phi[idx]
-        bins = ((phi + math.pi) / _PHI_BIN).astype(np.intp) % self._n_bins
-        hist = np.bincount(bins, minlength=self._n_bins).astype(np.float64)
-        hist = hist + 0.5 * (np.roll(hist, 1) + np.roll(hist, -1))
-        phi0 = (int(np.argmax(hist)) + 0.5) * _PHI_BIN - math.pi
-        _, e1, e2 = self._axes
-        normal = math.sin(phi0) * e1 - math.cos(phi0) * e2  # of the plane through B's axis at phi0
         rays = self._rays[idx]
+        normal = self._anchored_line(idx) if self.mount_known else self._free_line(rays)
         for _ in range(2):
             on_line = self._line_distance_px(rays, normal) <= 2.0 * CABLE_BAND_PX
             if np.count_nonzero(on_line) < MIN_CABLE_PX:
                 break
-            normal = _plane_normal_fit(rays[on_line], e1, e2)
+            normal = _plane_normal_fit(rays[on_line], self._fit_basis)
         on_line = self._line_distance_px(rays, normal) <= CABLE_BAND_PX
         line_idx = idx[on_line]
         if len(line_idx) < MIN_CABLE_PX:
+            through = " through the cable's anchor" if self.mount_known else ""
             return NotFound(
-                f"no cable in view (the longest straight dark line through the cable's anchor "
+                f"no cable in view (the longest straight dark line{through} "
                 f"has {len(line_idx)} pixels, need {MIN_CABLE_PX})"
             )
         order = np.argsort(-self._cos_anchor[line_idx], kind="stable")
@@ -246,6 +257,34 @@ class LoadDetector:
             )
         runs.sort(key=len, reverse=True)
         return runs
+
+    def _anchored_line(self, idx: NDArray[np.intp]) -> Vec:
+        """Normal of the plane through B's axis that most cable pixels ``idx`` share (the peak
+        of their phi histogram)."""
+        bins = ((self._phi[idx] + math.pi) / _PHI_BIN).astype(np.intp) % self._n_bins
+        hist = np.bincount(bins, minlength=self._n_bins).astype(np.float64)
+        hist = hist + 0.5 * (np.roll(hist, 1) + np.roll(hist, -1))
+        phi0 = (int(np.argmax(hist)) + 0.5) * _PHI_BIN - math.pi
+        _, e1, e2 = self._axes
+        out: Vec = math.sin(phi0) * e1 - math.cos(phi0) * e2
+        return out
+
+    def _free_line(self, rays: Vec) -> Vec:
+        """Normal of the plane through the camera centre of the straight line that most of
+        ``rays`` lie on: a Hough vote x cos(theta) + y sin(theta) = rho over their undistorted
+        normalised image points, in bins of 0.5 deg and ``CABLE_BAND_PX``."""
+        xy = rays[:, :2] / rays[:, 2:3]
+        theta = np.arange(_HOUGH_THETA_BINS) * (math.pi / _HOUGH_THETA_BINS)
+        rho = xy @ np.stack([np.cos(theta), np.sin(theta)])  # (N, n_theta)
+        rho_bin = CABLE_BAND_PX / self._focal_px
+        r_idx = np.round(rho / rho_bin).astype(np.intp)
+        r_idx -= int(r_idx.min())
+        votes = np.bincount((r_idx * _HOUGH_THETA_BINS + np.arange(_HOUGH_THETA_BINS)).ravel())
+        rho_i, theta_i = divmod(int(np.argmax(votes)), _HOUGH_THETA_BINS)
+        t = float(theta[theta_i])
+        r = float(rho[:, theta_i][r_idx[:, theta_i] == rho_i].mean())
+        out: Vec = np.array([math.cos(t), math.sin(t), -r])
+        return out / float(np.linalg.norm(out))
 
     def _line_distance_px(self, rays: Vec, normal: Vec) -> Vec:
         """Image distance [px] (undistorted) of rays from the line of the plane with ``normal``."""
@@ -295,9 +334,9 @@ class LoadDetector:
         return _circle_centre_from_free_rim(labels == label, (x0, y0), (w, h))
 
 
-def _plane_normal_fit(rays: Vec, e1: Vec, e2: Vec) -> Vec:
-    """Unit normal, in span(e1, e2), of the plane through the anchor axis nearest to ``rays``."""
-    basis = np.column_stack([e1, e2])
+def _plane_normal_fit(rays: Vec, basis: Vec) -> Vec:
+    """Unit normal, in the span of ``basis``' columns, of the plane through the camera centre
+    nearest to ``rays`` (span(e1, e2): the plane also holds the anchor axis)."""
     proj = rays @ basis
     _, vecs = np.linalg.eigh(proj.T @ proj)
     out: Vec = basis @ vecs[:, 0]

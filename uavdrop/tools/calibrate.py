@@ -9,11 +9,15 @@ p_L_B = l R_I_B^T n_I in the body frame (cable anchored at the body origin), see
 camera centre p_C_B along the measured pixel ray d_C; the rotation that best maps every d_C onto
 its p_L_B - p_C_B is Wahba's problem, solved by SVD (Kabsch). The vehicle must be tilted
 differently between images (a hand-held or bench-tilted vehicle), or the rotation about the
-vertical is not observable. Both write ``[camera]`` fragments of config.toml.
+vertical is not observable. The load's pixel in each image comes from the project's load
+detector searching the whole frame (``LoadDetector(..., mount_known=False)``): its flight-time
+search follows the line through the cable's anchor that the nominal mount predicts, which a mount
+error of a few degrees moves off the cable. Both write ``[camera]`` fragments of config.toml.
 """
 
 from __future__ import annotations
 
+import csv
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -24,7 +28,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavdrop.model.frames import euler_to_matrix, matrix_to_euler
+from uavdrop.perception.detection import NotFound
 from uavdrop.perception.geometry import R_B_C_NADIR, CameraModel
+from uavdrop.perception.load_detector import LoadDetector
 
 Array = NDArray[np.float64]
 Image = NDArray[np.uint8]
@@ -32,6 +38,8 @@ Image = NDArray[np.uint8]
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
 MIN_VIEWS = 3
 """fewest checkerboard views a calibration accepts"""
+MIN_MOUNT_VIEWS = 3
+"""fewest views of the load at rest a mount calibration accepts"""
 MIN_TILT_SPREAD_DEG = 3.0
 """the body-frame load directions must spread at least this much for the mount to be observable"""
 
@@ -166,9 +174,10 @@ def calibrate_mount(
 ) -> MountCalibration:
     """R_B_C from the load's pixel in each image and the vehicle's attitude ^I R_B then, with
     the load at rest below the anchor; uses the camera's intrinsics and p_C_B, not its mount."""
-    if len(load_px) != len(R_I_B) or len(load_px) < 3:
+    if len(load_px) != len(R_I_B) or len(load_px) < MIN_MOUNT_VIEWS:
         raise CalibrationError(
-            f"{len(load_px)} load pixels and {len(R_I_B)} attitudes: need 3 or more pairs"
+            f"{len(load_px)} load pixels and {len(R_I_B)} attitudes: need {MIN_MOUNT_VIEWS} or "
+            "more pairs"
         )
     xy = camera.normalized_from_pixels(np.asarray(load_px, dtype=np.float64))
     d_C = np.hstack([xy, np.ones((len(xy), 1))])
@@ -191,6 +200,77 @@ def calibrate_mount(
     mount = matrix_to_euler(R_B_C @ R_B_C_NADIR.T)
     rpy = (math.degrees(mount[0]), math.degrees(mount[1]), math.degrees(mount[2]))
     return MountCalibration(R_B_C=R_B_C, mount_rpy_deg=rpy, residual_deg=residual, views=len(d_B))
+
+
+@dataclass(frozen=True)
+class LoadSightings:
+    """The load found in views of it at rest, and the views it was not found in."""
+
+    load_px: list[tuple[float, float]]
+    """load centre in each used view, distorted image [px]"""
+    R_I_B: list[Array]
+    """the vehicle's attitude in each used view"""
+    used: list[str]
+    """names of the used views"""
+    skipped: dict[str, str]
+    """name of each view without a detection -> the detector's reason"""
+
+    def require_views(self) -> None:
+        """CalibrationError unless the load was found in MIN_MOUNT_VIEWS views or more."""
+        if len(self.used) < MIN_MOUNT_VIEWS:
+            raise CalibrationError(
+                f"the load was found in {len(self.used)} of {len(self.used) + len(self.skipped)} "
+                f"images; need {MIN_MOUNT_VIEWS} or more views of the load hanging at rest, cable "
+                "and load in view, the vehicle tilted differently in each"
+            )
+
+
+def find_loads(
+    detector: LoadDetector,
+    images: Sequence[tuple[str, Image]],
+    attitudes: dict[str, Array],
+) -> LoadSightings:
+    """The load pixel in each named image, by ``detector`` (built with ``mount_known=False``
+    while the mount is what is sought), with ``attitudes`` keyed by the image's file name;
+    CalibrationError for an image without an attitude (too few views: ``require_views``)."""
+    sightings = LoadSightings([], [], [], {})
+    for name, image in images:
+        R_I_B = attitudes.get(Path(name).name)
+        if R_I_B is None:
+            raise CalibrationError(
+                f"no attitude for {Path(name).name}: add a line "
+                f"'{Path(name).name},roll_deg,pitch_deg,yaw_deg' to the --attitude CSV"
+            )
+        found = detector.detect(image, R_I_B)
+        if isinstance(found, NotFound):
+            sightings.skipped[name] = found.reason
+            continue
+        sightings.load_px.append(found.load_px)
+        sightings.R_I_B.append(R_I_B)
+        sightings.used.append(name)
+    return sightings
+
+
+def read_attitudes(path: Path) -> dict[str, Array]:
+    """^I R_B per image file name from a CSV of ``image,roll_deg,pitch_deg,yaw_deg`` lines (the
+    autopilot's ENU/FLU attitude when the image was taken; ``#`` lines and a header skipped)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CalibrationError(f"--attitude {path}: cannot read it ({exc.strerror})") from exc
+    out: dict[str, Array] = {}
+    for n, row in enumerate(csv.reader(text.splitlines()), start=1):
+        if not row or row[0].lstrip().startswith("#") or (n == 1 and row[0].strip() == "image"):
+            continue
+        try:
+            roll, pitch, yaw = (float(x) for x in row[1:])
+        except ValueError:
+            raise CalibrationError(
+                f"--attitude {path} line {n}: {','.join(row)!r} is not "
+                "'image,roll_deg,pitch_deg,yaw_deg' with three numbers"
+            ) from None
+        out[Path(row[0].strip()).name] = attitude_matrix(roll, pitch, yaw)
+    return out
 
 
 def attitude_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> Array:

@@ -52,6 +52,20 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     )
     mount.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
     mount.add_argument("--out", type=Path, default=Path("mount.toml"), help="fragment to write")
+    demo = cal_sub.add_parser(
+        "mount-demo",
+        help="write rendered views of the load at rest + attitude CSV to try `calibrate mount`",
+    )
+    demo.add_argument("dir", type=Path, help="folder to write rest_NN.png and attitude.csv into")
+    demo.add_argument(
+        "--mount-deg",
+        type=float,
+        nargs=3,
+        default=(2.0, -3.0, 4.0),
+        metavar=("ROLL", "PITCH", "YAW"),
+        help="the camera mount the views are rendered with [deg] (default 2 -3 4)",
+    )
+    demo.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
     cell = cal_sub.add_parser("loadcell", help="tare and scale, stored in the board's EEPROM")
     cell.add_argument("--port", required=True, help="the Arduino's serial port (or pty)")
     cell.add_argument("--known-mass", type=float, help="the calibration mass [kg]")
@@ -77,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
             return _calibrate_camera(args)
         if args.calibrate_command == "mount":
             return _calibrate_mount(args)
+        if args.calibrate_command == "mount-demo":
+            return _mount_demo(args)
         return _calibrate_loadcell(args)
     except LoadcellError as exc:
         print(f"uavdrop: {exc}", file=sys.stderr)
@@ -142,41 +158,42 @@ def _calibrate_camera(args: argparse.Namespace) -> int:
 
 
 def _calibrate_mount(args: argparse.Namespace) -> int:
-    import csv
-
-    from uavdrop.perception.detection import NotFound
+    from uavdrop.perception.cnn import make_detectors
     from uavdrop.perception.geometry import CameraModel
     from uavdrop.perception.load_detector import LoadDetector
-    from uavdrop.tools.calibrate import (
-        CalibrationError,
-        attitude_matrix,
-        calibrate_mount,
-        read_images,
-    )
+    from uavdrop.tools.calibrate import calibrate_mount, find_loads, read_attitudes, read_images
 
     cfg = load_config(args.config)
-    with args.attitude.open(encoding="utf-8") as f:
-        rows = {Path(r[0]).name: r[1:] for r in csv.reader(f) if r and not r[0].startswith("#")}
+    attitudes = read_attitudes(args.attitude)
     camera = CameraModel.from_config(cfg.camera)
-    detector = LoadDetector(camera, cfg.load.cable_length_m, cfg.perception)
-    pixels, attitudes = [], []
-    for name, image in read_images(args.images):
-        row = rows.get(Path(name).name)
-        if row is None or len(row) != 3:
-            raise CalibrationError(
-                f"{args.attitude}: no line 'image,roll_deg,pitch_deg,yaw_deg' for {Path(name).name}"
-            )
-        R_I_B = attitude_matrix(*(float(x) for x in row))
-        found = detector.detect(image, R_I_B)
-        if isinstance(found, NotFound):
-            print(f"{name}: load not found ({found}), not used")
-            continue
-        pixels.append(found.load_px)
-        attitudes.append(R_I_B)
-    cal = calibrate_mount(camera, pixels, attitudes, cfg.load.cable_length_m)
+    flight_detector, _ = make_detectors(cfg, camera)  # the segmenter [perception] asks for
+    detector = LoadDetector(
+        camera,
+        cfg.load.cable_length_m,
+        cfg.perception,
+        segmenter=flight_detector.segmenter,
+        mount_known=False,
+    )
+    images = read_images(args.images)
+    sightings = find_loads(detector, images, attitudes)
+    for name, reason in sightings.skipped.items():
+        print(f"{name}: load not found ({reason}), not used")
+    sightings.require_views()
+    cal = calibrate_mount(camera, sightings.load_px, sightings.R_I_B, cfg.load.cable_length_m)
+    print(f"the load found in {len(sightings.used)} of {len(images)} images")
     args.out.write_text(cal.fragment(), encoding="utf-8")
     print(cal.fragment(), end="")
     print(f"config fragment: {args.out}  (copy mount_rpy_deg into [camera] of config.toml)")
+    return EXIT_OK
+
+
+def _mount_demo(args: argparse.Namespace) -> int:
+    from uavdrop.tools.mount_demo import write_demo
+
+    mount = (float(args.mount_deg[0]), float(args.mount_deg[1]), float(args.mount_deg[2]))
+    paths, csv_path = write_demo(args.dir, load_config(args.config), mount)
+    print(f"{len(paths)} views rendered with mount_rpy_deg = {list(mount)} in {args.dir}")
+    print(f"try: uavdrop calibrate mount {args.dir}/rest_*.png --attitude {csv_path}")
     return EXIT_OK
 
 
