@@ -56,7 +56,7 @@ def quick(tmp_path: Path) -> Path:
     return path
 
 
-def fake_summary(scenario: Scenario) -> dict[str, Any]:
+def fake_summary(scenario: Scenario, log_path: Path | None = None) -> dict[str, Any]:
     """A summary.json object whose figures are simple functions of the drawn world."""
     cfg = scenario.config
     return {
@@ -337,7 +337,7 @@ def test_a_run_that_raises_is_recorded_and_the_campaign_goes_on(
 ) -> None:
     seeds = run_seeds(4, 3)
 
-    def fly(scenario: Scenario) -> dict[str, Any]:
+    def fly(scenario: Scenario, log_path: Path | None = None) -> dict[str, Any]:
         if scenario.seed == seeds[1]:
             raise RuntimeError("the simulator fell over")
         return fake_summary(scenario)
@@ -442,7 +442,7 @@ def test_cli_json_report_and_exit_codes(
     assert (tmp_path / "ok" / "miss_hist.png").stat().st_size > 1000
     assert (tmp_path / "ok" / "swing_hist.png").stat().st_size > 1000
 
-    def broken(scenario: Scenario) -> dict[str, Any]:
+    def broken(scenario: Scenario, log_path: Path | None = None) -> dict[str, Any]:
         raise NotImplementedError("[control] kind = 'nmpc' is not flyable yet")
 
     monkeypatch.setattr(campaign_mod, "fly_fast", broken)

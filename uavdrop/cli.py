@@ -85,7 +85,11 @@ def _parser() -> argparse.ArgumentParser:
     campaign.add_argument(
         "--out", type=Path, help="result folder (default: [log] dir/campaign-<controller>-seed<S>)"
     )
-    campaign.add_argument("--logs", action="store_true", help="write DIR/runs/<seed>/summary.json")
+    campaign.add_argument(
+        "--logs",
+        action="store_true",
+        help="write each run's summary.json and MCAP flight log (flight.mcap) in DIR/runs/<seed>/",
+    )
     campaign.add_argument(
         "--faults", action="store_true", help="fly the fault catalogue (docs/reliability.md)"
     )

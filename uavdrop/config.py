@@ -478,6 +478,10 @@ class LogConfig:
     """Where results and logs go."""
 
     dir: str = spec("folder for run results and flight logs")
+    record_frames_hz: float = spec(
+        "camera frames recorded as JPEG to the flight log per second, 0: none [Hz]", ge=0, le=1000
+    )
+    frames_jpeg_quality: int = spec("JPEG quality of the recorded frames [1-100]", ge=1, le=100)
 
 
 @dataclass(frozen=True)

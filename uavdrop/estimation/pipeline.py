@@ -23,6 +23,8 @@ import numpy as np
 from uavdrop.config import Config
 from uavdrop.estimation.load_ukf import LoadUKF
 from uavdrop.estimation.pose_history import PoseHistory
+from uavdrop.log.frames import FrameLog, perceived
+from uavdrop.log.topics import FramePerception
 from uavdrop.perception.camera import Frame
 from uavdrop.perception.cnn import make_detectors
 from uavdrop.perception.detection import NotFound
@@ -46,6 +48,10 @@ class FrameResult:
     confidence: float
     load_ms: float
     target_ms: float
+    perceived: FramePerception
+    """the frame's /perception record (pose and detections)"""
+    jpeg: bytes | None
+    """the frame as JPEG when it is to be recorded, else None"""
 
 
 class EstimationPipeline:
@@ -60,6 +66,7 @@ class EstimationPipeline:
         self.ukf = LoadUKF(cfg.load, cfg.estimation.ukf)
         self.predictor = BezierPredictor(cfg.bezier, cfg.target.height_m)
         self.poses = PoseHistory()
+        self.frame_log = FrameLog(cfg.log)
         self.timings_ms: dict[str, list[float]] = defaultdict(list)
         """per-call wall times of load_detect, target_track, ukf_step, bezier_solve [ms]"""
         self.frames = 0
@@ -94,9 +101,12 @@ class EstimationPipeline:
             confidence=0.0 if isinstance(target, NotFound) else target.confidence,
             load_ms=(t1 - t0) * 1e3,
             target_ms=(t2 - t1) * 1e3,
+            perceived=perceived(frame.t_capture, p_I, R_I_B, load, target),
+            jpeg=self.frame_log.jpeg(frame),
         )
 
     def _publish(self, r: FrameResult) -> None:
+        self.frame_log.record(r.perceived, r.jpeg)
         self.timings_ms["load_detect"].append(r.load_ms)
         self.timings_ms["target_track"].append(r.target_ms)
         if r.n_I is not None:

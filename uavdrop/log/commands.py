@@ -28,11 +28,17 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     plot.add_argument("log", type=Path, help="flight log (.mcap)")
     plot.add_argument("--out", type=Path, help="folder for the PNGs (default: LOG without .mcap)")
     replay = sub.add_parser(
-        "replay", help="re-run prediction, release check and load UKF on a flight log"
+        "replay",
+        help="re-run perception (on recorded frames), prediction, release check and load UKF",
     )
     replay.add_argument("log", type=Path, help="flight log (.mcap)")
     replay.add_argument(
         "--config", type=Path, help="config.toml to replay with (default: the recorded one)"
+    )
+    replay.add_argument(
+        "--detector",
+        choices=("classical", "cnn"),
+        help="detectors to run on the recorded frames (default: the configuration's)",
     )
     replay.add_argument("--json", action="store_true", help="print the report as JSON")
 
@@ -77,7 +83,7 @@ def _replay(args: argparse.Namespace, log: FlightLog) -> int:
 
     _warn_incomplete(log)
     cfg = load_config(args.config) if args.config else None
-    report = replay(log, cfg)
+    report = replay(log, cfg, detector=args.detector)
     if args.json:
         print(json.dumps(report.as_dict(), indent=2))
     else:

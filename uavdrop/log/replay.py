@@ -1,22 +1,29 @@
-"""Replay: run estimation, prediction and the release check again on a recorded flight.
+"""Replay: run perception, estimation, prediction and the release check again on a recorded flight.
 
 Each stage is fed what the log recorded and its output is compared with what the flight
-recorded, so that a filter or a rule can be tuned on real flights without flying (pass a changed
-configuration). Stages:
+recorded, so that a detector, a filter or a rule can be tuned on real flights without flying
+(pass a changed configuration, or another detector). Stages:
 
-- **prediction**: a :class:`~uavdrop.prediction.bezier.BezierPredictor` fed every /target
-  sample, asked at each recorded /prediction for the same times, once the samples up to that
-  prediction's t_N are in; compared on p_T and v_T. A prediction whose t_N is not a recorded
-  target time cannot be reproduced and is counted as skipped.
+- **perception** (when the log holds camera frames): the load detector and the target tracker
+  on each recorded frame (:mod:`uavdrop.log.replay_perception`); compared on the load pixel and
+  n_I, the target pixel and p_T. Their detections replace the recorded ones of those frames in
+  the prediction and load UKF stages.
+- **prediction**: a :class:`~uavdrop.prediction.bezier.BezierPredictor` fed every target sample
+  (/perception's p_T_I, or /target in a log without it), reset after a gap longer than
+  ``[mission] target_lost_s`` as the pipeline does, asked at each recorded /prediction for the
+  same times once the samples up to that prediction's t_N are in; compared on p_T and v_T. A
+  prediction whose t_N is not a target time of the replay cannot be reproduced and is counted as
+  skipped.
 - **release**: the release rule (``make_release_rule``) run on the inputs each /release_check
   recorded (vehicle, load, and the /prediction it named), re-armed where the mission re-armed
   it (a return to the search phase); compared on t_h, the landing point, the miss and firing.
 - **load UKF**: a :class:`~uavdrop.estimation.load_ukf.LoadUKF` fed /tension with the newest
-  /vehicle acceleration and the camera's /load_measurement, evaluated at each /load message's
-  log time; compared on n_I and the load angles. Approximate by construction: the log time is
-  when the estimate was seen, a few ms after it was made.
+  /vehicle acceleration and the camera's n_I (/perception, or /load_measurement in a log without
+  it), evaluated at each /load message's log time; compared on n_I and the load angles.
+  Approximate by construction: the log time is when the estimate was seen, a few ms after it was
+  made.
 
-Perception is not replayed: no detector runs on recorded /frames yet.
+The release stage always works on the recorded estimates.
 """
 
 from __future__ import annotations
@@ -34,6 +41,12 @@ from uavdrop.control.release import make_release_rule
 from uavdrop.estimation.load_ukf import LoadUKF
 from uavdrop.log import topics
 from uavdrop.log.reader import FlightLog
+from uavdrop.log.replay_perception import (
+    Detector,
+    ReplayedPerception,
+    replay_perception,
+    with_detector,
+)
 from uavdrop.prediction.bezier import BezierPredictor
 from uavdrop.state import LoadEstimate, TargetPrediction, VehicleState
 
@@ -45,7 +58,7 @@ class Difference:
     """How far the replayed values of one quantity lie from the recorded ones."""
 
     stage: str
-    """prediction, release or load_ukf"""
+    """perception, prediction, release or load_ukf"""
     quantity: str
     """what is compared"""
     unit: str
@@ -155,16 +168,41 @@ def _merged(log: FlightLog, *names: str) -> Iterator[tuple[float, str, dict[str,
         yield t, topic, m
 
 
-def replay_prediction(log: FlightLog, cfg: Config, report: ReplayReport) -> None:
-    """The Bezier stage on the recorded target samples, against the recorded predictions."""
-    targets, preds = log.get(topics.TARGET), log.get(topics.PREDICTION)
-    if targets is None or preds is None:
+def _target_samples(
+    log: FlightLog, replayed: ReplayedPerception | None
+) -> list[tuple[float, Arr]] | None:
+    """(t, p_T_I) of every target measurement, the replayed ones in place of the recorded ones
+    of the replayed frames, in time order; None when the log has neither /perception nor
+    /target."""
+    records = log.get(topics.PERCEPTION)
+    if records is None:
+        targets = log.get(topics.TARGET)
+        if targets is None:
+            return None
+        return sorted(
+            (float(m["t"]), _vec(m["p_T_I"])) for m in targets.messages if m.get("t") is not None
+        )
+    samples: list[tuple[float, Arr]] = []
+    for m in records.messages:
+        t = float(m["t"])
+        p = replayed.p_T_I[t] if replayed is not None and t in replayed.p_T_I else m["p_T_I"]
+        if p is not None:
+            samples.append((t, _vec(p)))
+    return sorted(samples, key=lambda s: s[0])
+
+
+def replay_prediction(
+    log: FlightLog, cfg: Config, report: ReplayReport, replayed: ReplayedPerception | None = None
+) -> None:
+    """The Bezier stage on the target samples (``replayed``'s detections where it has them),
+    against the recorded predictions."""
+    samples = _target_samples(log, replayed)
+    preds = log.get(topics.PREDICTION)
+    if samples is None or preds is None:
         report.notes.append("prediction: not replayed (the log needs /target and /prediction)")
         return
     predictor = BezierPredictor(cfg.bezier, cfg.target.height_m)
-    samples = sorted(
-        (float(m["t"]), _vec(m["p_T_I"])) for m in targets.messages if m.get("t") is not None
-    )
+    window = predictor.window
     fed = 0
     dp: list[float] = []
     dv: list[float] = []
@@ -172,22 +210,25 @@ def replay_prediction(log: FlightLog, cfg: Config, report: ReplayReport) -> None
     for m in preds.messages:
         recorded = _prediction(m)
         while fed < len(samples) and samples[fed][0] <= recorded.t:
-            predictor.add(*samples[fed])
+            t, p = samples[fed]
+            if len(window) and t - window.newest_t > cfg.mission.target_lost_s:
+                predictor.reset()  # as the pipeline: a lost target's old track predicts nothing
+            predictor.add(t, p)
             fed += 1
-        if fed == 0 or predictor.window.newest_t != recorded.t:
+        if fed == 0 or window.newest_t != recorded.t:
             skipped += 1
             continue
-        replayed = predictor.predict(recorded.times)
-        methods += replayed.method != recorded.method
-        dp += _norms(replayed.p_T_I, recorded.p_T_I)
-        dv += _norms(replayed.v_T_I, recorded.v_T_I)
+        replayed_prediction = predictor.predict(recorded.times)
+        methods += replayed_prediction.method != recorded.method
+        dp += _norms(replayed_prediction.p_T_I, recorded.p_T_I)
+        dv += _norms(replayed_prediction.v_T_I, recorded.v_T_I)
     report.add("prediction", "p_T_I", "m", dp)
     report.add("prediction", "v_T_I", "m/s", dv)
     report.facts["prediction_method_mismatches"] = methods
     if skipped:
         report.notes.append(
             f"prediction: {skipped} of {len(preds)} predictions start from a t_N that is no "
-            "recorded target time; not compared"
+            "target time of the replay; not compared"
         )
 
 
@@ -253,9 +294,13 @@ def replay_release(log: FlightLog, cfg: Config, report: ReplayReport) -> None:
         )
 
 
-def replay_load_ukf(log: FlightLog, cfg: Config, report: ReplayReport) -> None:
-    """The load UKF on the recorded tension, acceleration and camera n_I, against /load."""
-    needed = (topics.TENSION, topics.LOAD_MEASUREMENT, topics.LOAD, topics.VEHICLE)
+def replay_load_ukf(
+    log: FlightLog, cfg: Config, report: ReplayReport, replayed: ReplayedPerception | None = None
+) -> None:
+    """The load UKF on the recorded tension and acceleration and the camera's n_I
+    (``replayed``'s where it has them), against /load."""
+    measured = topics.PERCEPTION if topics.PERCEPTION in log else topics.LOAD_MEASUREMENT
+    needed = (topics.TENSION, measured, topics.LOAD, topics.VEHICLE)
     missing = [name for name in needed if name not in log]
     if missing:
         report.notes.append(f"load_ukf: not replayed (the log has no {', '.join(missing)})")
@@ -269,8 +314,11 @@ def replay_load_ukf(log: FlightLog, cfg: Config, report: ReplayReport) -> None:
             a_I = _vec(m["a_I"])
         elif topic == topics.TENSION:
             ukf.add_input(float(m["t"]), float(m["tension_n"]), a_I)
-        elif topic == topics.LOAD_MEASUREMENT:
-            ukf.add_measurement(float(m["t"]), _vec(m["n_I"]))
+        elif topic == measured:
+            t = float(m["t"])
+            n = replayed.n_I[t] if replayed is not None and t in replayed.n_I else m["n_I"]
+            if n is not None:
+                ukf.add_measurement(t, _vec(n))
         else:
             estimate = ukf.estimate(log_t)
             if estimate is None:
@@ -282,12 +330,19 @@ def replay_load_ukf(log: FlightLog, cfg: Config, report: ReplayReport) -> None:
     report.add("load_ukf", "eta_L", "deg", d_eta)
 
 
-def replay(log: FlightLog, cfg: Config | None = None) -> ReplayReport:
-    """Replay every stage the log has the inputs for; ``cfg`` defaults to the recorded one."""
-    cfg = cfg or log.config()
+def replay(
+    log: FlightLog, cfg: Config | None = None, *, detector: Detector | None = None
+) -> ReplayReport:
+    """Replay every stage the log has the inputs for; ``cfg`` defaults to the recorded one,
+    ``detector`` to its ``[perception] detector``."""
+    cfg = with_detector(cfg or log.config(), detector)
     report = ReplayReport()
-    replay_prediction(log, cfg, report)
+    replayed = replay_perception(log, cfg, report)
+    replay_prediction(log, cfg, report, replayed)
     replay_release(log, cfg, report)
-    replay_load_ukf(log, cfg, report)
-    report.notes.append("perception: not replayed (no detector runs on recorded frames yet)")
+    replay_load_ukf(log, cfg, report, replayed)
+    if replayed:
+        report.notes.append(
+            f"prediction, load_ukf: fed the replayed detections of {len(replayed)} frames"
+        )
     return report

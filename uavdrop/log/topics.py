@@ -45,7 +45,10 @@ TRUTH_TARGET = "/truth/target"
 TRUTH_LANDING = "/truth/landing"
 """Landing (``uavdrop.sim.world``): where the released load touched down, once"""
 FRAMES = "/frames"
-"""foxglove.CompressedImage: camera frames as JPEG (only when frames are recorded)"""
+"""foxglove.CompressedImage: camera frames as JPEG, at ``[log] record_frames_hz``; the
+timestamp is the capture time, which names the frame's /perception message"""
+PERCEPTION = "/perception"
+"""FramePerception: each processed frame's pose and what the detectors found in it"""
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,38 @@ class LoadMeasurement:
     """capture time of the frame [s]"""
     n_I: Vec
     """measured cable unit vector from the vehicle to the load in I [-]"""
+
+
+@dataclass(frozen=True)
+class FramePerception:
+    """One camera frame as perception saw it: the pose it was given and what it found.
+
+    Enough to run the detectors again on the frame (replay): the load detector takes the image
+    and ``R_I_B``, the target tracker the image, ``p_I`` and ``R_I_B``.
+    """
+
+    t: float
+    """capture time of the frame [s]"""
+    p_I: Vec
+    """vehicle position in I at the capture, interpolated from telemetry [m]"""
+    R_I_B: Vec
+    """attitude at the capture: rotation from body B to I, 3x3 [-]"""
+    load_px: tuple[float, float] | None
+    """load centre (u, v) in the image [px], None when not found"""
+    n_I: Vec | None
+    """measured cable unit vector in I (the load UKF's z) [-], None when not found"""
+    load_missing: str
+    """why no load was found, "" when it was"""
+    target_px: tuple[float, float] | None
+    """box-top centre (u, v) in the image [px], None when not found"""
+    p_T_I: Vec | None
+    """box-top centre in I on the plane z = h [m], None when not found"""
+    target_confidence: float
+    """the tracker's confidence in [0, 1], 0 when not found"""
+    target_source: str
+    """detector, tracker, or "" when not found"""
+    target_missing: str
+    """why no target was found, "" when it was"""
 
 
 @dataclass(frozen=True)

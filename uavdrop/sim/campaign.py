@@ -11,8 +11,12 @@ worker process, exactly as ``uavdrop fly mission --sim --fast --scenario DIR/sce
 number of jobs. A run that raises is recorded with its error; the campaign goes on.
 
 Results land in ``DIR/campaign.json`` (see :func:`uavdrop.sim.campaign_report.summarize`),
-``DIR/report.md`` with its histograms, and with ``logs`` each run's
-``DIR/runs/<seed>/summary.json``.
+``DIR/report.md`` with its histograms, and with ``logs`` each run's ``DIR/runs/<seed>/summary.json``
+and its MCAP flight log ``DIR/runs/<seed>/flight.mcap`` (written by the worker as it flies, so a
+run that raises leaves the log up to the error), which ``uavdrop plot`` and ``uavdrop replay``
+open. Recording shifts the order in which the flight's tasks wake a little, so a run flown with a
+log differs slightly from the same run flown without; each run's re-fly command in the report
+records, or not, as the campaign did, and flies the same flight.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal, TextIO
+from typing import Any, Literal, Protocol, TextIO
 
 import numpy as np
 import structlog
@@ -42,8 +46,17 @@ from uavdrop.sim.campaign_report import format_table, one_line, summarize, write
 from uavdrop.sim.scenario import Scenario, load_scenario
 
 Controller = Literal["nmpc", "pid"]
-FlyFunction = Callable[[Scenario], Mapping[str, Any]]
-"""flies one scenario and returns its summary.json object"""
+RUN_LOG = "flight.mcap"
+"""name of a run's flight log in its folder ``DIR/runs/<seed>/``"""
+
+
+class FlyFunction(Protocol):
+    """Flies one scenario and returns its summary.json object."""
+
+    def __call__(self, scenario: Scenario, log_path: Path | None = None) -> Mapping[str, Any]:
+        """Fly ``scenario``, recording its MCAP flight log at ``log_path`` (None: no log)."""
+        ...
+
 
 RUN_LOG_LEVEL = "error"
 """log level of the flights themselves: their info lines would bury the progress bar"""
@@ -73,7 +86,7 @@ class CampaignSpec:
     out: Path | None = None
     """result folder (None: ``[log] dir``/campaign-<controller>-seed<seed>)"""
     logs: bool = False
-    """write each run's summary.json under ``out/runs/<seed>/``"""
+    """write each run's summary.json and MCAP flight log under ``out/runs/<seed>/``"""
 
     def __post_init__(self) -> None:
         if isinstance(self.runs, bool) or not isinstance(self.runs, int) or self.runs < 1:
@@ -275,6 +288,8 @@ class RunTask:
     scenario_path: Path
     base_config: Path
     fly: FlyFunction
+    log_path: Path | None = None
+    """where the run records its MCAP flight log (None: no log)"""
 
 
 @dataclass(frozen=True)
@@ -286,11 +301,12 @@ class RunOutcome:
     wall_time_s: float
 
 
-def fly_fast(scenario: Scenario) -> Mapping[str, Any]:
-    """The campaign's flight: ``scenario`` in fast mode, its summary.json object."""
+def fly_fast(scenario: Scenario, log_path: Path | None = None) -> Mapping[str, Any]:
+    """The campaign's flight: ``scenario`` in fast mode, its summary.json object; recorded to
+    the MCAP file ``log_path`` when given."""
     from uavdrop.flight import fly_sim
 
-    return fly_sim(scenario, fast=True).as_dict()
+    return fly_sim(scenario, fast=True, log_path=log_path).as_dict()
 
 
 def fly_task(task: RunTask) -> RunOutcome:
@@ -298,7 +314,7 @@ def fly_task(task: RunTask) -> RunOutcome:
     start = time.perf_counter()
     try:
         scenario = load_scenario(task.scenario_path, task.base_config, seed=task.seed)
-        summary: Mapping[str, Any] | None = task.fly(scenario)
+        summary: Mapping[str, Any] | None = task.fly(scenario, task.log_path)
         error = None
     except Exception as exc:
         summary = None
@@ -318,7 +334,8 @@ def make_record(
     ``miss_m`` is the touchdown's distance from the box centre, ``success`` whether it is within
     ``success_radius_m``; ``time_to_release_s`` counts from the start of tracking;
     ``false_release`` compares the predicted miss at the release (``release_predicted_miss_m`` of
-    the summary, None where the summary lacks it) with the release radius ``d_m``.
+    the summary, None where the summary lacks it) with the release radius ``d_m``; ``log`` is the
+    run's flight log, None when it wrote none.
     """
     s = outcome.summary or {}
     miss = _number(s.get("miss_distance_m"))
@@ -348,6 +365,7 @@ def make_record(
         "target_speed_max_mps": _number(s.get("target_speed_max_mps")),
         "sim_time_s": _number(s.get("sim_time_s")),
         "wall_time_s": round(outcome.wall_time_s, 3),
+        "log": str(task.log_path) if task.log_path and task.log_path.is_file() else None,
         "params": params.as_dict(),
     }
 
@@ -483,7 +501,8 @@ def run_campaign(
 
     Copies the configuration to ``out/config.toml`` (every run and re-fly command reads that
     snapshot), writes ``out/scenarios/<seed>.toml`` for every run before flying any,
-    ``out/campaign.json`` at the end and, with ``spec.logs``, ``out/runs/<seed>/summary.json``.
+    ``out/campaign.json`` at the end and, with ``spec.logs``, ``out/runs/<seed>/summary.json``
+    and the run's flight log ``out/runs/<seed>/flight.mcap``.
     ``progress``: a stream for the progress bar (None: silent). ``fly`` flies one scenario
     (None: :func:`fly_fast`; a module-level function, so that worker processes can import it).
     Raises :class:`ConfigError` on a bad scenario or range before anything flies.
@@ -521,7 +540,11 @@ def run_campaign(
         path = out / "scenarios" / f"{seed}.toml"
         path.write_text(to_toml(table), encoding="utf-8")
         load_scenario(path, config_path, seed=seed)  # refuse a bad draw before flying
-        tasks.append(RunTask(index, seed, path, config_path, fly or fly_fast))
+        log_path = None
+        if spec.logs:
+            log_path = out / "runs" / str(seed) / RUN_LOG
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+        tasks.append(RunTask(index, seed, path, config_path, fly or fly_fast, log_path))
 
     jobs = min(spec.jobs or default_jobs(), spec.runs)
     bar = Progress(spec.runs, progress) if progress is not None else None
@@ -532,11 +555,9 @@ def run_campaign(
             task, params[task.seed], outcome, cfg.campaign.success_radius_m, cfg.release.d_m
         )
         records[task.index] = record
-        if spec.logs and outcome.summary is not None:
-            run_dir = out / "runs" / str(task.seed)
-            run_dir.mkdir(parents=True, exist_ok=True)
+        if task.log_path is not None and outcome.summary is not None:
             text = json.dumps(outcome.summary, indent=2) + "\n"
-            (run_dir / "summary.json").write_text(text, encoding="utf-8")
+            (task.log_path.parent / "summary.json").write_text(text, encoding="utf-8")
         if bar is not None:
             bar.update(record)
 
@@ -552,6 +573,7 @@ def run_campaign(
         "wall_time_s": round(time.perf_counter() - start, 3),
         **summarize(results, cfg.campaign.success_radius_m, cfg.release.d_m),
         "worst_runs": cfg.campaign.worst_runs,
+        "logs": spec.logs,
         "out": str(out),
         "results": results,
     }
@@ -578,4 +600,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         print(format_table(campaign))
         print(f"\nresults: {Path(campaign['out']) / 'campaign.json'}\nreport: {report}")
+        if spec.logs:
+            runs = Path(campaign["out"]) / "runs"
+            print(f"flight logs: {runs}/<seed>/{RUN_LOG}  (uavdrop plot LOG, uavdrop replay LOG)")
     return 1 if campaign["errors"] else 0

@@ -81,11 +81,18 @@ def worst_runs(results: Sequence[Mapping[str, Any]], n: int) -> list[Mapping[str
 
 
 def refly_command(record: Mapping[str, Any], config: str) -> str:
-    """The command that re-flies one run of a campaign alone (its scenario file, seed, config)."""
-    return (
+    """The command that re-flies one run of a campaign alone (its scenario file, seed, config).
+
+    It records a flight log (in the run's folder, under ``refly/``) when the campaign recorded
+    the run's, and none otherwise: recording moves the flight's task wake-ups a little, so only
+    then is the re-flown flight the campaign's.
+    """
+    command = (
         f"uavdrop fly mission --sim --fast --seed {record['seed']} "
         f"--scenario {record['scenario']} --config {config}"
     )
+    log = record.get("log")
+    return f"{command} --out {Path(log).parent / 'refly'}" if log else f"{command} --no-log"
 
 
 def one_line(text: str, width: int = 160) -> str:
@@ -222,14 +229,20 @@ def write_report(campaign: Mapping[str, Any], out: Path) -> Path:
         "",
         "## Worst runs",
         "",
-        "Each run's world is its scenario file; the command re-flies it alone.",
+        "Each run's world is its scenario file; the command re-flies it alone. "
+        + (
+            "Its flight log opens with `uavdrop plot LOG` and `uavdrop replay LOG`."
+            if campaign.get("logs")
+            else "Run the campaign with `--logs` to keep each run's flight log."
+        ),
         "",
-        "| " + " | ".join(_RUN_HEADER) + " | re-fly |",
-        "|" + "---|" * (len(_RUN_HEADER) + 1),
+        "| " + " | ".join(_RUN_HEADER) + " | flight log | re-fly |",
+        "|" + "---|" * (len(_RUN_HEADER) + 2),
     ]
     for r in worst_runs(results, campaign["worst_runs"]):
         cells = " | ".join(_run_row(r, radius))
-        lines.append(f"| {cells} | `{refly_command(r, campaign['config'])}` |")
+        log = f"`{r['log']}`" if r.get("log") else "-"
+        lines.append(f"| {cells} | {log} | `{refly_command(r, campaign['config'])}` |")
     lines.append("")
     path = out / "report.md"
     path.write_text("\n".join(lines), encoding="utf-8")

@@ -1,0 +1,69 @@
+"""Campaign per-run flight logs: ``--logs`` keeps each run's MCAP log, the report points at it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from uavdrop.log import topics
+from uavdrop.log.reader import read_log
+from uavdrop.sim.campaign import RUN_LOG, CampaignSpec, run_campaign
+from uavdrop.sim.campaign_report import refly_command, write_report
+
+QUICK_SCENARIO = """\
+name = "quick"
+description = "a short flight: low, no camera rendering, quick EKF and landing"
+duration_s = 1.0
+
+[config.mission]
+takeoff_alt_m = 3.0
+
+[config.sim]
+render_camera = false
+
+[config.sim.autopilot]
+land_speed_mps = 2.5
+ekf_ready_s = 0.5
+"""
+
+
+@pytest.fixture
+def quick(tmp_path: Path) -> Path:
+    path = tmp_path / "quick.toml"
+    path.write_text(QUICK_SCENARIO, encoding="utf-8")
+    return path
+
+
+def test_logs_keep_each_runs_readable_flight_log(quick: Path, tmp_path: Path) -> None:
+    """Two real fast flights on two workers, each recording its own log."""
+    out = tmp_path / "c"
+    campaign = run_campaign(
+        CampaignSpec(runs=2, seed=7, scenario=quick, jobs=2, out=out, logs=True)
+    )
+    assert campaign["logs"] is True and campaign["errors"] == 0
+    report = write_report(campaign, out).read_text(encoding="utf-8")
+    for record in campaign["results"]:
+        path = out / "runs" / str(record["seed"]) / RUN_LOG
+        assert record["log"] == str(path)
+        assert (path.parent / "summary.json").is_file()
+        log = read_log(path)
+        assert log.complete and log.bad_chunks == 0
+        assert log.metadata["uavdrop.info"]["seed"] == str(record["seed"])
+        vehicle = log[topics.VEHICLE]
+        flown = record["sim_time_s"]
+        assert len(vehicle) > 10 * flown, "telemetry at >= 10 Hz over the whole flight"
+        assert vehicle.log_t[-1] == pytest.approx(flown, abs=0.5)
+        assert topics.TRUTH_VEHICLE in log and topics.PHASE in log
+        assert log.config().sim.render_camera is False  # the run's own configuration
+        assert f"`{path}`" in report
+        command = refly_command(record, campaign["config"])
+        assert command.endswith(f"--out {path.parent / 'refly'}")
+        assert command in report
+
+
+def test_without_logs_the_refly_command_records_none() -> None:
+    record = {"seed": 3, "scenario": "s/3.toml", "log": None}
+    assert refly_command(record, "c.toml") == (
+        "uavdrop fly mission --sim --fast --seed 3 --scenario s/3.toml --config c.toml --no-log"
+    )
