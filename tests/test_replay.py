@@ -17,7 +17,8 @@ from uavdrop.log import topics
 from uavdrop.log.reader import read_log
 from uavdrop.log.recorder import FlightRecorder
 from uavdrop.log.replay import replay
-from uavdrop.state import TargetPrediction, VehicleState
+from uavdrop.log.topics import ReleaseDecision, ReleaseInputs
+from uavdrop.state import LoadEstimate, TargetPrediction, VehicleState
 
 QUANTITIES = [
     ("prediction", "p_T_I"),
@@ -118,3 +119,23 @@ def test_replay_command_prints_json(flight: Path, capsys: pytest.CaptureFixture[
     rows = {(d["stage"], d["quantity"]): d for d in data["differences"]}
     assert set(rows) == set(QUANTITIES)
     assert all(d["rms"] == 0.0 for d in rows.values())
+
+
+def test_a_check_logged_before_the_prediction_it_used_is_replayed(
+    tmp_path: Path, cfg: Config
+) -> None:
+    """The rule logs its check at once; the observer logs a new prediction on its next look."""
+    path = tmp_path / "order.mcap"
+    rule = make_release_rule(cfg)
+    vehicle = VehicleState(t=1.0, p_I=np.array([0.0, 0.0, 5.0]), t_position=1.0)
+    load = LoadEstimate(1.0, np.array([0.0, 0.0, -1.0]), np.zeros(3), (0.0, 0.0), (0.0, 0.0))
+    times = 1.0 + np.linspace(0.0, 1.5, 31)
+    prediction = TargetPrediction(1.0, times, np.zeros((31, 3)), np.zeros((31, 3)))
+    check = rule.check(1.0, vehicle, load, prediction)
+    assert check.p_land_I is not None
+    inputs = ReleaseInputs(1.0, vehicle.p_I, vehicle.v_I, load, prediction.t)
+    with FlightRecorder(path, config=cfg, fsync_period_s=0) as rec:
+        rec.record(topics.RELEASE_CHECK, 1.0, ReleaseDecision(1.0, check, inputs))
+        rec.record(topics.PREDICTION, 1.001, prediction)
+    d = replay(read_log(path)).get("release", "p_land_I")
+    assert d is not None and d.samples == 1 and d.max == 0.0

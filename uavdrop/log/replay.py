@@ -239,17 +239,16 @@ def replay_release(log: FlightLog, cfg: Config, report: ReplayReport) -> None:
         report.notes.append("release: not replayed (no /release_check in the log)")
         return
     rule = make_release_rule(cfg)
-    predictions: dict[float, TargetPrediction] = {}
+    # by t, all of them: a check can use a prediction the observer logs only on its next look
+    preds = log.get(topics.PREDICTION)
+    predictions = {float(m["t"]): _prediction(m) for m in (preds.messages if preds else [])}
     d_th: list[float] = []
     d_land: list[float] = []
     d_miss: list[float] = []
     fire_mismatch = without_inputs = 0
     fired: dict[str, float | None] = {"recorded": None, "replayed": None}
     last_phase = ""
-    for _, topic, m in _merged(log, topics.PREDICTION, topics.PHASE, topics.RELEASE_CHECK):
-        if topic == topics.PREDICTION:
-            predictions[float(m["t"])] = _prediction(m)
-            continue
+    for _, topic, m in _merged(log, topics.PHASE, topics.RELEASE_CHECK):
         if topic == topics.PHASE:
             if m["phase"] == "search" and last_phase in ("approach", "track"):
                 rule.reset()  # the mission re-arms the rule when the target is lost
