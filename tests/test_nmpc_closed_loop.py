@@ -66,7 +66,11 @@ def test_far_offset_closes_within_the_speed_and_acceleration_limits(cfg: Config)
     accel, speed = 1.0, 2.0
     ref = ApproachReference(
         approach_cfg(
-            cfg, approach_accel_mps2=accel, approach_speed_mps=speed, approach_max_lag_m=50.0
+            cfg,
+            approach_accel_mps2=accel,
+            approach_brake_mps2=accel,
+            approach_speed_mps=speed,
+            approach_max_lag_m=50.0,
         )
     )
     p_T, v_T = still_target(21)
@@ -87,9 +91,12 @@ def test_far_offset_closes_within_the_speed_and_acceleration_limits(cfg: Config)
 def test_reference_acceleration_is_capped_when_the_target_accelerates(
     cfg: Config, a_T: float
 ) -> None:
-    """From zero offset: a target under the cap is followed exactly, a harder one at the cap."""
+    """From zero offset: a target under the cap is followed exactly, a harder one at the cap
+    (the brake cap off: it is the same)."""
     cap = 1.0
-    ref = ApproachReference(approach_cfg(cfg, approach_accel_mps2=cap, approach_speed_mps=5.0))
+    ref = ApproachReference(
+        approach_cfg(cfg, approach_accel_mps2=cap, approach_brake_mps2=cap, approach_speed_mps=5.0)
+    )
     t = 0.05 * np.arange(41)
     p_T = np.column_stack([0.5 * a_T * t**2, np.zeros_like(t), np.full_like(t, 0.4)])
     v_T = np.column_stack([a_T * t, np.zeros_like(t), np.zeros_like(t)])
@@ -101,9 +108,45 @@ def test_reference_acceleration_is_capped_when_the_target_accelerates(
         np.testing.assert_allclose(accel, cap, atol=1e-9)
 
 
-def test_an_unforeseen_target_velocity_step_leaves_the_reference_continuous(cfg: Config) -> None:
-    cap = 0.8
-    ref = ApproachReference(approach_cfg(cfg, approach_accel_mps2=cap))
+def _excursion_past_a_still_target(cfg: Config, brake: float) -> tuple[float, float]:
+    """A reference that starts on a still target with the load passing it at 3 m/s east: how far
+    east it gets [m], and its largest acceleration [m/s^2]."""
+    ref = ApproachReference(
+        approach_cfg(
+            cfg, approach_accel_mps2=0.8, approach_brake_mps2=brake, approach_max_lag_m=50.0
+        )
+    )
+    p_T, v_T = still_target(21)
+    x, v = [], []
+    for k in range(500):  # 10 s at 50 Hz
+        p_ref, v_ref = ref.reference(
+            0.02 * k, np.array([0.0, 0.0, 3.4]), np.array([3.0, 0.0, 0.0]), p_T, v_T
+        )
+        x.append(p_ref[0, 0])
+        v.append(v_ref[0, :2].copy())
+    accel = np.linalg.norm(np.diff(np.array(v), axis=0), axis=1) / 0.02
+    return max(x), float(accel.max())
+
+
+def test_a_fast_pass_is_stopped_by_the_brake_cap_within_the_view(cfg: Config) -> None:
+    """At the gentle cap alone the reference overshoots by v^2 / (2 a) = 9 / 1.6 = 5.63 m, out of
+    the camera's view (~3 m each side at 4.5 m); the brake cap stops it within 2.6 m."""
+    gentle, gentle_accel = _excursion_past_a_still_target(cfg, brake=0.8)
+    assert gentle == pytest.approx(3.0**2 / (2 * 0.8), rel=0.01)
+    assert gentle_accel <= 0.8 + 1e-6
+    braked, braked_accel = _excursion_past_a_still_target(cfg, brake=2.5)
+    assert braked < 2.6
+    assert braked_accel <= 2.5 + 1e-6
+
+
+@pytest.mark.parametrize("brake", [0.8, 2.5], ids=["brake-off", "brake-on"])
+def test_an_unforeseen_target_velocity_step_leaves_the_reference_continuous(
+    cfg: Config, brake: float
+) -> None:
+    """The reference moves on from where it was, catching up within its cap: the gentle one
+    alone, or raised towards the brake cap by the 1 m/s the reference now falls behind."""
+    cap = brake
+    ref = ApproachReference(approach_cfg(cfg, approach_accel_mps2=0.8, approach_brake_mps2=brake))
     p_T, v_T = still_target(21, v=(1.0, 0.0))
     p_ref0, v_ref0 = ref.reference(0.0, p_T[0] + [0.0, 0.0, 3.0], v_T[0], p_T, v_T)
     np.testing.assert_allclose(v_ref0[:, :2], v_T[:, :2], atol=1e-12)  # on the target

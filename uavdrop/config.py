@@ -204,6 +204,16 @@ class NmpcConfig:
     approach_speed_mps: float = spec(
         "approach reference: largest closing speed towards the target [m/s]", gt=0
     )
+    approach_brake_mps2: float = spec(
+        "approach reference: its acceleration cap when the relative motion is faster than the "
+        "wanted closing speed by approach_brake_speed_mps (at least approach_accel_mps2) [m/s^2]",
+        gt=0,
+    )
+    approach_brake_speed_mps: float = spec(
+        "approach reference: excess relative speed at which the brake cap applies in full "
+        "(linear below) [m/s]",
+        gt=0,
+    )
     approach_max_lag_m: float = spec(
         "approach reference: kept within this distance of the load [m]", gt=0
     )
@@ -457,6 +467,12 @@ class MissionConfig:
         "longest search for a target before giving up and returning home [s]", gt=0, le=3600
     )
     search_leg_m: float = spec("growth of each leg of the expanding-square search [m]", gt=0)
+    search_speed_mps: float = spec(
+        "horizontal speed limit while searching: a target entering the view can be stopped on "
+        "[m/s]",
+        gt=0,
+        le=20,
+    )
     target_lost_s: float = spec(
         "target estimate older than this counts as lost: back to searching [s]", gt=0, le=60
     )
@@ -609,6 +625,11 @@ class SimConfig:
     physics_hz: float = spec("fixed integrator rate [Hz]", ge=200, le=5000)
     drag_vehicle_nspm: float = spec("vehicle linear drag coefficient [N s/m]", ge=0)
     drag_load_nspm: float = spec("load linear drag coefficient [N s/m]", ge=0)
+    gripper_open_s: float = spec(
+        "the simulated gripper frees the load this long after its open command arrives [s]",
+        ge=0,
+        le=1,
+    )
     tension_noise_n: float = spec("load-cell noise standard deviation [N]", ge=0)
     tension_bias_n: float = spec("load-cell bias [N]")
     tension_rate_hz: float = spec("load-cell sample rate (HX711: 80) [Hz]", gt=0, le=1000)

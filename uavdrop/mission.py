@@ -77,10 +77,11 @@ def hold_here(app: Application, climb_m: float = 0.0) -> HoldController:
 
 
 class WaypointController:
-    """Flies the load over a list of ground points (I, z ignored) with the cascaded PID."""
+    """Flies the load over a list of ground points (I, z ignored) with the cascaded PID, no
+    faster than ``max_speed_mps`` [m/s] (default: ``[control.pid] max_speed_mps``)."""
 
-    def __init__(self, cfg: Config, points: list[Vec]) -> None:
-        self.pid = CascadedPid(cfg)
+    def __init__(self, cfg: Config, points: list[Vec], max_speed_mps: float | None = None) -> None:
+        self.pid = CascadedPid(cfg, max_speed_mps)
         self.points = points
         self.index = 0
         self.cfg = cfg
@@ -113,6 +114,19 @@ def expanding_square(centre: Vec, leg_m: float, legs: int = 12) -> list[Vec]:
         x, y = x + dx * length, y + dy * length
         points.append(np.array([x, y, 0.0]))
     return points
+
+
+def lost_target_guess(state: SharedState, t: float) -> Vec:
+    """Where a lost target most likely is at ``t`` [s] (I) [m]: its last prediction, held at the
+    horizon's end, or without one its last position; the vehicle's position when neither is
+    finite. The search for it starts there."""
+    if state.prediction is not None:
+        guess = state.prediction.at(t)[0]
+    elif state.target is not None:
+        guess = state.target.p_T_I
+    else:
+        guess = state.vehicle.p_I
+    return np.array(guess if np.all(np.isfinite(guess)) else state.vehicle.p_I, dtype=float)
 
 
 async def land_and_wait(app: Application, why: str) -> bool:
@@ -270,7 +284,7 @@ class DropMission:
         home = app.state.vehicle.p_I.copy()
         self._tracker = make_tracker(cfg, wall_clock_limits=not app.fast)
         self._enter(app, Phase.SEARCH, "at height with the load hanging")
-        search = WaypointController(cfg, expanding_square(home, cfg.mission.search_leg_m))
+        search = self._search(cfg, home)
         app.controller = search
         app.streaming = True
         deadline = app.now() + self.duration_s
@@ -299,9 +313,7 @@ class DropMission:
                     self._enter(
                         app, Phase.SEARCH, f"target unseen for {cfg.mission.target_lost_s} s"
                     )
-                    search = WaypointController(
-                        cfg, expanding_square(app.state.vehicle.p_I, cfg.mission.search_leg_m)
-                    )
+                    search = self._search(cfg, lost_target_guess(app.state, app.now()))
                     app.controller = search
                     self.rule.reset()
                 elif phase == Phase.APPROACH:
@@ -366,6 +378,11 @@ class DropMission:
         ):
             return "Arduino link lost: no load-cell samples, the gripper cannot be trusted"
         return None
+
+    def _search(self, cfg: Config, centre: Vec) -> WaypointController:
+        """The expanding-square search around ``centre`` (I), flown from the centre outwards."""
+        points = [centre.copy(), *expanding_square(centre, cfg.mission.search_leg_m)]
+        return WaypointController(cfg, points, cfg.mission.search_speed_mps)
 
     def _target_fresh(self, app: Application) -> bool:
         target = app.state.target

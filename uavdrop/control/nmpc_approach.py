@@ -11,14 +11,20 @@ the load is and follows the target with bounded acceleration:
 The offset e (2-D, in I) obeys a critically damped second-order law with a speed limit, and
 the reference's own acceleration is limited,
 
-    a_ref = sat_a(a_T + 2 w (sat_v(-(w/2) e) - e_dot)),   e_ddot = a_ref - a_T,
+    a_ref = sat_a(a_T + 2 w (c - e_dot)),   c = sat_v(-(w/2) e),   e_ddot = a_ref - a_T,
 
 (linear part ``(s + w)^2``; ``sat_v`` caps the closing speed at ``approach_speed_mps``,
 ``sat_a`` the reference's acceleration at ``approach_accel_mps2``; a_T is the predicted target's
-acceleration). A step in acceleration swings a pendulum to twice its steady angle, so capping
-a_ref caps the swing the reference asks for, also when the target accelerates harder than that:
-then e grows and decays again afterwards. While the target accelerates less, an offset that has
-decayed stays zero and the reference is the target's prediction itself.
+acceleration). When the relative motion is faster than the wanted closing velocity c, the cap
+rises linearly with the excess speed ``max(0, |e_dot| - |c|)`` from ``approach_accel_mps2`` to
+``approach_brake_mps2``, reached at an excess of ``approach_brake_speed_mps``: a vehicle that
+meets the target at speed (it entered the view during a search, or the target turned towards
+it) is stopped within a couple of metres — from 3 m/s in 2.5 m at the defaults, instead of
+5.6 m at the gentle cap, which carries the target out of the camera's view. A step in
+acceleration swings a pendulum to twice its steady angle, so capping a_ref caps the swing the
+reference asks for, also when the target accelerates harder than that: then e grows and decays
+again afterwards. While the target accelerates less, an offset that has decayed stays zero and
+the reference is the target's prediction itself.
 
 e starts at the load's offset when tracking starts; it runs in real time between control steps
 and is predicted over the horizon by the same law. When a new prediction moves the target (a
@@ -61,6 +67,8 @@ class ApproachReference:
         self.omega_rps = n.approach_omega_rps
         self.accel_mps2 = n.approach_accel_mps2
         self.speed_mps = n.approach_speed_mps
+        self.brake_mps2 = max(n.approach_brake_mps2, n.approach_accel_mps2)
+        self.brake_speed_mps = n.approach_brake_speed_mps
         self.max_lag_m = n.approach_max_lag_m
         self.dt_s = n.dt_s
         """stage length of the horizon, also the longest step between control calls [s]"""
@@ -86,7 +94,10 @@ class ApproachReference:
         """e_ddot of the module doc for the offset (ex, ey), its rate (vx, vy) and a_T."""
         w = self.omega_rps
         cx, cy = _clip(-0.5 * w * ex, -0.5 * w * ey, self.speed_mps)
-        ax, ay = _clip(a_T[0] + 2.0 * w * (cx - vx), a_T[1] + 2.0 * w * (cy - vy), self.accel_mps2)
+        excess = max(0.0, math.hypot(vx, vy) - math.hypot(cx, cy))
+        share = min(1.0, excess / self.brake_speed_mps)
+        limit = self.accel_mps2 + share * (self.brake_mps2 - self.accel_mps2)
+        ax, ay = _clip(a_T[0] + 2.0 * w * (cx - vx), a_T[1] + 2.0 * w * (cy - vy), limit)
         return ax - a_T[0], ay - a_T[1]
 
     def _advance(self, e: Vec, e_dot: Vec, a_T: tuple[float, float], dt: float) -> tuple[Vec, Vec]:

@@ -65,8 +65,12 @@ class CascadedPid:
     (the box top, with the ground at z = 0 of I).
     """
 
-    def __init__(self, config: Config) -> None:
+    def __init__(self, config: Config, max_speed_mps: float | None = None) -> None:
+        """``max_speed_mps``: the horizontal speed limit [m/s]; default ``[control.pid]``'s."""
         self._pid = config.control.pid
+        self._max_speed_mps = (
+            config.control.pid.max_speed_mps if max_speed_mps is None else max_speed_mps
+        )
         self._vehicle = config.vehicle
         self._l = config.load.cable_length_m
         self._z_load_des = config.target.height_m + config.nmpc.z_des_m
@@ -112,9 +116,7 @@ class CascadedPid:
         else:
             p_T, v_T = target.p_T_I, np.zeros(3)
 
-        v_des = _limit_norm(
-            self._pid.kp_pos * (p_T[:2] - p_L[:2]) + v_T[:2], self._pid.max_speed_mps
-        )
+        v_des = _limit_norm(self._pid.kp_pos * (p_T[:2] - p_L[:2]) + v_T[:2], self._max_speed_mps)
         e_v = v_des - v_I[:2]
         a_pd = self._pid.kp_vel * e_v + self._pid.kd_swing * v_rel[:2]
         a_raw = a_pd + self._pid.ki_vel * self._integral

@@ -192,11 +192,13 @@ class SimSession:
         return link
 
     def _release(self) -> None:
-        """The gripper opened (either backend): note when, then let the load fall."""
+        """The gripper was commanded open (either backend): note when; the jaws free the load
+        ``[sim] gripper_open_s`` later."""
         assert self.world is not None
+        loop = asyncio.get_running_loop()
         if self.gripper_opened_s is None:
-            self.gripper_opened_s = asyncio.get_running_loop().time() - self.fault_clock.t0
-        self.world.release()
+            self.gripper_opened_s = loop.time() - self.fault_clock.t0
+        loop.call_later(self.cfg.sim.gripper_open_s, self.world.release)
 
     async def _start_sitl(self, state: SharedState, url: str) -> tuple[ByteStream, ArduinoLink]:
         """The world around an external SITL: its telemetry moves our pinned vehicle."""
