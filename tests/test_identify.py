@@ -23,6 +23,8 @@ from uavdrop.state import SharedState
 from uavdrop.tools.ident_mission import (
     IdentifyMission,
     PlanController,
+    PlanSegment,
+    PlanStep,
     identification_plan,
     plan_duration_s,
 )
@@ -32,6 +34,16 @@ TRUE_TILT = {"tau_tilt_s": 0.2, "delay_tilt_s": 0.08}
 TRUE_CLIMB = {"tau_climb_s": 0.4, "delay_climb_s": 0.2}
 CONTROL_CHARGE_S = 0.002
 """fast mode charges fast_control_ms before each setpoint goes out: part of the dead time"""
+PHYSICS_STEP_S = 0.005
+"""the simulated autopilot steps at [sim] physics_hz = 200 Hz and acts on a setpoint at the first
+step delay_tilt_s after it arrived"""
+DEAD_TIME_TILT = PHYSICS_STEP_S * math.ceil(
+    (TRUE_TILT["delay_tilt_s"] + CONTROL_CHARGE_S) / PHYSICS_STEP_S
+)
+"""the simulated tilt loop's dead time: 80 + 2 ms rounded up to the 5 ms physics grid [s]"""
+TAU_YAW = -PHYSICS_STEP_S / math.log(1.0 - PHYSICS_STEP_S / TRUE_TILT["tau_tilt_s"])
+"""the simulated yaw's lag: its rate (error / tau_tilt_s) is integrated by Euler steps, whose
+pole 1 - h / tau is that of a lag of -h / ln(1 - h / tau) [s]"""
 T63_CLIMB = TRUE_CLIMB["tau_climb_s"] + TRUE_CLIMB["delay_climb_s"] + CONTROL_CHARGE_S
 """63 % time of the simulated climb-rate step response [s]"""
 CLIMB_TOLERANCE = 0.08
@@ -71,7 +83,8 @@ def test_fit_refuses_an_input_that_never_moves() -> None:
         fit_axis("pitch", [AxisData(t, np.zeros_like(t), t, np.zeros_like(t))])
 
 
-def _quick_config() -> Config:
+def quick_config() -> Config:
+    """The simulator with the test's true loops, calm air, no camera, truth estimates."""
     return load_config(
         overrides={
             "sim": {
@@ -84,7 +97,9 @@ def _quick_config() -> Config:
     )
 
 
-def _fly_plan(cfg: Config, path: Path) -> tuple[str, IdentifyMission]:
+def fly_plan(cfg: Config, path: Path, plan: list[PlanSegment]) -> tuple[str, IdentifyMission]:
+    """Fly ``plan`` in the fast simulator, logging to ``path``; (outcome, mission)."""
+
     async def go() -> tuple[str, IdentifyMission]:
         state = SharedState()
         session = SimSession(cfg, fast=True, seed=3)
@@ -94,7 +109,7 @@ def _fly_plan(cfg: Config, path: Path) -> tuple[str, IdentifyMission]:
             mav = make_autopilot_link(stream, cfg, state)
             app, _ = build_app(cfg, state, mav, arduino, session.camera, fast=True)
             session.attach(app)
-            mission = IdentifyMission(identification_plan(cfg, repeats=1, settle_s=2.5))
+            mission = IdentifyMission(plan)
             recorder = attach_recorder(app, path, session=session, mission=mission)
             summary = await app.run(mission)
             return summary.outcome, mission
@@ -109,19 +124,21 @@ def _fly_plan(cfg: Config, path: Path) -> tuple[str, IdentifyMission]:
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("ident") / "ident.mcap"
-    outcome, mission = _fly_plan(_quick_config(), path)
+    cfg = quick_config()
+    plan = identification_plan(cfg, inputs="steps", repeats=1, settle_s=2.5)
+    outcome, mission = fly_plan(cfg, path, plan)
     assert outcome == "landed" and mission.end_reason == ""
     return path
 
 
 def test_simulated_flight_recovers_the_true_loops(flown: Path) -> None:
     fits = identify(read_log(flown))
-    delay_tilt = TRUE_TILT["delay_tilt_s"] + CONTROL_CHARGE_S
     for axis in ("roll", "pitch", "yaw"):  # the simulated yaw turns with the tilt's lag
         f = fits[axis]
+        tau = TAU_YAW if axis == "yaw" else TRUE_TILT["tau_tilt_s"]
         assert f.k == pytest.approx(1.0, rel=0.05), axis
-        assert f.tau_s == pytest.approx(TRUE_TILT["tau_tilt_s"], rel=0.05), axis
-        assert f.delay_s == pytest.approx(delay_tilt, rel=0.05), axis
+        assert f.tau_s == pytest.approx(tau, rel=0.05), axis
+        assert f.delay_s == pytest.approx(DEAD_TIME_TILT, rel=0.05), axis
         assert f.fit_percent > 95.0
     # the simulated climb loop is second order (7 % overshoot, as on SITL): a first-order fit
     # has no exact truth; its gain and lumped lag land near the 63 % time (delay + tau_climb)
@@ -136,15 +153,15 @@ def test_recovery_with_measurement_noise(flown: Path, seed: int) -> None:
     rng = np.random.default_rng(seed)
     data = extract_axes(read_log(flown))
     for axis, sigma in (("roll", math.radians(0.3)), ("yaw", math.radians(0.3)), ("climb", 0.03)):
-        f = fit_axis(axis, [_noisy(d, sigma, rng) for d in data[axis]])
+        f = fit_axis(axis, [noisy(d, sigma, rng) for d in data[axis]])
         assert f.k == pytest.approx(1.0, rel=0.05), axis
         assert f.rms == pytest.approx(sigma, rel=0.3), axis  # the noise, not model error
         if axis == "climb":
             assert f.tau_lumped_s == pytest.approx(T63_CLIMB, rel=CLIMB_TOLERANCE)
         else:
-            assert f.tau_s == pytest.approx(TRUE_TILT["tau_tilt_s"], rel=0.05), axis
-            delay = TRUE_TILT["delay_tilt_s"] + CONTROL_CHARGE_S
-            assert f.delay_s == pytest.approx(delay, rel=0.05), axis
+            tau = TAU_YAW if axis == "yaw" else TRUE_TILT["tau_tilt_s"]
+            assert f.tau_s == pytest.approx(tau, rel=0.05), axis
+            assert f.delay_s == pytest.approx(DEAD_TIME_TILT, rel=0.05), axis
 
 
 def test_intervals_cover_the_truth_under_heavy_noise(flown: Path) -> None:
@@ -153,13 +170,13 @@ def test_intervals_cover_the_truth_under_heavy_noise(flown: Path) -> None:
     data = extract_axes(read_log(flown))["pitch"]
     covered = 0
     for _ in range(8):
-        f = fit_axis("pitch", [_noisy(d, math.radians(1.0), rng) for d in data])
+        f = fit_axis("pitch", [noisy(d, math.radians(1.0), rng) for d in data])
         assert f.tau_ci_s > 0.01  # wide: the plan is too short for this much noise
         covered += abs(f.tau_s - TRUE_TILT["tau_tilt_s"]) <= 1.5 * f.tau_ci_s
     assert covered >= 7
 
 
-def _noisy(d: AxisData, sigma: float, rng: np.random.Generator) -> AxisData:
+def noisy(d: AxisData, sigma: float, rng: np.random.Generator) -> AxisData:
     return AxisData(d.t_u, d.u, d.t_y, d.y + rng.normal(0.0, sigma, d.y.shape))
 
 
@@ -183,7 +200,7 @@ def test_cli_identify_writes_a_valid_fragment(
     merged.write_text(text)
     cfg = load_config(merged)
     assert cfg.vehicle.tau_roll_s == pytest.approx(
-        TRUE_TILT["tau_tilt_s"] + TRUE_TILT["delay_tilt_s"] + CONTROL_CHARGE_S, rel=0.05
+        TRUE_TILT["tau_tilt_s"] + DEAD_TIME_TILT, rel=0.05
     )
 
 
@@ -196,13 +213,17 @@ def test_cli_identify_without_setpoints_is_a_clear_error(
 
 def test_plan_is_small_symmetric_and_within_limits(capsys: pytest.CaptureFixture[str]) -> None:
     cfg = load_config()
-    plan = identification_plan(cfg)
-    tilts = [abs(s.value) for s in plan if s.axis in ("roll", "pitch")]
+    plan = identification_plan(cfg, inputs="steps")
+    assert all(isinstance(s, PlanStep) for s in plan)
+    tilts = [abs(s.value) for s in plan if isinstance(s, PlanStep) and s.axis in ("roll", "pitch")]
     assert max(tilts) == pytest.approx(math.radians(6.0))
     for axis in ("roll", "pitch", "climb"):  # doublets: no net velocity is commanded
-        assert sum(s.value * s.duration_s for s in plan if s.axis == axis) == pytest.approx(0.0)
-    assert plan[-1].value == 0.0  # ends level
-    assert main(["identify", "--plan"]) == 0
+        net = sum(
+            s.value * s.duration_s for s in plan if isinstance(s, PlanStep) and s.axis == axis
+        )
+        assert net == pytest.approx(0.0)
+    assert plan[-1] == PlanStep("climb", 0.0, 3.0)  # ends level and holding
+    assert main(["identify", "--plan", "--inputs", "steps"]) == 0
     assert f"total {plan_duration_s(plan):.1f} s" in capsys.readouterr().out
 
 
@@ -219,8 +240,8 @@ def test_plan_refuses_big_steps(kwargs: dict[str, float], match: str) -> None:
 def test_plan_controller_brakes_drift_between_steps() -> None:
     from uavdrop.state import VehicleState
 
-    plan = identification_plan(load_config(), repeats=1)
-    ctl = PlanController(plan, t0=0.0, yaw0=0.0, z_ref_m=5.0)
+    plan = identification_plan(load_config(), inputs="steps", repeats=1)
+    ctl = PlanController(plan, t0=0.0, yaw0=0.0, hold_I=np.array([0.0, 0.0, 5.0]))
     state = SharedState()
     # heading east (yaw 0), drifting east (forward) and north (left), 0.5 m low
     state.vehicle = VehicleState(t=0.0, p_I=np.array([0, 0, 4.5]), v_I=np.array([1.0, 1.0, 0]))
@@ -232,3 +253,8 @@ def test_plan_controller_brakes_drift_between_steps() -> None:
     after = ctl.update(plan_duration_s(plan) + 0.1, state)
     assert after.roll > 0 and after.pitch < 0  # braking the northward (left) drift too
     assert ctl.step_at(plan_duration_s(plan) + 0.1) is None
+    # at rest 1 m east (ahead) and 2 m north (left) of the hold: tilted back towards it
+    state.vehicle = VehicleState(t=0.0, p_I=np.array([1.0, 2.0, 5.0]), v_I=np.zeros(3))
+    pulled = ctl.update(plan_duration_s(plan) + 0.1, state)
+    assert pulled.pitch == pytest.approx(-0.02)  # nose up: back west
+    assert pulled.roll == pytest.approx(0.04)  # right wing down: back south

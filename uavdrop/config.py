@@ -487,6 +487,9 @@ class MissionConfig:
         gt=0,
         lt=1,
     )
+    identify_inputs: Literal["steps", "chirps", "both"] = spec(
+        "inputs of the identification plan (`uavdrop identify --plan`, `fly mission --identify`)"
+    )
 
 
 @dataclass(frozen=True)

@@ -25,8 +25,16 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     ident = sub.add_parser(
         "identify", help="fit the inner loops of Eq. 7-8 (K, tau, dead time) from a flight log"
     )
-    ident.add_argument("log", type=Path, nargs="?", help="flight log (.mcap) of the plan's steps")
-    ident.add_argument("--plan", action="store_true", help="print the step plan and exit")
+    ident.add_argument(
+        "log", type=Path, nargs="?", help="flight log (.mcap) of the plan's steps or chirps"
+    )
+    ident.add_argument("--plan", action="store_true", help="print the step/chirp plan and exit")
+    ident.add_argument(
+        "--inputs",
+        choices=("steps", "chirps", "both"),
+        help="with --plan: the plan's inputs (default: [mission] identify_inputs, which "
+        "`fly mission --identify` flies)",
+    )
     ident.add_argument("--json", action="store_true", help="print the fits as JSON")
     ident.add_argument(
         "--out", type=Path, help="config fragment to write (default: LOG with .vehicle.toml)"
@@ -108,7 +116,11 @@ def _identify(args: argparse.Namespace) -> int:
     from uavdrop.tools.identify import IdentifyError, config_fragment, identify, report_lines
 
     if args.plan:
-        print("\n".join(plan_lines(identification_plan(load_config(args.config)))))
+        cfg = load_config(args.config)
+        print("\n".join(plan_lines(identification_plan(cfg, inputs=args.inputs))))
+        inputs = args.inputs or cfg.mission.identify_inputs
+        if inputs != cfg.mission.identify_inputs:
+            print(f'to fly it set [mission] identify_inputs = "{inputs}" in config.toml')
         print("fly it with: uavdrop fly mission --identify  (then: uavdrop identify LOG)")
         return EXIT_OK
     if args.log is None:
