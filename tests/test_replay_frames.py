@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from flight_rig import write_synthetic_flight
 
+from uavdrop.app import FlightSummary
 from uavdrop.cli import main
 from uavdrop.config import Config, load_config
 from uavdrop.flight import fly_sim
@@ -72,14 +73,19 @@ P_T_RMS_M = 0.03
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def flown(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, FlightSummary]:
     folder = tmp_path_factory.mktemp("frames")
     scenario_path = folder / "frames.toml"
     scenario_path.write_text(SCENARIO, encoding="utf-8")
     log_path = folder / "flight.mcap"
     summary = fly_sim(load_scenario(scenario_path), fast=True, log_path=log_path)
     assert summary.outcome == "landed", summary
-    return log_path
+    return log_path, summary
+
+
+@pytest.fixture(scope="module")
+def flight(flown: tuple[Path, FlightSummary]) -> Path:
+    return flown[0]
 
 
 @pytest.fixture(scope="module")
@@ -92,10 +98,14 @@ def report(log: FlightLog) -> ReplayReport:
     return replay(log)
 
 
-def test_every_frame_is_recorded_with_its_pose(log: FlightLog) -> None:
+def test_every_frame_is_recorded_with_its_pose(
+    log: FlightLog, flown: tuple[Path, FlightSummary]
+) -> None:
     frames, records = log[topics.FRAMES], log[topics.PERCEPTION]
-    assert len(records) > 100
+    estimation = flown[1].extra["estimation"]
+    assert len(records) == estimation["frames"] - estimation["frames_without_pose"] > 100
     assert len(frames) == len(records), "record_frames_hz = the camera rate records every frame"
+    assert estimation["frames_recorded"] == len(frames)
     image = decode_frame(frames.messages[0])
     assert image.shape == (480, 640, 3) and image.dtype == np.uint8
     R = np.asarray(records.messages[-1]["R_I_B"])

@@ -162,6 +162,7 @@ class EstimationPipeline:
             "load_found": self.load_found,
             "target_found": self.target_found,
             "frames_without_pose": self.no_pose,
+            "frames_recorded": self.frame_log.frames_recorded,
             "redetections": self.tracker.stats.redetections,
             "timing_ms": timing,
         }
