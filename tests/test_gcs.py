@@ -118,7 +118,9 @@ def test_long_failsafe_goes_as_chunks_and_repeats_are_dropped() -> None:
 def fresh_estimates(state: SharedState, now: float, angle_rad: float) -> None:
     n_I = np.array([math.sin(angle_rad), 0.0, -math.cos(angle_rad)])
     state.load = LoadEstimate(now, n_I, np.zeros(3), (0.0, angle_rad), (0.0, 0.0))
-    state.release = ReleaseCheck(now, None, None, None, 0.25, True, True, True, False, 0, False)
+    state.release = ReleaseCheck(
+        now, None, None, None, 0.25, True, True, True, True, 0.02, True, False, 0, False
+    )
 
 
 def test_figures_closed_forms_and_staleness() -> None:

@@ -499,3 +499,30 @@ def test_a_long_silence_gives_no_estimate_until_the_next_frame() -> None:
     ukf.add_measurement(2.0 * UKF.max_gap_s, HANG)
     assert ukf.healthy
     assert ukf.counters.reinitialised == 1
+
+
+@pytest.mark.parametrize(
+    "d_true",
+    [(0.5, -0.3, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, 0.0)],
+    ids=["breeze", "gust-1mps2", "calm"],
+)
+def test_steady_wind_on_the_load_is_estimated_as_its_drag(d_true: tuple[float, ...]) -> None:
+    """A load at rest below a still vehicle, blown by a steady wind: its drag d balances gravity
+    and the cable, so the cable points along d - g e3 and |T| = m_L |d - g e3| (closed form);
+    from noisy camera frames and tension the filter finds d's horizontal part within 0.1 m/s^2."""
+    rng = np.random.default_rng(3)
+    d = np.array(d_true)
+    pull = d - G * E3
+    n_true, tension = pull / np.linalg.norm(pull), M_KG * float(np.linalg.norm(pull))
+    ukf = LoadUKF(LOAD, UKF)
+    ukf.reset(-E3, 0.0)
+    for k in range(int(8.0 * TENSION_HZ)):
+        t = k / TENSION_HZ
+        ukf.add_input(t, tension + 0.02 + rng.normal(0.0, 0.05), rng.normal(0.0, 0.1, 3))
+        if k % 3 == 0:  # ~27 Hz
+            y = n_true + rng.normal(0.0, 0.01, 3)
+            ukf.add_measurement(t, y / np.linalg.norm(y))
+    est = ukf.estimate(8.0)
+    assert est is not None
+    np.testing.assert_allclose(est.d_I[:2], d[:2], atol=0.1)
+    assert est.d_std_mps2 < 0.2

@@ -101,3 +101,20 @@ def test_lost_target_guess_ignores_a_non_finite_prediction() -> None:
     assert s.prediction is not None
     s.prediction.p_T_I[:] = np.nan
     np.testing.assert_array_equal(lost_target_guess(s, 1.2), s.vehicle.p_I)
+
+
+@pytest.mark.parametrize(
+    ("accel", "tilt_deg"),
+    [(1.0, math.degrees(math.atan(1.0 / 9.80665))), (None, 25.0)],
+    ids=["waypoint-accel-limit", "tilt-limit"],
+)
+def test_waypoint_acceleration_limit(cfg: Config, accel: float | None, tilt_deg: float) -> None:
+    """At rest, a far point east asks for full acceleration: the tilt is atan(a_max / g), with
+    a_max the given limit or, without one, the vehicle's 25 deg tilt limit (ENU, yaw north: a
+    positive roll accelerates east)."""
+    pid = CascadedPid(cfg, 10.0, accel)  # a 10 m/s speed error saturates either limit
+    vehicle, load = _flying_east(0.0)
+    far_east = TargetTrack(t=1.0, p_T_I=np.array([100.0, 0.0, cfg.target.height_m]))
+    sp = pid.update(1.0, vehicle, load, far_east)
+    assert math.degrees(sp.roll) == pytest.approx(tilt_deg, abs=1e-6)
+    assert abs(sp.pitch) < 1e-9

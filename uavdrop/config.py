@@ -258,6 +258,18 @@ class ReleaseConfig:
     )
     max_estimate_age_s: float = spec("oldest estimate a release may rely on [s]", gt=0, le=5)
     min_height_m: float = spec("lowest vehicle height above ground for a release [m]", ge=0)
+    max_realised_error_m: float = spec(
+        "largest error of the target prediction made one fall time ago, at the newest sample: "
+        "a target that moved unpredictably is not trusted over the next fall [m]",
+        gt=0,
+        le=100,
+    )
+    max_drag_mps2: float = spec(
+        "largest horizontal drag acceleration of the load (the UKF's d_I) a release may rely on: "
+        "wind beyond it is outside the envelope the prediction was tested in [m/s^2]",
+        gt=0,
+        le=20,
+    )
     min_track_s: float = spec(
         "time in the track phase before the release is checked (a fresh track predicts badly) [s]",
         ge=0,
@@ -273,7 +285,7 @@ class ReleaseConfig:
 
 @dataclass(frozen=True)
 class UkfConfig:
-    """The load-state UKF of Section IV-B (Eq. 9-10), state [n_I, n_dot_I]."""
+    """The load-state UKF of Section IV-B (Eq. 9-10), state [n_I, n_dot_I, d_I]."""
 
     process_psd: float = spec(
         "spectral density of the white noise w on each component of n_ddot (Eq. 9) [1/s^3]",
@@ -285,6 +297,14 @@ class UkfConfig:
     )
     init_n_std: float = spec("initial std of each component of n_I [-]", gt=0, le=2)
     init_ndot_std_ps: float = spec("initial std of each component of n_dot_I [1/s]", gt=0, le=20)
+    drag_psd: float = spec(
+        "spectral density of the random walk of the load's drag acceleration d [m^2/s^5]",
+        gt=0,
+        le=100,
+    )
+    init_drag_std_mps2: float = spec(
+        "initial std of each component of the load's drag acceleration d [m/s^2]", gt=0, le=20
+    )
     max_step_s: float = spec(
         "largest single prediction step; longer gaps are split into equal steps [s]",
         gt=0,
@@ -313,6 +333,12 @@ class EstimationConfig:
         "'camera' estimates; 'truth' reads the simulator (tests)"
     )
     ukf: UkfConfig = spec("load-state UKF (Section IV-B)")
+    position_jump_m: float = spec(
+        "a position estimate this far from where its velocity carried it is a jump (an EKF "
+        "reset): the held target track is shifted with it [m]",
+        gt=0,
+        le=1000,
+    )
 
 
 @dataclass(frozen=True)
@@ -470,6 +496,12 @@ class MissionConfig:
     search_speed_mps: float = spec(
         "horizontal speed limit while searching: a target entering the view can be stopped on "
         "[m/s]",
+        gt=0,
+        le=20,
+    )
+    waypoint_accel_mps2: float = spec(
+        "horizontal acceleration limit while searching and returning: caps the load's swing "
+        "at about 2 atan(a / g) [m/s^2]",
         gt=0,
         le=20,
     )

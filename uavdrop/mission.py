@@ -78,10 +78,11 @@ def hold_here(app: Application, climb_m: float = 0.0) -> HoldController:
 
 class WaypointController:
     """Flies the load over a list of ground points (I, z ignored) with the cascaded PID, no
-    faster than ``max_speed_mps`` [m/s] (default: ``[control.pid] max_speed_mps``)."""
+    faster than ``max_speed_mps`` [m/s] (default: ``[control.pid] max_speed_mps``) and
+    accelerating no harder than ``[mission] waypoint_accel_mps2`` (the load's swing)."""
 
     def __init__(self, cfg: Config, points: list[Vec], max_speed_mps: float | None = None) -> None:
-        self.pid = CascadedPid(cfg, max_speed_mps)
+        self.pid = CascadedPid(cfg, max_speed_mps, cfg.mission.waypoint_accel_mps2)
         self.points = points
         self.index = 0
         self.cfg = cfg

@@ -103,6 +103,10 @@ class LoadEstimate:
     """their rates [rad/s]"""
     tension_n: float = math.nan
     """tension used for this estimate [N]"""
+    d_I: Vec = field(default_factory=lambda: np.zeros(3))
+    """the load's specific force besides gravity and the cable (air drag), in I [m/s^2]"""
+    d_std_mps2: float = math.inf
+    """std of each horizontal component of ``d_I`` (inf: not estimated) [m/s^2]"""
 
 
 @dataclass(frozen=True)

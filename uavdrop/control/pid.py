@@ -65,8 +65,15 @@ class CascadedPid:
     (the box top, with the ground at z = 0 of I).
     """
 
-    def __init__(self, config: Config, max_speed_mps: float | None = None) -> None:
-        """``max_speed_mps``: the horizontal speed limit [m/s]; default ``[control.pid]``'s."""
+    def __init__(
+        self,
+        config: Config,
+        max_speed_mps: float | None = None,
+        max_accel_mps2: float | None = None,
+    ) -> None:
+        """``max_speed_mps``: the horizontal speed limit [m/s], default ``[control.pid]``'s;
+        ``max_accel_mps2``: the horizontal acceleration limit [m/s^2], default the tilt limit's
+        g tan(max_tilt) (a lower one caps the load's swing, about twice atan(a / g))."""
         self._pid = config.control.pid
         self._max_speed_mps = (
             config.control.pid.max_speed_mps if max_speed_mps is None else max_speed_mps
@@ -76,6 +83,8 @@ class CascadedPid:
         self._z_load_des = config.target.height_m + config.nmpc.z_des_m
         self._yaw_des = math.radians(config.nmpc.psi_des_deg)
         self._a_max = G_MPS2 * math.tan(config.vehicle.max_tilt_rad)
+        if max_accel_mps2 is not None:
+            self._a_max = min(self._a_max, max_accel_mps2)
         self._max_gap_s = _MAX_GAP_PERIODS / config.control.rate_hz
         self._integral: Vec = np.zeros(2)
         self._t_last: float | None = None

@@ -4,7 +4,11 @@ Each control step a rule is asked whether the load, released now, would land on 
 load state comes from the estimates (p_L = p + l n, v_L = v + l n_dot, Eq. 1) in ENU inertial I.
 
 Assumptions, stated once:
-- after the gripper opens the load falls under gravity only (Eq. 17: no drag, no cable pull);
+- after the gripper opens the load falls under gravity (Eq. 17, no cable pull) and keeps the
+  horizontal drag acceleration it felt on the cable (the load UKF's ``d_I``): the air the load
+  moves through stays the same over the ~0.8 s fall and its horizontal speed changes little, so
+  the drag does too; the vertical drag of the fall itself is neglected (it lengthens a 3 m fall
+  by under 2 %);
 - until it opens, i.e. over the estimates' age up to the check time and then over the gripper's
   opening latency, the load keeps its velocity (constant-velocity extrapolation; the cable's
   curvature over ~0.1 s is neglected);
@@ -12,7 +16,11 @@ Assumptions, stated once:
 - the miss of Eq. 18 is horizontal (both points lie on the plane z = h).
 
 Interlocks on every rule: estimates no older than ``max_estimate_age_s``, the vehicle higher than
-``min_height_m``, the condition held on ``consecutive`` successive checks, and one firing only.
+``min_height_m``, the load's horizontal drag acceleration within ``max_drag_mps2`` (wind beyond
+the envelope the prediction was tested in: refuse rather than extrapolate), the target's recent
+predictions come true to within ``max_realised_error_m`` over the fall time
+(:mod:`uavdrop.control.prediction_audit`), the condition held on ``consecutive`` successive
+checks, and one firing only.
 """
 
 from __future__ import annotations
@@ -26,17 +34,21 @@ import numpy as np
 from scipy import constants
 
 from uavdrop.config import Config
+from uavdrop.control.prediction_audit import PredictionAudit
 from uavdrop.state import LoadEstimate, TargetPrediction, Vec, VehicleState
 
 G_MPS2 = constants.g
 """standard gravity [m/s^2]"""
 
 
-def release_point(p_L_I: Vec, v_L_I: Vec, h: float, latency_s: float) -> tuple[float, Vec] | None:
+def release_point(
+    p_L_I: Vec, v_L_I: Vec, h: float, latency_s: float, d_I: Vec | None = None
+) -> tuple[float, Vec] | None:
     """Eq. 17: time [s] from the open command until the load reaches z = h, and where (I) [m].
 
     ``p_L_I``, ``v_L_I``: the load's position [m] and velocity [m/s] in I at the command time;
-    ``latency_s``: the gripper's opening delay, during which the load keeps ``v_L_I``. Returns
+    ``latency_s``: the gripper's opening delay, during which the load keeps ``v_L_I``; ``d_I``:
+    the drag acceleration [m/s^2] whose horizontal part acts through the fall (None: none). Returns
     ``(t_h, p_land_I)`` with ``t_h`` counted from the command (latency included) and
     ``p_land_I[2] == h``; ``None`` when the load is not above h when it opens (it would never come
     down onto the box top) or the state is not finite.
@@ -54,6 +66,8 @@ def release_point(p_L_I: Vec, v_L_I: Vec, h: float, latency_s: float) -> tuple[f
     vz = float(v[2])
     fall = (vz + math.sqrt(vz * vz + 2.0 * G_MPS2 * drop)) / G_MPS2  # the positive root
     p_land: Vec = p_open + v * fall
+    if d_I is not None and bool(np.all(np.isfinite(d_I))):
+        p_land[:2] += (0.5 * fall * fall) * np.asarray(d_I, dtype=float)[:2]
     p_land[2] = h
     return latency_s + fall, p_land
 
@@ -94,6 +108,12 @@ class ReleaseCheck:
     """whether vehicle, load and prediction are all no older than max_estimate_age_s"""
     high_enough: bool
     """whether the vehicle is above min_height_m"""
+    calm: bool
+    """whether the load's horizontal drag acceleration is within max_drag_mps2"""
+    realised_error_m: float | None
+    """error of the prediction made t_h - t_N ago, at t_N (prediction_audit.py) [m]"""
+    predictable: bool
+    """whether that error is known and within max_realised_error_m"""
     satisfied: bool
     """whether this check met the rule, interlocks included"""
     count: int
@@ -134,6 +154,8 @@ class _Rule(ABC):
         self._h = config.target.height_m
         self._count = 0
         self._fired = False
+        self.audit = PredictionAudit()
+        """the target predictions seen, for the realised-error interlock"""
 
     @property
     def fired(self) -> bool:
@@ -141,9 +163,10 @@ class _Rule(ABC):
         return self._fired
 
     def reset(self) -> None:
-        """Re-arm: clear the count and the fired flag (a new load on board)."""
+        """Re-arm: clear the count, the fired flag and the audit's predictions (a new track)."""
         self._count = 0
         self._fired = False
+        self.audit.reset()
 
     def check(
         self,
@@ -159,21 +182,27 @@ class _Rule(ABC):
         p_land: Vec | None = None
         p_T: Vec | None = None
         miss: float | None = None
-        inside = met = fresh = False
+        inside = met = fresh = predictable = False
+        realised: float | None = None
+        calm = load is not None and _drag_within(load, cfg.max_drag_mps2)
+        if prediction is not None:
+            self.audit.add(prediction)
         if load is not None and prediction is not None:
             ages = (t - vehicle.t_position, t - load.t, t - prediction.t)
             fresh = all(age <= cfg.max_estimate_age_s for age in ages)
             p_L, v_L = load_kinematics(vehicle, load, self._l, t, cfg.max_estimate_age_s)
-            fall = release_point(p_L, v_L, self._h, cfg.gripper_latency_s)
+            fall = release_point(p_L, v_L, self._h, cfg.gripper_latency_s, load.d_I)
             if fall is not None:
                 t_h, p_land = t + fall[0], fall[1]
                 p_T = prediction.at(t_h)[0]
                 miss = float(np.hypot(*(p_land[:2] - p_T[:2])))
                 inside = bool(prediction.t <= t_h <= float(prediction.times[-1]))
+                realised = self.audit.realised_error(prediction, t_h - prediction.t)
+                predictable = realised is not None and realised <= cfg.max_realised_error_m
             met = self._condition(
                 t=t, p_L_I=p_L, v_L_I=v_L, prediction=prediction, inside_horizon=inside, miss_m=miss
             )
-        satisfied = fresh and high_enough and met
+        satisfied = fresh and high_enough and calm and predictable and met
         self._count = self._count + 1 if satisfied else 0
         fire = not self._fired and self._count >= cfg.consecutive
         self._fired = self._fired or fire
@@ -186,6 +215,9 @@ class _Rule(ABC):
             inside_horizon=inside,
             fresh=fresh,
             high_enough=high_enough,
+            calm=calm,
+            realised_error_m=realised,
+            predictable=predictable,
             satisfied=satisfied,
             count=self._count,
             fire=fire,
@@ -247,6 +279,12 @@ class SimpleReleaseRule(_Rule):
         offset = float(np.hypot(*(p_L_I[:2] - p_T[:2])))
         speed = float(np.hypot(*(v_L_I[:2] - v_T[:2])))
         return offset <= self._cfg.d_m and speed <= self._cfg.simple_max_speed_mps
+
+
+def _drag_within(load: LoadEstimate, limit_mps2: float) -> bool:
+    """Whether the load's horizontal drag acceleration is finite and within ``limit_mps2``."""
+    d = float(np.hypot(load.d_I[0], load.d_I[1]))
+    return math.isfinite(d) and d <= limit_mps2
 
 
 def make_release_rule(config: Config) -> ReleaseRule:

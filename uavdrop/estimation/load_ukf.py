@@ -1,15 +1,22 @@
 """Load-state Unscented Kalman Filter of Section IV-B (Eq. 9-10), frame I (ENU).
 
-State x_L = [n_I, n_dot_I] (6): the cable unit vector from the vehicle to the load [-] and its
-rate [1/s]. Inputs, held constant (zero-order hold) from their stamp to the next input: the
-load-cell tension |T| [N] and the vehicle's acceleration v_dot_I, gravity removed [m/s^2].
-Measurement (Eq. 10): the camera's n_I [-], stamped with the frame's capture time.
+State x_L = [n_I, n_dot_I, d_I] (9): the cable unit vector from the vehicle to the load [-], its
+rate [1/s], and the load's specific force other than gravity and the cable, d = D / m_L [m/s^2]
+(air drag: the wind the load feels). Inputs, held constant (zero-order hold) from their stamp to
+the next input: the load-cell tension |T| [N] and the vehicle's acceleration v_dot_I, gravity
+removed [m/s^2]. Measurement (Eq. 10): the camera's n_I [-], stamped with the frame's capture
+time.
 
-Process model. With the inputs held, Eq. 9 reads n_ddot = -w^2 n + c with w^2 = |T| / (m_L l)
-and c = -(g e3 + v_dot) / l: a linear, constant-coefficient ODE. Each prediction step uses its
-exact solution (no integration error at any step length), applied to all sigma points in one
-NumPy expression; the white noise w of Eq. 9 enters as a continuous white acceleration on n_ddot
-of spectral density ``process_psd``, discretised per step. A slack cable's tension (a noisy load
+Process model. The load's m_L (v_dot + l n_ddot) = -m_L g e3 - |T| n + m_L d gives, with the
+inputs and d held, n_ddot = -w^2 n + c with w^2 = |T| / (m_L l) and c = (d - g e3 - v_dot) / l:
+Eq. 9 plus the drag, a linear, constant-coefficient ODE. Each prediction step uses its exact
+solution (no integration error at any step length), applied to all sigma points in one NumPy
+expression; the white noise w of Eq. 9 enters as a continuous white acceleration on n_ddot of
+spectral density ``process_psd``, discretised per step, and d is a random walk of spectral
+density ``drag_psd``. d is what the release needs (:mod:`uavdrop.control.release`): the load
+keeps feeling it as it falls. Its horizontal part shows as the mean offset of the cable from
+where the tension and the vehicle's acceleration would hold it; the radial part also takes up a
+load-cell scale error and is not used. A slack cable's tension (a noisy load
 cell can read below zero) is taken as zero: a cable cannot push.
 
 Unit norm, softly: normalise only the output. Renormalising n inside the filter makes the
@@ -69,17 +76,33 @@ _log = structlog.get_logger(__name__)
 
 _G_MPS2 = constants.g
 _E3 = np.array([0.0, 0.0, 1.0])
-# Q over a step h (state order n, n_dot) is psd * [h^3/3, h^2/2, h] @ _Q_BASIS: the discretised
-# white acceleration noise, blocks [[h^3/3 I, h^2/2 I], [h^2/2 I, h I]].
+NX_UKF = 9
+"""filter state: n_I (3), n_dot_I (3), d_I (3)"""
+_I3 = np.eye(3)
+_Z3 = np.zeros((3, 3))
+# Q over a step h (state order n, n_dot, d) is [psd h^3/3, psd h^2/2, psd h, drag_psd h] @
+# _Q_BASIS: the discretised white acceleration noise on n_ddot, blocks [[h^3/3 I, h^2/2 I],
+# [h^2/2 I, h I]], and d's random walk.
 _Q_BASIS = np.stack(
     [
-        np.diag([1.0, 1.0, 1.0, 0, 0, 0]),
-        np.eye(6, k=3) + np.eye(6, k=-3),
-        np.diag([0, 0, 0, 1.0, 1.0, 1.0]),
+        np.block([[_I3, _Z3, _Z3], [_Z3, _Z3, _Z3], [_Z3, _Z3, _Z3]]),
+        np.block([[_Z3, _I3, _Z3], [_I3, _Z3, _Z3], [_Z3, _Z3, _Z3]]),
+        np.block([[_Z3, _Z3, _Z3], [_Z3, _I3, _Z3], [_Z3, _Z3, _Z3]]),
+        np.block([[_Z3, _Z3, _Z3], [_Z3, _Z3, _Z3], [_Z3, _Z3, _I3]]),
     ]
-).reshape(3, 36)
-# F = [cos(wh), sin(wh)/w, -w sin(wh)] @ _F_BASIS: blocks [[cos I, sin/w I], [-w sin I, cos I]].
-_F_BASIS = np.stack([np.eye(6), np.eye(6, k=3), np.eye(6, k=-3)]).reshape(3, 36)
+).reshape(4, NX_UKF * NX_UKF)
+# F = [cos(wh), sin(wh)/w, -w sin(wh), (1 - cos(wh))/(w^2 l), sin(wh)/(w l), 1] @ _F_BASIS:
+# blocks [[cos I, sin/w I, vers/(w^2 l) I], [-w sin I, cos I, sin/(w l) I], [0, 0, I]].
+_F_BASIS = np.stack(
+    [
+        np.block([[_I3, _Z3, _Z3], [_Z3, _I3, _Z3], [_Z3, _Z3, _Z3]]),
+        np.block([[_Z3, _I3, _Z3], [_Z3, _Z3, _Z3], [_Z3, _Z3, _Z3]]),
+        np.block([[_Z3, _Z3, _Z3], [_I3, _Z3, _Z3], [_Z3, _Z3, _Z3]]),
+        np.block([[_Z3, _Z3, _I3], [_Z3, _Z3, _Z3], [_Z3, _Z3, _Z3]]),
+        np.block([[_Z3, _Z3, _Z3], [_Z3, _Z3, _I3], [_Z3, _Z3, _Z3]]),
+        np.block([[_Z3, _Z3, _Z3], [_Z3, _Z3, _Z3], [_Z3, _Z3, _I3]]),
+    ]
+).reshape(6, NX_UKF * NX_UKF)
 # Below this w*h the closed-form coefficients use their Taylor series (no 0/0).
 _SMALL_PHASE = 1e-3
 # A measured n_I this far from unit norm is not a cable direction: rejected as a fault.
@@ -132,10 +155,11 @@ class LoadUkfCounters:
 def _transition_terms(
     dt: float, tension_n: float, a_I: Vec, mass_kg: float, length_m: float
 ) -> tuple[Vec, Vec]:
-    """F, b with x(t + dt) = F x(t) + b: Eq. 9 solved exactly with the inputs held.
+    """F, b with x(t + dt) = F x(t) + b: Eq. 9 with the drag solved exactly, inputs held.
 
-    With w^2 = |T| / (m_L l) and c = -(g e3 + v_dot) / l, n_ddot = -w^2 n + c gives
-    n(dt) = cos(w dt) n + sin(w dt)/w n_dot + (1 - cos(w dt))/w^2 c and its derivative."""
+    With w^2 = |T| / (m_L l) and c = (d - g e3 - v_dot) / l, n_ddot = -w^2 n + c gives
+    n(dt) = cos(w dt) n + sin(w dt)/w n_dot + (1 - cos(w dt))/w^2 c and its derivative; the
+    d part of c goes into F, the rest into b."""
     w2 = max(tension_n, 0.0) / (mass_kg * length_m)
     c = -(_G_MPS2 * _E3 + a_I) / length_m
     phase = math.sqrt(w2) * dt
@@ -148,19 +172,20 @@ def _transition_terms(
         cos_wt = math.cos(phase)
         sin_w = math.sin(phase) / w
         vers_w2 = (1.0 - cos_wt) / w2
-    F = (np.array([cos_wt, sin_w, -w2 * sin_w]) @ _F_BASIS).reshape(6, 6)
-    b = np.concatenate((vers_w2 * c, sin_w * c))
+    coefficients = [cos_wt, sin_w, -w2 * sin_w, vers_w2 / length_m, sin_w / length_m, 1.0]
+    F = (np.array(coefficients) @ _F_BASIS).reshape(NX_UKF, NX_UKF)
+    b = np.concatenate((vers_w2 * c, sin_w * c, np.zeros(3)))
     return F, b
 
 
 def _transition(sigmas: Vec, dt: float, *, F: Vec, b: Vec) -> Vec:
-    """The process model fx for sigma points of shape (k, 6); ``dt`` is folded into F, b."""
+    """The process model fx for sigma points of shape (k, 9); ``dt`` is folded into F, b."""
     out: Vec = sigmas @ F.T + b
     return out
 
 
 def _measure(sigmas: Vec) -> Vec:
-    """The measurement model hx of Eq. 10, y = n_I, for sigma points of shape (k, 6)."""
+    """The measurement model hx of Eq. 10, y = n_I, for sigma points of shape (k, 9)."""
     out: Vec = sigmas[:, :3]
     return out
 
@@ -171,7 +196,7 @@ class _MerwePoints(MerweScaledSigmaPoints):  # type: ignore[misc]
     def sigma_points(self, x: Vec, P: Vec) -> Vec:
         scale = self.alpha**2 * (self.n + self.kappa)  # lambda + n, as filterpy has it
         # filterpy's upper factor U (U^T U = scale P); row k of U is its U[k]. LAPACK directly:
-        # numpy's cholesky costs 3x more in call overhead on a 6x6.
+        # numpy's cholesky costs 3x more in call overhead on a 9x9.
         U, info = dpotrf(scale * P, lower=0, clean=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"covariance not positive definite (dpotrf info {info})")
@@ -195,7 +220,7 @@ class _BatchedUKF(UnscentedKalmanFilter):  # type: ignore[misc]
     Q: Vec
 
     def __init__(self, points: _MerwePoints) -> None:
-        super().__init__(dim_x=6, dim_z=3, dt=0.0, hx=_measure, fx=_transition, points=points)
+        super().__init__(dim_x=NX_UKF, dim_z=3, dt=0.0, hx=_measure, fx=_transition, points=points)
 
     def set_state(self, x: Vec, P: Vec) -> None:
         self.x, self.P = x, P
@@ -228,9 +253,13 @@ class LoadUKF:
         self._mass_kg = load.mass_kg
         self._length_m = load.cable_length_m
         self._cfg = ukf
-        self._ukf = _BatchedUKF(_MerwePoints(6, alpha=1.0, beta=2.0, kappa=0.0))
+        self._ukf = _BatchedUKF(_MerwePoints(NX_UKF, alpha=1.0, beta=2.0, kappa=0.0))
         self._R = ukf.meas_std**2 * np.eye(3)
-        self._P0 = np.diag([ukf.init_n_std**2] * 3 + [ukf.init_ndot_std_ps**2] * 3)
+        self._P0 = np.diag(
+            [ukf.init_n_std**2] * 3
+            + [ukf.init_ndot_std_ps**2] * 3
+            + [ukf.init_drag_std_mps2**2] * 3
+        )
         # A hanging load at rest until the first input says otherwise.
         self._latest_input = _Input(-math.inf, self._mass_kg * _G_MPS2, np.zeros(3))
         self._base: _Snapshot | None = None
@@ -326,7 +355,7 @@ class LoadUKF:
             return None
         r = float(np.linalg.norm(snap.x[:3]))
         n = snap.x[:3] / r
-        ndot = (snap.x[3:] - n * float(n @ snap.x[3:])) / r
+        ndot = (snap.x[3:6] - n * float(n @ snap.x[3:6])) / r
         phi, theta = frames.load_angles(n)
         rates = frames.load_angle_rates(phi, theta, ndot)
         return LoadEstimate(
@@ -336,6 +365,8 @@ class LoadUKF:
             eta_L=(phi, theta),
             etadot_L=rates,
             tension_n=snap.tension_n,
+            d_I=snap.x[6:9].copy(),
+            d_std_mps2=math.sqrt(max(0.0, float(snap.P[6, 6] + snap.P[7, 7]) / 2.0)),
         )
 
     # -- history -----------------------------------------------------------------------------
@@ -378,7 +409,7 @@ class LoadUKF:
         inp = self._latest_input
         self._base = _Snapshot(
             t=t,
-            x=np.concatenate([n, ndot]),
+            x=np.concatenate([n, ndot, np.zeros(3)]),
             P=self._P0.copy(),
             tension_n=inp.tension_n,
             a_I=inp.a_I,
@@ -403,7 +434,7 @@ class LoadUKF:
                 _warn_counted("load_ukf.reinitialised", self._reinitialised, t=event.t)
             return _Snapshot(
                 t=event.t,
-                x=np.concatenate([event.n_I, np.zeros(3)]),
+                x=np.concatenate([event.n_I, np.zeros(6)]),
                 P=self._P0.copy(),
                 tension_n=snap.tension_n,
                 a_I=snap.a_I,
@@ -429,8 +460,10 @@ class LoadUKF:
         h = dt / steps
         ukf = self._ukf
         ukf.set_state(snap.x, snap.P)
-        q = self._cfg.process_psd
-        ukf.Q = (np.array([q * h**3 / 3.0, q * h**2 / 2.0, q * h]) @ _Q_BASIS).reshape(6, 6)
+        q, q_d = self._cfg.process_psd, self._cfg.drag_psd
+        ukf.Q = (np.array([q * h**3 / 3.0, q * h**2 / 2.0, q * h, q_d * h]) @ _Q_BASIS).reshape(
+            NX_UKF, NX_UKF
+        )
         F, b = _transition_terms(h, snap.tension_n, snap.a_I, self._mass_kg, self._length_m)
         try:
             for _ in range(steps):

@@ -14,15 +14,18 @@ for). Timings per stage are kept for ``uavdrop bench estimation``.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
+import structlog
 
 from uavdrop.config import Config
 from uavdrop.estimation.load_ukf import LoadUKF
 from uavdrop.estimation.pose_history import PoseHistory
+from uavdrop.estimation.position_jump import position_jump
 from uavdrop.log.frames import FrameLog, perceived
 from uavdrop.log.topics import FramePerception
 from uavdrop.perception.camera import Frame
@@ -30,7 +33,9 @@ from uavdrop.perception.cnn import make_detectors
 from uavdrop.perception.detection import NotFound
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.prediction.bezier import BezierPredictor
-from uavdrop.state import SharedState, TargetTrack, Vec
+from uavdrop.state import SharedState, TargetTrack, Vec, VehicleState
+
+_log = structlog.get_logger(__name__)
 
 PREDICTION_SAMPLES = 31
 """samples of the published prediction over the horizon"""
@@ -73,6 +78,8 @@ class EstimationPipeline:
         self.load_found = 0
         self.target_found = 0
         self.no_pose = 0
+        self.position_jumps = 0
+        """jumps of the vehicle's position estimate the held target track was shifted by"""
 
     async def on_frame(self, frame: Frame) -> None:
         """Process one camera frame and publish what it gave (the app's camera task calls it)."""
@@ -132,11 +139,16 @@ class EstimationPipeline:
         """Feed the UKF's inputs and the pose history as samples arrive; publish the load."""
         loop = asyncio.get_running_loop()
         last_tension_t = last_vehicle_t = -np.inf
+        previous: VehicleState | None = None
         while True:
             s = self.state
             v = s.vehicle
             if v.t > last_vehicle_t:
                 last_vehicle_t = v.t
+                if previous is not None and v.t_position > previous.t_position:
+                    self._follow_jump(previous, v)
+                if v.has_position:
+                    previous = v
                 self.poses.add(v)
             tension = s.tension
             if tension is not None and tension.t > last_tension_t:
@@ -146,6 +158,27 @@ class EstimationPipeline:
             if estimate is not None:
                 s.load = estimate
             await asyncio.sleep(1.0 / INPUT_RATE_HZ)
+
+    def _follow_jump(self, previous: VehicleState, new: VehicleState) -> None:
+        """Shift the held target track by a jump of the position estimate (position_jump.py)."""
+        jump = position_jump(previous, new, self.cfg.estimation.position_jump_m)
+        if jump is None:
+            return
+        self.position_jumps += 1
+        _log.warning(
+            "position estimate jumped: target track shifted with it",
+            jump_m=[round(float(c), 3) for c in jump],
+            t=new.t_position,
+        )
+        self.poses.shift(jump)
+        self.predictor.shift(jump)
+        offset = np.array([jump[0], jump[1], 0.0])
+        if self.state.target is not None:
+            target = self.state.target
+            self.state.target = dataclasses.replace(target, p_T_I=target.p_T_I + offset)
+        if self.state.prediction is not None:
+            pred = self.state.prediction
+            self.state.prediction = dataclasses.replace(pred, p_T_I=pred.p_T_I + offset)
 
     def stats(self) -> dict[str, object]:
         """Detection counts and median/p99 timings per stage [ms]."""
@@ -162,6 +195,7 @@ class EstimationPipeline:
             "load_found": self.load_found,
             "target_found": self.target_found,
             "frames_without_pose": self.no_pose,
+            "position_jumps": self.position_jumps,
             "frames_recorded": self.frame_log.frames_recorded,
             "redetections": self.tracker.stats.redetections,
             "timing_ms": timing,

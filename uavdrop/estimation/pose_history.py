@@ -38,6 +38,11 @@ class PoseHistory:
             self._p.popleft()
             self._rpy.popleft()
 
+    def shift(self, offset_I: Vec) -> None:
+        """Move every held position by ``offset_I`` [m]: the position estimate jumped."""
+        for k in range(len(self._p)):
+            self._p[k] = self._p[k] + offset_I
+
     def at(self, t: float) -> tuple[Vec, Vec] | None:
         """(p_I [m], R_I_B) at ``t`` by linear interpolation; None outside the history."""
         if not self._t or t < self._t[0] - 0.05 or t > self._t[-1] + 0.1:

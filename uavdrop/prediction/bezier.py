@@ -239,6 +239,12 @@ class BezierPredictor:
         """
         return self._window.add(t, p_T_I)
 
+    def shift(self, offset_I: ArrayLike) -> None:
+        """Move the window's samples by ``offset_I`` (its horizontal part) [m], as when the
+        vehicle's position estimate jumped; the last curve, in the old frame, is dropped."""
+        self._window.shift(offset_I)
+        self._last_curve = None
+
     def reset(self) -> None:
         """Forget the window (e.g. when the target is lost and re-acquired elsewhere)."""
         self._window.clear()

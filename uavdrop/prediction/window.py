@@ -84,6 +84,12 @@ class TargetWindow:
         self._count = min(self._count + 1, self.capacity)
         return True
 
+    def shift(self, offset_xy: ArrayLike) -> None:
+        """Move every held sample by ``offset_xy`` (east, north) [m]: the frame they are in
+        jumped (see :mod:`uavdrop.estimation.position_jump`)."""
+        d = np.asarray(offset_xy, dtype=float)[:2]
+        self._xy[self.capacity - self._count :] += d
+
     def clear(self) -> None:
         """Forget every sample (e.g. after the target was lost); :attr:`dropped` is kept."""
         self._count = 0

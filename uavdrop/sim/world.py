@@ -348,6 +348,8 @@ class World:
             eta_L=eta_L,
             etadot_L=load_angle_rates(eta_L[0], eta_L[1], ndot_I),
             tension_n=self.tension_n,
+            d_I=-self._cL * (self.v_L_I - self.wind_I),
+            d_std_mps2=0.0,
         )
 
     @property

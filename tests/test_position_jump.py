@@ -1,0 +1,75 @@
+"""Jumps of the position estimate: detected against the velocity, and the held track shifted."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uavdrop.estimation.pose_history import PoseHistory
+from uavdrop.estimation.position_jump import position_jump
+from uavdrop.prediction.window import TargetWindow
+from uavdrop.state import VehicleState
+
+
+def sample(t: float, p: tuple[float, float, float], v: tuple[float, float, float]) -> VehicleState:
+    return VehicleState(
+        t=t,
+        p_I=np.array(p),
+        v_I=np.array(v),
+        rpy=(0.0, 0.0, 0.0),
+        t_position=t,
+        t_attitude=t,
+        has_position=True,
+    )
+
+
+@pytest.mark.parametrize(
+    ("p1", "v1", "expected"),
+    [
+        ((2.1, 0.0, 5.0), (2.0, 0.0, 0.0), None),  # 2 m/s for 0.05 s: 0.1 m, as flown
+        ((2.9, 0.0, 5.0), (2.0, 0.0, 0.0), None),  # 0.8 m off: within the 1 m limit
+        ((7.1, 0.0, 5.0), (2.0, 0.0, 0.0), (5.0, 0.0, 0.0)),  # the fault campaign's 5 m east
+        ((2.05, -3.0, 5.0), (0.0, 0.0, 0.0), (0.0, -3.0, 0.0)),  # braking 2 -> 0 m/s, 3 m south
+    ],
+    ids=["moving", "below-limit", "jump-east", "jump-south-while-braking"],
+)
+def test_jump_is_the_departure_from_the_mean_velocity(
+    p1: tuple[float, float, float],
+    v1: tuple[float, float, float],
+    expected: tuple[float, float, float] | None,
+) -> None:
+    previous = sample(10.0, (2.0, 0.0, 5.0), (2.0, 0.0, 0.0))
+    jump = position_jump(previous, sample(10.05, p1, v1), limit_m=1.0)
+    if expected is None:
+        assert jump is None
+    else:
+        assert jump is not None
+        np.testing.assert_allclose(jump, expected, atol=1e-12)
+
+
+def test_no_jump_without_a_fix_a_new_time_or_finite_values() -> None:
+    previous = sample(10.0, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0))
+    far = sample(10.05, (50.0, 0.0, 5.0), (0.0, 0.0, 0.0))
+    no_fix = VehicleState(t=10.05, p_I=np.array([50.0, 0.0, 5.0]), t_position=10.05)
+    stale = sample(10.0, (50.0, 0.0, 5.0), (0.0, 0.0, 0.0))
+    nan = sample(10.05, (math.nan, 0.0, 5.0), (0.0, 0.0, 0.0))
+    assert position_jump(previous, far, 1.0) is not None
+    for new in (no_fix, stale, nan):
+        assert position_jump(previous, new, 1.0) is None
+
+
+def test_window_and_pose_history_shift_with_the_jump() -> None:
+    window = TargetWindow(4)
+    for k in range(3):
+        window.add(0.1 * k, [1.0 + k, 2.0, 0.4])
+    window.shift([5.0, -1.0, 9.0])  # the vertical part is not the window's
+    np.testing.assert_allclose(window.xy, [[6.0, 1.0], [7.0, 1.0], [8.0, 1.0]])
+    poses = PoseHistory()
+    poses.add(sample(0.0, (0.0, 0.0, 5.0), (1.0, 0.0, 0.0)))
+    poses.add(sample(0.1, (0.1, 0.0, 5.0), (1.0, 0.0, 0.0)))
+    poses.shift(np.array([5.0, 0.0, 0.0]))
+    pose = poses.at(0.05)
+    assert pose is not None
+    np.testing.assert_allclose(pose[0], [5.05, 0.0, 5.0], atol=1e-12)

@@ -1,0 +1,33 @@
+"""Jumps of the autopilot's position estimate (an EKF reset, a GPS glitch being corrected).
+
+The camera measures the target relative to the vehicle, so after a jump every new target
+position carries the same offset as the vehicle's while the Bézier window still holds samples
+from before it: the fit would see the target leap. The estimation stage therefore shifts what
+it holds (the window, the pose history, the published prediction) by the jump, which keeps the
+target's track continuous in the frame the vehicle now reports (:mod:`.pipeline`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uavdrop.state import Vec, VehicleState
+
+
+def position_jump(previous: VehicleState, new: VehicleState, limit_m: float) -> Vec | None:
+    """The jump [m] in I between two position samples, or None when there is none.
+
+    The jump is the new position's departure from the previous one carried forward at the mean
+    of the two velocities; it counts when longer than ``limit_m``. Samples without a fix,
+    non-finite ones or ones not newer than ``previous`` give None.
+    """
+    if not (previous.has_position and new.has_position):
+        return None
+    dt = new.t_position - previous.t_position
+    if not dt > 0.0:
+        return None
+    expected = previous.p_I + 0.5 * (previous.v_I + new.v_I) * dt
+    jump: Vec = np.asarray(new.p_I - expected, dtype=float)
+    if not bool(np.all(np.isfinite(jump))) or float(np.linalg.norm(jump)) <= limit_m:
+        return None
+    return jump
