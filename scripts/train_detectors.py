@@ -1,23 +1,23 @@
 #!/usr/bin/env python3
-"""Train the CNN detectors on rendered frames and export them to ONNX (issue 8).
+"""Train the CNN detector on rendered frames and export it to ONNX (issue 8).
 
 Needs the ``train`` extra (``pip install -e '.[train]'``: PyTorch CPU and onnx). Writes
-``uavdrop/perception/models/{cable_seg,target_det}.onnx`` and ``training.json`` (data sizes,
-seeds, epochs, losses, held-out scores, date, versions). Seeded. On the shared 2-core machine:
-rendering the 2880 + 288 frames ~6 min, the segmentation net ~4 min (8 epochs), the target net
-~8 min (24 epochs); PyTorch runs on one thread (a second one spins on a busy machine).
-``--cache FILE.npz`` keeps the rendered sets; ``--nets det`` retrains one net and keeps the
-other's file and record entry.
+``uavdrop/perception/models/detectors.onnx`` and ``training.json`` (data sizes, seeds, epochs,
+augmentation, losses, held-out scores, date, versions). Seeded. On the shared 2-core machine:
+rendering the 3840 + 192 frames ~5 min, 12 epochs ~10 min; PyTorch runs on one thread (a second
+one spins on a busy machine). ``--cache FILE.npz`` keeps the rendered sets.
 
-Two nets, both MobileNet-style (depthwise-separable convolutions, batch norm folded at export):
+One MobileNet-style net (depthwise-separable convolutions, batch norm folded at export), 320x240
+brightness-normalised BGR in (``cnn.blob``), one encoder and two heads:
 
-- ``cable_seg``: 320x240 BGR in, per-pixel logits of (background, cable, load) at 320x240 out
-  (a U-Net-like encoder-decoder to 1/8 and back, the last factor 2 by depth-to-space);
-- ``target_det``: 160x120 BGR in, a CenterNet-style head at 80x60 out: box-top centre heat-map
-  (logit), the centre's sub-cell offset (0-1 in x, y) and the box's bounding size / 64 [px of
-  the 640x480 frame].
+- ``seg``: background, cable and load logits at 320x240 (a U-Net-like decoder from 1/8 to 1/2,
+  the last factor 2 by depth-to-space);
+- ``det``: a CenterNet-style head at 80x60: box-top centre heat-map (logit), the centre's
+  sub-cell offset (logits of 0-1 in x, y) and the box's bounding size / 64 [px of the 640x480
+  frame].
 
-Usage: ``scripts/train_detectors.py [--epochs-seg N] [--epochs-det N] [--train-sequences N]``.
+It trains on crops (most of them around the box top or the load) with photometric augmentation
+and flips. Usage: ``scripts/train_detectors.py [--epochs N] [--train-sequences N] [--cache F]``.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ import torch
 from torch import nn
 from torch.nn import functional
 
-from uavdrop.config import load_config
+from uavdrop.config import Config, load_config
 from uavdrop.perception import cnn, scenes
 from uavdrop.sim.renderer import Segment
 
@@ -62,67 +62,64 @@ def stem(cout: int) -> nn.Sequential:
     )
 
 
-class CableNet(nn.Module):
-    """(N, 3, 240, 320) in [0, 1] -> (N, 3, 240, 320) class logits."""
+class DetectorNet(nn.Module):
+    """(N, 3, 240, 320) brightness-normalised frames -> background/cable/load logits
+    (N, 3, 240, 320) and
+    the target head (N, 5, 60, 80): heat logit, offset logits (2), size (2).
 
-    def __init__(self, c1: int = 8) -> None:
-        super().__init__()
-        self.e1 = stem(c1)  # 1/2
-        self.e2 = dws(c1, 24, 2)  # 1/4
-        self.e3 = dws(24, 32, 2)  # 1/8
-        self.e4 = dws(32, 32)
-        self.d3 = dws(32 + 24, c1)  # 1/4
-        self.d2 = dws(c1, c1)  # 1/2
-        self.head = nn.Conv2d(c1, 3 * 4, 1)
-        self.up = nn.Upsample(scale_factor=2, mode="nearest")
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x1 = self.e1(x)
-        x2 = self.e2(x1)
-        x4 = self.e4(self.e3(x2))
-        y = self.d3(torch.cat([self.up(x4), x2], 1))
-        y = self.d2(self.up(y) + x1)
-        return functional.pixel_shuffle(self.head(y), 2)
-
-
-class TargetNet(nn.Module):
-    """(N, 3, 120, 160) in [0, 1] -> (N, 5, 60, 80): heat logit, offset logits (2), size (2)."""
+    One encoder for both: 1/2 (8 channels), 1/4 (24), 1/8 (32), 1/16 (48, the target's
+    context). The cable decoder goes back to 1/2 and doubles by depth-to-space; the target
+    decoder stops at 1/4 (one cell is ``cnn.DET_STRIDE_PX`` frame pixels).
+    """
 
     def __init__(self) -> None:
         super().__init__()
-        self.e1 = stem(12)
-        self.e2 = dws(12, 24, 2)
-        self.e3 = dws(24, 48, 2)
-        self.e4 = dws(48, 48)
-        self.d3 = dws(48 + 24, 24)
-        self.d2 = dws(24 + 12, 16)
-        self.head = nn.Conv2d(16, 5, 1)
+        self.e1 = stem(8)  # 1/2
+        self.e2 = dws(8, 24, 2)  # 1/4
+        self.e3 = dws(24, 32, 2)  # 1/8
+        self.e4 = dws(32, 32)
+        self.e5 = dws(32, 48, 2)  # 1/16
+        self.e6 = dws(48, 48)
+        self.d3 = dws(32 + 24, 8)  # 1/4
+        self.d2 = dws(8, 8)  # 1/2
+        self.seg_head = nn.Conv2d(8, 3 * 4, 1)
+        self.t4 = dws(48 + 32, 24)  # 1/8
+        self.t3 = dws(24 + 24, 16)  # 1/4
+        self.det_head = nn.Conv2d(16, 5, 1)
         self.up = nn.Upsample(scale_factor=2, mode="nearest")
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x1 = self.e1(x)
         x2 = self.e2(x1)
-        x4 = self.e4(self.e3(x2))
-        y = self.d3(torch.cat([self.up(x4), x2], 1))
-        y = self.d2(torch.cat([self.up(y), x1], 1))
-        return self.head(y)
+        x3 = self.e4(self.e3(x2))
+        x5 = self.e6(self.e5(x3))
+        y = self.d3(torch.cat([self.up(x3), x2], 1))
+        y = self.d2(self.up(y) + x1)
+        seg = functional.pixel_shuffle(self.seg_head(y), 2)
+        t = self.t4(torch.cat([self.up(x5), x3], 1))
+        t = self.t3(torch.cat([self.up(t), x2], 1))
+        return seg, self.det_head(t)
 
 
 # --- data --------------------------------------------------------------------------------------
 
 
 def build_set(
-    variation: scenes.Variation, n_seq: int, per_seq: int, seed: int, step: int
+    config: Config,
+    variation: scenes.Variation,
+    n_seq: int,
+    per_seq: int,
+    seed: int,
+    *,
+    step: int,
 ) -> dict[str, np.ndarray]:
-    """Frames at the two nets' input sizes and their targets."""
-    config = load_config()
-    seg_in, seg_lab, det_in, heat, reg, reg_mask = [], [], [], [], [], []
+    """Frames at the net's input size and their targets."""
+    seg_in, seg_lab, heat, reg, reg_mask = [], [], [], [], []
     t0 = time.perf_counter()
     for i, f in enumerate(
         scenes.sequences(config, variation, n_seq, per_seq, seed, frame_step=step)
     ):
-        seg_in.append(cnn.seg_input(f.image))
-        det_in.append(cnn.det_input(f.image))
+        seg_in.append(cnn.net_input(f.image))
         seg_lab.append(_seg_label(f.labels.segmentation))
         h, r, m = _det_target(f.labels.target_centre_px, f.labels.box_rect)
         heat.append(h)
@@ -133,7 +130,6 @@ def build_set(
     return {
         "seg_in": np.stack(seg_in),
         "seg_lab": np.stack(seg_lab),
-        "det_in": np.stack(det_in),
         "heat": np.stack(heat),
         "reg": np.stack(reg),
         "reg_mask": np.array(reg_mask),
@@ -147,7 +143,7 @@ def _seg_label(segmentation: np.ndarray) -> np.ndarray:
     blocks = segmentation.reshape(h // 2, 2, w // 2, 2)
     cable = (blocks == Segment.CABLE).any(axis=(1, 3))
     load = (blocks == Segment.LOAD).sum(axis=(1, 3)) >= 2
-    out = np.zeros((h // 2, w // 2), dtype=np.int64)
+    out = np.zeros((h // 2, w // 2), dtype=np.uint8)
     out[load] = 2
     out[cable] = 1
     return out
@@ -176,85 +172,111 @@ def _det_target(
     return heat, reg, True
 
 
-def _flip(arrs: list[torch.Tensor], dims: list[int]) -> list[torch.Tensor]:
-    return [a.flip(dims) for a in arrs]
-
-
 # --- training ----------------------------------------------------------------------------------
 
-
-def train_seg(data: dict[str, np.ndarray], epochs: int, seed: int) -> tuple[CableNet, list[float]]:
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
-    net = CableNet().to(memory_format=torch.channels_last)
-    opt = torch.optim.AdamW(net.parameters(), lr=3e-3, weight_decay=1e-4)
-    n = len(data["seg_in"])
-    batch = 16
-    steps = epochs * math.ceil(n / batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=3e-3, total_steps=steps)
-    weight = torch.tensor([1.0, 8.0, 3.0])
-    losses = []
-    for epoch in range(epochs):
-        net.train()
-        order = rng.permutation(n)
-        total, t0 = 0.0, time.perf_counter()
-        for b in range(0, n, batch):
-            idx = order[b : b + batch]
-            images, labels = _crops(data, idx, rng)
-            x = _nchw(images)
-            y = torch.from_numpy(labels)
-            if rng.random() < 0.5:
-                x, y = x.flip(3), y.flip(2)
-            if rng.random() < 0.5:
-                x, y = x.flip(2), y.flip(1)
-            logits = net(x)
-            loss = functional.cross_entropy(logits, y, weight=weight)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
-            total += loss.item() * len(idx)
-            if (b // batch) % 40 == 39:
-                print(f"  {b + len(idx)}/{n} loss {loss.item():.4f}", flush=True)
-        losses.append(total / n)
-        print(
-            f"seg epoch {epoch + 1}/{epochs}: loss {losses[-1]:.4f} "
-            f"({time.perf_counter() - t0:.0f} s)",
-            flush=True,
-        )
-    return net, losses
+CROP = (160, 128)
+"""(width, height) of the net-input crops it is trained on [px] (it is fully convolutional);
+the corners sit on multiples of ``ALIGN`` so that the crop's cells are the frame's"""
+ALIGN = 8
+BATCH = 16
+LR = 3e-3
+SEG_CLASS_WEIGHT = (1.0, 8.0, 3.0)
+"""cross-entropy weights of background, cable and load pixels (the last two are rare)"""
+SEG_LOSS_WEIGHT = 5.0
+"""weight of the cable/load loss (a mean over pixels) beside the target's (per box)"""
+CHANNEL_GAIN = (0.8, 1.2)
+GAMMA = (0.7, 1.4)
+NOISE_STD_DN = (0.0, 5.0)
+AUGMENT = {
+    "channel_gain": CHANNEL_GAIN,
+    "gamma": GAMMA,
+    "noise_std_dn": NOISE_STD_DN,
+    "flips": "horizontal, vertical",
+}
+"""photometric augmentation of each training frame (before the brightness normalisation), as
+recorded"""
+CROP_AROUND = {"target": 0.4, "load": 0.4}
+"""share of the crops placed around the box top / the load (the rest anywhere)"""
 
 
-def _nchw(images: np.ndarray) -> torch.Tensor:
-    """(N, H, W, 3) uint8 -> (N, 3, H, W) float in [0, 1], channels-last in memory (faster
-    depthwise convolutions on the CPU)."""
-    return torch.from_numpy(images).float().div_(255.0).permute(0, 3, 1, 2)
+def normalise(images: torch.Tensor) -> torch.Tensor:
+    """(N, 3, H, W) frames in DN -> the net's input: scaled to a mean of ``cnn.NET_MEAN_DN``,
+    over 255 (what ``cnn.blob`` does)."""
+    mean = images.mean(dim=(1, 2, 3), keepdim=True).clamp(min=1.0)
+    return images * (cnn.NET_MEAN_DN / 255.0) / mean
 
 
-SEG_CROP = (160, 128)
-"""(width, height) of the crops the segmentation net is trained on (it is fully convolutional)"""
+def augment(
+    crop: np.ndarray, frame: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, float]:
+    """``AUGMENT`` (H, W, 3 uint8 -> 3, H, W float DN, clipped to 0-255 as a camera would)
+    on a crop of ``frame``, and the whole augmented frame's mean [DN] for the normalisation.
+
+    Gains and gamma act through a per-channel look-up table, so the frame's mean comes from
+    its histograms without augmenting the whole frame (the noise, zero-mean, is left out)."""
+    gain = rng.uniform(*CHANNEL_GAIN, size=3)
+    gamma = rng.uniform(*GAMMA)
+    lut = np.minimum(255.0, 255.0 * (np.arange(256) / 255.0)[None, :] ** gamma * gain[:, None])
+    total = sum(
+        float(np.bincount(frame[:, :, c].ravel(), minlength=256) @ lut[c]) for c in range(3)
+    )
+    mean = total / (3 * frame.shape[0] * frame.shape[1])
+    x = np.stack([lut[c][crop[:, :, c]] for c in range(3)]).astype(np.float32)
+    x += rng.normal(0.0, rng.uniform(*NOISE_STD_DN), size=x.shape).astype(np.float32)
+    return np.clip(x, 0.0, 255.0, out=x), mean
 
 
-def _crops(
-    data: dict[str, np.ndarray], idx: np.ndarray, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """``SEG_CROP`` crops of frames ``idx``, most of them around the load."""
-    cw, ch = SEG_CROP
+def _crop_corner(data: dict[str, np.ndarray], i: int, rng: np.random.Generator) -> tuple[int, int]:
+    """Top-left corner [net-input px] of a ``CROP`` of frame ``i`` (see ``CROP_AROUND``)."""
+    cw, ch = CROP
     h, w = data["seg_lab"].shape[1:]
-    images, labels = [], []
+    r = rng.random()
+    centre: tuple[float, float] | None = None
+    if r < CROP_AROUND["target"] and data["reg_mask"][i]:
+        cy, cx = np.unravel_index(int(np.argmax(data["heat"][i])), cnn.DET_GRID)
+        per_cell = w / cnn.DET_GRID[1]
+        centre = ((cx + 0.5) * per_cell, (cy + 0.5) * per_cell)
+    elif r < CROP_AROUND["target"] + CROP_AROUND["load"]:
+        ys, xs = np.nonzero(data["seg_lab"][i] == 2)
+        if len(xs):
+            centre = (float(xs.mean()), float(ys.mean()))
+    if centre is None:
+        centre = (rng.uniform(0, w), rng.uniform(0, h))
+    cx_, cy_ = centre[0] + rng.uniform(-0.4, 0.4) * cw, centre[1] + rng.uniform(-0.4, 0.4) * ch
+    x0 = int(np.clip(round((cx_ - cw / 2) / ALIGN) * ALIGN, 0, w - cw))
+    y0 = int(np.clip(round((cy_ - ch / 2) / ALIGN) * ALIGN, 0, h - ch))
+    return x0, y0
+
+
+def batch(
+    data: dict[str, np.ndarray], idx: np.ndarray, rng: np.random.Generator
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Augmented, normalised, flipped crops of frames ``idx`` and their targets: input
+    (N, 3, h, w), class ids (N, h, w), heat (N, h/4, w/4), and per heat-map peak
+    (heat == 1, in row-major order) its regression target (offset x, y, size w, h)."""
+    cw, ch = CROP
+    per_cell = data["seg_lab"].shape[2] // cnn.DET_GRID[1]
+    xs, labs, heats, regs = [], [], [], []
     for i in idx:
-        lab = data["seg_lab"][i]
-        ys, xs = np.nonzero(lab == 2)
-        if len(xs) and rng.random() < 0.7:
-            cx = float(xs.mean()) + rng.uniform(-0.4, 0.4) * cw
-            cy = float(ys.mean()) + rng.uniform(-0.4, 0.4) * ch
-        else:
-            cx, cy = rng.uniform(0, w), rng.uniform(0, h)
-        x0 = int(np.clip(cx - cw / 2, 0, w - cw))
-        y0 = int(np.clip(cy - ch / 2, 0, h - ch))
-        images.append(data["seg_in"][i, y0 : y0 + ch, x0 : x0 + cw])
-        labels.append(lab[y0 : y0 + ch, x0 : x0 + cw])
-    return np.stack(images), np.stack(labels)
+        x0, y0 = _crop_corner(data, int(i), rng)
+        frame = data["seg_in"][i]
+        crop, mean = augment(frame[y0 : y0 + ch, x0 : x0 + cw], frame, rng)
+        xs.append(torch.from_numpy(crop * (cnn.NET_MEAN_DN / 255.0 / max(mean, 1.0))))
+        labs.append(torch.from_numpy(data["seg_lab"][i, y0 : y0 + ch, x0 : x0 + cw]))
+        g0, g1 = y0 // per_cell, x0 // per_cell
+        heat = torch.from_numpy(data["heat"][i, g0 : g0 + ch // per_cell, g1 : g1 + cw // per_cell])
+        heats.append(heat)
+        if bool((heat == 1.0).any()):
+            regs.append(torch.from_numpy(data["reg"][i]))
+    x, lab, heat = torch.stack(xs), torch.stack(labs), torch.stack(heats)
+    reg = torch.stack(regs) if regs else torch.zeros(0, 4)
+    if rng.random() < 0.5:
+        x, lab, heat = x.flip(3), lab.flip(2), heat.flip(2)
+        reg[:, 0] = 1.0 - reg[:, 0]
+    if rng.random() < 0.5:
+        x, lab, heat = x.flip(2), lab.flip(1), heat.flip(1)
+        reg[:, 1] = 1.0 - reg[:, 1]
+    return x.contiguous(memory_format=torch.channels_last), lab.long(), heat.contiguous(), reg
 
 
 def focal_heat_loss(logit: torch.Tensor, heat: torch.Tensor) -> torch.Tensor:
@@ -266,259 +288,250 @@ def focal_heat_loss(logit: torch.Tensor, heat: torch.Tensor) -> torch.Tensor:
     return (pos_loss.sum() + neg_loss.sum()) / pos.sum().clamp(min=1.0)
 
 
-def det_losses(
-    out: torch.Tensor, heat: torch.Tensor, reg: torch.Tensor, mask: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    heat_loss = focal_heat_loss(out[:, 0], heat)
-    pos = heat.eq(1.0)  # (N, gh, gw), one cell per image with a target
+def losses(
+    seg: torch.Tensor,
+    det: torch.Tensor,
+    seg_target: torch.Tensor,
+    heat: torch.Tensor,
+    reg: torch.Tensor,
+) -> torch.Tensor:
+    """``SEG_LOSS_WEIGHT`` x weighted cross-entropy of the class logits + focal heat loss + L1
+    offset + 0.5 L1 size."""
+    weight = torch.tensor(SEG_CLASS_WEIGHT)
+    seg_loss = functional.cross_entropy(seg, seg_target, weight=weight)
+    heat_loss = focal_heat_loss(det[:, 0], heat)
+    pos = heat.eq(1.0)
     if pos.any():
-        pred = out.permute(0, 2, 3, 1)[pos]  # (k, 5)
-        target = reg[mask]
+        pred = det.permute(0, 2, 3, 1)[pos]  # (k, 5), row-major as the targets
         off = torch.sigmoid(pred[:, 1:3])
-        reg_loss = functional.l1_loss(off, target[:, :2]) + 0.5 * functional.l1_loss(
-            pred[:, 3:5], target[:, 2:4]
+        reg_loss = functional.l1_loss(off, reg[:, :2]) + 0.5 * functional.l1_loss(
+            pred[:, 3:5], reg[:, 2:4]
         )
     else:
-        reg_loss = out.sum() * 0.0
-    return heat_loss, reg_loss
+        reg_loss = det.sum() * 0.0
+    return SEG_LOSS_WEIGHT * seg_loss + heat_loss + reg_loss
 
 
-def train_det(data: dict[str, np.ndarray], epochs: int, seed: int) -> tuple[TargetNet, list[float]]:
+def train(data: dict[str, np.ndarray], epochs: int, seed: int) -> tuple[DetectorNet, list[float]]:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    net = TargetNet().to(memory_format=torch.channels_last)
+    net = DetectorNet().to(memory_format=torch.channels_last)  # faster depthwise convolutions
     with torch.no_grad():
-        net.head.bias[0] = -2.19  # CenterNet's prior: sigmoid(-2.19) = 0.1
-    opt = torch.optim.AdamW(net.parameters(), lr=3e-3, weight_decay=1e-4)
-    n = len(data["det_in"])
-    batch = 32
-    steps = epochs * math.ceil(n / batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=3e-3, total_steps=steps)
-    losses = []
+        net.det_head.bias[0] = -2.19  # CenterNet's prior: sigmoid(-2.19) = 0.1
+    opt = torch.optim.AdamW(net.parameters(), lr=LR, weight_decay=1e-4)
+    n = len(data["seg_in"])
+    steps = epochs * math.ceil(n / BATCH)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=LR, total_steps=steps)
+    history = []
     for epoch in range(epochs):
         net.train()
         order = rng.permutation(n)
         total, t0 = 0.0, time.perf_counter()
-        for b in range(0, n, batch):
-            idx = order[b : b + batch]
-            x = _nchw(data["det_in"][idx])
-            heat = torch.from_numpy(data["heat"][idx])
-            reg = torch.from_numpy(data["reg"][idx])
-            mask = torch.from_numpy(data["reg_mask"][idx])
-            out = net(x)
-            hl, rl = det_losses(out, heat, reg, mask)
-            loss = hl + rl
+        for b in range(0, n, BATCH):
+            idx = order[b : b + BATCH]
+            x, seg_target, heat, reg = batch(data, idx, rng)
+            seg, det = net(x)
+            loss = losses(seg, det, seg_target, heat, reg)
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
             total += loss.item() * len(idx)
-            if (b // batch) % 40 == 39:
+            if (b // BATCH) % 50 == 49:
                 print(f"  {b + len(idx)}/{n} loss {loss.item():.4f}", flush=True)
-        losses.append(total / n)
+        history.append(total / n)
         print(
-            f"det epoch {epoch + 1}/{epochs}: loss {losses[-1]:.4f} "
+            f"epoch {epoch + 1}/{epochs}: loss {history[-1]:.4f} "
             f"({time.perf_counter() - t0:.0f} s)",
             flush=True,
         )
-    return net, losses
+    return net, history
 
 
 # --- held-out scores and export ------------------------------------------------------------------
 
 
-def seg_scores(net: CableNet, data: dict[str, np.ndarray]) -> dict[str, float]:
-    """Cable and load IoU at 320x240 on a held-out set."""
+def held_out_scores(net: DetectorNet, data: dict[str, np.ndarray]) -> dict[str, float]:
+    """On whole held-out frames: cable and load IoU at 320x240 (probability >= 0.5), and the
+    target's detection rate, false detections and median centre error [px of 640x480]."""
     net.eval()
-    inter = np.zeros(3)
-    union = np.zeros(3)
+    inter, union = np.zeros(2), np.zeros(2)
+    errs: list[float] = []
+    found = false = total = 0
     with torch.no_grad():
         for b in range(0, len(data["seg_in"]), 32):
-            x = torch.from_numpy(data["seg_in"][b : b + 32]).float().div_(255.0).permute(0, 3, 1, 2)
-            pred = net(x).argmax(1).numpy()
+            x = torch.from_numpy(data["seg_in"][b : b + 32]).float().permute(0, 3, 1, 2)
+            seg, det = net(normalise(x))
+            pred = seg.argmax(1).numpy()
             lab = data["seg_lab"][b : b + 32]
-            for c in (1, 2):
-                inter[c] += np.count_nonzero((pred == c) & (lab == c))
-                union[c] += np.count_nonzero((pred == c) | (lab == c))
-    return {
-        "cable_iou_320x240": float(inter[1] / union[1]),
-        "load_iou_320x240": float(inter[2] / union[2]),
-    }
-
-
-def det_scores(net: TargetNet, data: dict[str, np.ndarray]) -> dict[str, float]:
-    """Detection rate, false detections and median centre error [px of 640x480] (held out)."""
-    net.eval()
-    errs, found, false, total = [], 0, 0, 0
-    with torch.no_grad():
-        for b in range(0, len(data["det_in"]), 64):
-            x = torch.from_numpy(data["det_in"][b : b + 64]).float().div_(255.0).permute(0, 3, 1, 2)
-            out = net(x).numpy()
-            for k in range(len(out)):
-                det = cnn.decode_centre(out[k])
+            for c in (0, 1):
+                inter[c] += np.count_nonzero((pred == c + 1) & (lab == c + 1))
+                union[c] += np.count_nonzero((pred == c + 1) | (lab == c + 1))
+            for k, out in enumerate(det.numpy()):
                 i = b + k
-                if data["reg_mask"][i]:
-                    total += 1
-                    cy, cx = np.unravel_index(int(np.argmax(data["heat"][i])), cnn.DET_GRID)
-                    truth = (
-                        (cx + data["reg"][i][0]) * cnn.DET_STRIDE_PX - 0.5,
-                        (cy + data["reg"][i][1]) * cnn.DET_STRIDE_PX - 0.5,
-                    )
-                    if det is not None and math.dist(det[0], truth) < 25.0:
-                        found += 1
-                        errs.append(math.dist(det[0], truth))
-                    elif det is not None:
-                        false += 1
-                elif det is not None:
+                got = cnn.decode_centre(out)
+                if not data["reg_mask"][i]:
+                    false += got is not None
+                    continue
+                total += 1
+                cy, cx = np.unravel_index(int(np.argmax(data["heat"][i])), cnn.DET_GRID)
+                truth_px = (
+                    (cx + data["reg"][i][0]) * cnn.DET_STRIDE_PX - 0.5,
+                    (cy + data["reg"][i][1]) * cnn.DET_STRIDE_PX - 0.5,
+                )
+                if got is not None and math.dist(got[0], truth_px) < 25.0:
+                    found += 1
+                    errs.append(math.dist(got[0], truth_px))
+                elif got is not None:
                     false += 1
     return {
+        "cable_iou_320x240": float(inter[0] / union[0]),
+        "load_iou_320x240": float(inter[1] / union[1]),
         "detection_rate": found / max(1, total),
         "false_detections": false,
         "centre_px_err_median": float(np.median(errs)) if errs else math.nan,
     }
 
 
-def export(net: nn.Module, shape: tuple[int, int], path: Path, images: np.ndarray) -> float:
-    """Write ``net`` as ONNX; the largest difference between OpenCV dnn's outputs of the file
-    and PyTorch's on ``images`` (N, H, W, 3) uint8."""
+def export(net: DetectorNet, path: Path, images: np.ndarray) -> float:
+    """Write ``net`` as ONNX; the largest difference between OpenCV
+    dnn's outputs of the file and PyTorch's on ``images`` (N, 240, 320, 3) uint8."""
     net.eval()
-    x = torch.zeros(1, 3, shape[1], shape[0])
+    w, h = cnn.NET_INPUT
     torch.onnx.export(
         net,
-        (x,),
+        (torch.zeros(1, 3, h, w),),
         str(path),
         input_names=["image"],
-        output_names=["out"],
+        output_names=list(cnn.OUTPUTS),
         opset_version=13,
         dynamo=False,
     )
-    out_shape = (5, *cnn.DET_GRID) if isinstance(net, TargetNet) else (3, shape[1], shape[0])
-    loaded = cnn.load_net(path, shape, out_shape)
+    loaded = cnn.load_net(path)
     worst = 0.0
     with torch.no_grad():
         for image in images:
-            ref = net(torch.from_numpy(image).float().div(255.0).permute(2, 0, 1)[None])[0]
-            loaded.setInput(cv2.dnn.blobFromImage(image, scalefactor=1.0 / 255.0))
-            got = np.asarray(loaded.forward())[0]
-            worst = max(worst, float(np.abs(got - ref.numpy()).max()))
+            x = torch.from_numpy(image).float().permute(2, 0, 1)[None]
+            refs = net(normalise(x))
+            loaded.setInput(cnn.blob(image))
+            gots = loaded.forward(list(cnn.OUTPUTS))
+            for got, ref in zip(gots, refs, strict=True):
+                worst = max(worst, float(np.abs(np.asarray(got) - ref.numpy()).max()))
     return worst
+
+
+def load_sets(args: argparse.Namespace) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The training and held-out sets, from ``args.cache`` when it exists (else rendered, and
+    kept there when asked)."""
+    keys = ("seg_in", "seg_lab", "heat", "reg", "reg_mask")
+    if args.cache and args.cache.exists():
+        with np.load(args.cache) as z:
+            train_set = {k: z[f"train_{k}"] for k in keys}
+            held = {k: z[f"held_{k}"] for k in keys}
+        for data in (train_set, held):
+            data["seg_lab"] = data["seg_lab"].astype(np.uint8)
+        n_train, n_held = len(train_set["seg_in"]), len(held["seg_in"])
+        print(f"loaded {n_train} training and {n_held} held-out frames")
+        return train_set, held
+    config = load_config()
+    print("rendering the training set", flush=True)
+    train_set = build_set(
+        config,
+        scenes.TRAINING,
+        args.train_sequences,
+        args.frames_per_sequence,
+        args.seed,
+        step=FRAME_STEP,
+    )
+    print("rendering the held-out set", flush=True)
+    held = build_set(
+        config,
+        scenes.HELD_OUT,
+        args.held_out_sequences,
+        args.frames_per_sequence,
+        args.seed + 1,
+        step=FRAME_STEP,
+    )
+    if args.cache:
+        np.savez(
+            args.cache,
+            **{f"train_{k}": v for k, v in train_set.items()},
+            **{f"held_{k}": v for k, v in held.items()},
+        )
+    return train_set, held
+
+
+FRAME_STEP = 8
+"""training frames are every 8th of a 30 Hz sequence"""
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--train-sequences", type=int, default=240)
-    parser.add_argument("--frames-per-sequence", type=int, default=12)
+    parser.add_argument("--train-sequences", type=int, default=480)
+    parser.add_argument("--frames-per-sequence", type=int, default=8)
     parser.add_argument("--held-out-sequences", type=int, default=24)
-    parser.add_argument("--epochs-seg", type=int, default=8)
-    parser.add_argument("--epochs-det", type=int, default=24)
+    parser.add_argument("--epochs", type=int, default=12)
     parser.add_argument("--seed", type=int, default=8)
     parser.add_argument("--cache", type=Path, help="npz file to keep the rendered sets in")
-    parser.add_argument("--nets", choices=("both", "seg", "det"), default="both")
     args = parser.parse_args()
     # one thread: on a shared 2-core machine a second OpenMP thread spins and runs ~5x slower
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
     t_start = time.perf_counter()
-    step = 8
-    if args.cache and args.cache.exists():
-        with np.load(args.cache) as z:
-            train = {k[6:]: z[k] for k in z.files if k.startswith("train_")}
-            held = {k[5:]: z[k] for k in z.files if k.startswith("held_")}
-        print(f"loaded {len(train['seg_in'])} training and {len(held['seg_in'])} held-out frames")
-    else:
-        print("rendering the training set", flush=True)
-        train = build_set(
-            scenes.TRAINING, args.train_sequences, args.frames_per_sequence, args.seed, step
-        )
-        print("rendering the held-out set", flush=True)
-        held = build_set(
-            scenes.HELD_OUT, args.held_out_sequences, args.frames_per_sequence, args.seed + 1, step
-        )
-        if args.cache:
-            np.savez(
-                args.cache,
-                **{f"train_{k}": v for k, v in train.items()},
-                **{f"held_{k}": v for k, v in held.items()},
-            )
-    for data in (train, held):  # the cache holds the plain 160x120 frames
-        data["det_in"] = np.stack([cnn.normalise_brightness(im) for im in data["det_in"]])
+    train_set, held = load_sets(args)
     t_data = time.perf_counter() - t_start
+    t0 = time.perf_counter()
+    net, history = train(train_set, args.epochs, args.seed)
+    t_train = time.perf_counter() - t0
+    scores = held_out_scores(net, held)
+    print("held-out:", scores, flush=True)
     MODELS.mkdir(parents=True, exist_ok=True)
-    record_path = MODELS / cnn.RECORD
-    # training one net keeps the other's file and its entry in the record
-    record = (
-        json.loads(record_path.read_text()) if args.nets != "both" and record_path.exists() else {}
-    )
-    record.update(
-        {
-            "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-            "torch": torch.__version__,
-            "python": platform.python_version(),
-            "command": " ".join(sys.argv),
+    diff = export(net, MODELS / cnn.MODEL, held["seg_in"][:8])
+    print(f"OpenCV dnn vs PyTorch, largest output difference: {diff:.2e}")
+    record = {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "command": " ".join(sys.argv),
+        "seed": args.seed,
+        "training_set": {
+            "variation": "uavdrop.perception.scenes.TRAINING",
+            "sequences": args.train_sequences,
+            "frames": len(train_set["seg_in"]),
+            "frame_step": FRAME_STEP,
             "seed": args.seed,
-            "training_set": {
-                "variation": "uavdrop.perception.scenes.TRAINING",
-                "sequences": args.train_sequences,
-                "frames": len(train["seg_in"]),
-                "frame_step": step,
-                "seed": args.seed,
+        },
+        "held_out_set": {
+            "variation": "uavdrop.perception.scenes.HELD_OUT",
+            "sequences": args.held_out_sequences,
+            "frames": len(held["seg_in"]),
+            "seed": args.seed + 1,
+        },
+        "model": {
+            "file": cnn.MODEL,
+            "input_wh": cnn.NET_INPUT,
+            "input_normalisation": "frame brightness scaled to a mean of cnn.NET_MEAN_DN",
+            "outputs": {
+                "seg": "background, cable, load logits",
+                "det": "target heat logit, offset logits, size / cnn.DET_SIZE_SCALE_PX",
             },
-            "held_out_set": {
-                "variation": "uavdrop.perception.scenes.HELD_OUT",
-                "sequences": args.held_out_sequences,
-                "frames": len(held["seg_in"]),
-                "seed": args.seed + 1,
-            },
-            "render_s": round(t_data, 1),
-        }
-    )
-    if args.nets in ("both", "seg"):
-        t0 = time.perf_counter()
-        seg, seg_losses = train_seg(train, args.epochs_seg, args.seed)
-        t_seg = time.perf_counter() - t0
-        seg_held = seg_scores(seg, held)
-        print("held-out segmentation:", seg_held, flush=True)
-        seg_diff = export(seg, cnn.SEG_INPUT, MODELS / cnn.SEG_MODEL, held["seg_in"][:8])
-        print(f"OpenCV dnn vs PyTorch, largest output difference: {seg_diff:.2e}")
-        record["cable_seg"] = {
-            "file": cnn.SEG_MODEL,
-            "input_wh": cnn.SEG_INPUT,
-            "parameters": sum(p.numel() for p in seg.parameters()),
-            "epochs": args.epochs_seg,
-            "batch": 16,
-            "optimizer": "AdamW, one-cycle lr 3e-3, weight decay 1e-4; flips",
-            "crops_wh": SEG_CROP,
-            "loss": "cross-entropy, class weights (1, 8, 3)",
-            "losses": [round(v, 5) for v in seg_losses],
-            "held_out": seg_held,
-            "opencv_dnn_max_abs_diff": seg_diff,
-            "train_s": round(t_seg, 1),
-            "date": record["date"],
-        }
-    if args.nets in ("both", "det"):
-        t0 = time.perf_counter()
-        det, det_losses_ = train_det(train, args.epochs_det, args.seed)
-        t_det = time.perf_counter() - t0
-        det_held = det_scores(det, held)
-        print("held-out detection:", det_held, flush=True)
-        det_diff = export(det, cnn.DET_INPUT, MODELS / cnn.DET_MODEL, held["det_in"][:8])
-        print(f"OpenCV dnn vs PyTorch, largest output difference: {det_diff:.2e}")
-        record["target_det"] = {
-            "file": cnn.DET_MODEL,
-            "input_wh": cnn.DET_INPUT,
-            "input_normalisation": "frame brightness scaled to a mean of cnn.DET_MEAN_DN",
-            "parameters": sum(p.numel() for p in det.parameters()),
-            "epochs": args.epochs_det,
-            "batch": 32,
-            "optimizer": "AdamW, one-cycle lr 3e-3, weight decay 1e-4",
-            "loss": "CenterNet focal heat-map loss + L1 offset + 0.5 L1 size",
-            "losses": [round(v, 5) for v in det_losses_],
-            "held_out": det_held,
-            "opencv_dnn_max_abs_diff": det_diff,
-            "train_s": round(t_det, 1),
-            "date": record["date"],
-        }
-    record["total_s"] = round(time.perf_counter() - t_start, 1)
+            "parameters": sum(p.numel() for p in net.parameters()),
+            "epochs": args.epochs,
+            "batch": BATCH,
+            "crops_wh": CROP,
+            "crop_around": CROP_AROUND,
+            "augmentation": AUGMENT,
+            "optimizer": f"AdamW, one-cycle lr {LR}, weight decay 1e-4",
+            "loss": f"{SEG_LOSS_WEIGHT} x cross-entropy (class weights {SEG_CLASS_WEIGHT}) + "
+            "CenterNet focal heat-map loss + L1 offset + 0.5 L1 size",
+            "losses": [round(v, 5) for v in history],
+            "held_out": scores,
+            "opencv_dnn_max_abs_diff": diff,
+            "train_s": round(t_train, 1),
+        },
+        "render_s": round(t_data, 1),
+        "total_s": round(time.perf_counter() - t_start, 1),
+    }
     (MODELS / cnn.RECORD).write_text(json.dumps(record, indent=2) + "\n")
     print(json.dumps(record, indent=2))
     return 0

@@ -1,13 +1,12 @@
-"""The shipped CNN detectors (perception/cnn.py): they load, find the load and the target on
-rendered frames near the renderer's labels, decode the heat-map as specified, and a missing or
-corrupt model gives a clear error and the classical detectors with a warning. Needs only the
-inference dependencies (OpenCV), not PyTorch."""
+"""The shipped CNN detectors (perception/cnn.py): the model loads, finds the load and the target
+on rendered frames near the renderer's labels, runs once per frame for both detectors, decodes
+the heat-map as specified, and a missing or corrupt model gives a clear error and the classical
+detectors with a warning. Needs only the inference dependencies (OpenCV), not PyTorch."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -47,8 +46,7 @@ def frames() -> list[tuple[SceneSnapshot, RenderedFrame]]:
 
 
 def test_shipped_models_are_small_and_recorded() -> None:
-    sizes = [(cnn.MODEL_DIR / name).stat().st_size for name in (cnn.SEG_MODEL, cnn.DET_MODEL)]
-    assert 0 < sum(sizes) <= 5 * 1024 * 1024
+    assert 0 < (cnn.MODEL_DIR / cnn.MODEL).stat().st_size <= 5 * 1024 * 1024
     record = (cnn.MODEL_DIR / cnn.RECORD).read_text()
     assert '"torch"' in record and '"held_out"' in record
 
@@ -88,16 +86,33 @@ def test_cnn_target_centre_near_the_label(
     assert max(errors) <= 12.0
 
 
-def test_roi_window_agrees_with_the_whole_frame(
+def test_roi_reports_the_peak_inside_it(
     frames: list[tuple[SceneSnapshot, RenderedFrame]],
 ) -> None:
-    whole, window = cnn.CnnTargetDetector(), cnn.CnnTargetDetector()
+    detector = cnn.CnnTargetDetector()
     for _, frame in frames[::4]:
-        found = whole.detect(frame.image, BOX_PX)
+        found = detector.detect(frame.image, BOX_PX)
         assert found is not None
-        again = window.detect(frame.image, BOX_PX, found.box)  # a fresh image: the window
-        assert again is not None
-        assert math.dist(found.centre_px, again.centre_px) <= 2.0
+        again = detector.detect(frame.image, BOX_PX, found.box)
+        assert again is not None and again.centre_px == found.centre_px
+        x, y, w, h = found.box
+        # the same size of window on the far side of the image holds no box top
+        far = (640 - w if x < 320 - w // 2 else 0, 480 - h if y < 240 - h // 2 else 0, w, h)
+        assert detector.detect(frame.image, BOX_PX, far) is None
+
+
+def test_one_forward_pass_per_frame(
+    frames: list[tuple[SceneSnapshot, RenderedFrame]],
+) -> None:
+    net = cnn.CnnNet()
+    image = frames[0][1].image.copy()
+    first = net.run(image)
+    assert net.run(image) is first  # the tracker asking after the load detector
+    assert net.run(image.copy()) is not first  # another frame
+    image[:] = frames[1][1].image  # a camera buffer refilled in place
+    refilled = net.run(image)
+    assert refilled is not first
+    assert not np.array_equal(refilled.det[0], first.det[0])
 
 
 def box_iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
@@ -113,7 +128,7 @@ def test_no_target_in_a_plain_frame() -> None:
 
 
 def test_wrong_frame_size_is_refused() -> None:
-    with pytest.raises(ValueError, match="640x480 frames, got 320x240"):
+    with pytest.raises(ValueError, match="CNN was trained on 640x480 frames, got 320x240"):
         cnn.CnnTargetDetector().detect(np.zeros((240, 320, 3), np.uint8), (20.0, 15.0))
 
 
@@ -163,10 +178,44 @@ def test_decode_centre_below_threshold() -> None:
 
 
 def test_missing_model_falls_back_to_classical(tmp_path: Path) -> None:
-    with pytest.warns(RuntimeWarning, match=r"cable_seg\.onnx does not exist.*classical"):
+    with pytest.warns(RuntimeWarning, match=r"detectors\.onnx does not exist.*classical"):
         loads, tracker = cnn.make_detectors(cnn_config(tmp_path), CAMERA)
     assert isinstance(loads.segmenter, ClassicalCableSegmenter)
     assert isinstance(tracker.detector, ClassicalTargetDetector)
+
+
+def _field(number: int, payload: int | str | bytes) -> bytes:
+    """One protobuf field: a varint, or length-delimited bytes / text."""
+    if isinstance(payload, int):
+        return _varint(number << 3) + _varint(payload)
+    data = payload.encode() if isinstance(payload, str) else payload
+    return _varint(number << 3 | 2) + _varint(len(data)) + data
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        low, n = n & 0x7F, n >> 7
+        out.append(low | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def identity_onnx() -> bytes:
+    """A valid ONNX model (no onnx package needed) whose outputs ``seg`` and ``det`` are both
+    its (1, 3, 240, 320) input: readable, but not the network the code expects."""
+
+    def value_info(name: str) -> bytes:
+        dims = b"".join(_field(1, _field(1, d)) for d in (1, 3, 240, 320))
+        return _field(1, name) + _field(2, _field(1, _field(1, 1) + _field(2, dims)))
+
+    nodes = b"".join(
+        _field(1, _field(1, "image") + _field(2, name) + _field(4, "Identity"))
+        for name in cnn.OUTPUTS
+    )
+    graph = nodes + _field(2, "identity") + _field(11, value_info("image"))
+    graph += b"".join(_field(12, value_info(name)) for name in cnn.OUTPUTS)
+    return _field(1, 7) + _field(7, graph) + _field(8, _field(1, "") + _field(2, 13))
 
 
 @pytest.mark.parametrize(
@@ -174,21 +223,16 @@ def test_missing_model_falls_back_to_classical(tmp_path: Path) -> None:
     [
         (b"not an onnx file\x00\x01", "cannot be read by OpenCV's dnn"),
         (b"", "cannot be read by OpenCV's dnn"),
-        (None, r"gives outputs of shape \(1, 5, 120, 160\), expected \(1, 3, 240, 320\)"),
+        (identity_onnx(), r"gives outputs \('seg', 'det'\) of shapes \[\(1, 3, 240, 320\)"),
     ],
     ids=["garbage", "empty", "wrong-network"],
 )
 def test_corrupt_model_is_a_clear_error_and_falls_back(
-    tmp_path: Path, content: bytes | None, match: str
+    tmp_path: Path, content: bytes, match: str
 ) -> None:
-    shutil.copy(cnn.MODEL_DIR / cnn.DET_MODEL, tmp_path / cnn.DET_MODEL)
-    seg = tmp_path / cnn.SEG_MODEL
-    if content is None:  # a readable ONNX file of the other network
-        shutil.copy(cnn.MODEL_DIR / cnn.DET_MODEL, seg)
-    else:
-        seg.write_bytes(content)
+    (tmp_path / cnn.MODEL).write_bytes(content)
     with pytest.raises(cnn.ModelLoadError, match=match):
-        cnn.CnnCableSegmenter(tmp_path)
+        cnn.CnnNet(tmp_path)
     with pytest.warns(RuntimeWarning, match=match):
         loads, tracker = cnn.make_detectors(cnn_config(tmp_path), CAMERA)
     assert isinstance(loads.segmenter, ClassicalCableSegmenter)
@@ -199,6 +243,7 @@ def test_cnn_detectors_are_built_from_config() -> None:
     loads, tracker = cnn.make_detectors(cnn_config(), CAMERA)
     assert isinstance(loads.segmenter, cnn.CnnCableSegmenter)
     assert isinstance(tracker.detector, cnn.CnnTargetDetector)
+    assert loads.segmenter.net is tracker.detector.net  # one forward pass per frame
 
 
 def test_unknown_detector_kind_is_refused(tmp_path: Path) -> None:

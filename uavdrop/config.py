@@ -350,10 +350,10 @@ class PerceptionConfig:
     """
 
     detector: Literal["classical", "cnn"] = spec(
-        "detector models: colour/contrast rules, or the shipped CNNs (perception/cnn.py)"
+        "detector models: colour/contrast rules, or the shipped CNN (perception/cnn.py)"
     )
     cnn_model_dir: str = spec(
-        "directory holding cable_seg.onnx and target_det.onnx; empty: the shipped models"
+        "directory holding detectors.onnx (the CNN); empty: the shipped model"
     )
     redetect_every_frames: int = spec(
         "the target detector re-checks the whole frame every K tracked frames [-]", ge=1, le=1000

@@ -1,21 +1,26 @@
-"""The learned detectors (issue 8): a cable/load segmentation CNN and a CenterNet-style target
-detector, run with OpenCV's dnn module from the ONNX files shipped in ``models/``.
+"""The learned detectors (issue 8): one small CNN that segments the cable and the load and finds
+the target's box top, run with OpenCV's dnn module from the ONNX file shipped in ``models/``.
 
-Both nets are trained on rendered frames by ``scripts/train_detectors.py`` (``models/
-training.json`` records how). They sit behind the protocols of ``detection.py``:
+The net is trained on rendered frames by ``scripts/train_detectors.py`` (``models/training.json``
+records how). It sees the frame shrunk to 320x240 with its brightness normalised (an
+auto-exposure) and gives, from one shared encoder:
 
-- :class:`CnnCableSegmenter` (:class:`~uavdrop.perception.detection.CableSegmenter`): the frame
-  shrunk to 320x240, per-pixel softmax of (background, cable, load) logits, the two scores
-  enlarged back to the frame; the load detector then fits the cable and finds the load on them;
-- :class:`CnnTargetDetector` (:class:`~uavdrop.perception.detection.TargetDetectorModel`): the
-  frame shrunk to 160x120 and its brightness normalised, a heat-map of the box-top centre on an
-  80x60 grid (one cell is ``DET_STRIDE_PX`` pixels of the frame), the sub-cell offset and the
-  box's bounding size at the peak. It seeds and re-checks the KCF tracker as the classical
-  detector does; with a ROI it reports the strongest peak inside it. The heat-map of the last
-  image is reused when the tracker asks about the same image again (whole frame, then ROI).
+- background, cable and load logits per pixel of its input (``seg``), whose softmax
+  probabilities :class:`CnnCableSegmenter` (a
+  :class:`~uavdrop.perception.detection.CableSegmenter`) enlarges to the frame; the load
+  detector then fits the cable and finds the load on them;
+- a CenterNet-style head (``det``) on an 80x60 grid (one cell is ``DET_STRIDE_PX`` frame
+  pixels): a heat-map of the box-top centre, its sub-cell offset and the box's bounding size at
+  the peak, which :class:`CnnTargetDetector` (a
+  :class:`~uavdrop.perception.detection.TargetDetectorModel`) decodes. It seeds and re-checks
+  the KCF tracker as the classical detector does; with a ROI it reports the strongest peak
+  inside it.
 
-OpenCV's dnn runs these nets (checked against PyTorch by the training script's export and by
-the tests), so no new dependency is needed. A missing or unreadable model file raises
+Both wrap one :class:`CnnNet`, which runs the net once per frame: the load detector and the
+tracker asking about the same frame share one forward pass (``make_detectors`` builds them so).
+
+OpenCV's dnn runs the net (checked against PyTorch by the training script's export and by the
+tests), so no new dependency is needed. A missing or unreadable model file raises
 :class:`ModelLoadError`; :func:`make_detectors` then warns and falls back to the classical
 detectors.
 """
@@ -24,6 +29,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
 
@@ -47,56 +53,48 @@ from uavdrop.perception.target_detector import TargetTracker
 log = structlog.get_logger(__name__)
 
 MODEL_DIR = Path(__file__).with_name("models")
-"""where the shipped ONNX files and their training record live"""
-SEG_MODEL = "cable_seg.onnx"
-DET_MODEL = "target_det.onnx"
+"""where the shipped ONNX file and its training record live"""
+MODEL = "detectors.onnx"
 RECORD = "training.json"
-SEG_INPUT = (320, 240)
-"""(width, height) the segmentation net sees [px]"""
-DET_INPUT = (160, 120)
-"""(width, height) the target net sees [px]"""
 FRAME = (640, 480)
-"""(width, height) of the camera frames the nets were trained on [px]"""
+"""(width, height) of the camera frames the net was trained on [px]"""
+NET_INPUT = (320, 240)
+"""(width, height) the net sees [px]"""
+OUTPUTS = ("seg", "det")
+"""the net's outputs: (3, 240, 320) background, cable and load logits; (5, 60, 80) target head"""
 DET_STRIDE_PX = 8
-"""one heat-map cell is this many frame pixels"""
+"""one target heat-map cell is this many frame pixels"""
 DET_GRID = (FRAME[1] // DET_STRIDE_PX, FRAME[0] // DET_STRIDE_PX)
 """(rows, cols) of the target heat-map"""
 DET_SIZE_SCALE_PX = 64.0
 """the net's size outputs are the box's bounding width and height over this [frame px]"""
-ROI_CROP_IN = (64, 48)
-"""window of the target net's input searched around a tracked ROI [input px] (256x192 of the
-frame): a sixth of the whole frame's cost"""
-ROI_MAX_PX = (160, 120)
-"""a tracked ROI larger than this [frame px] is searched in the whole frame"""
-_IN_PER_CELL = DET_INPUT[0] // DET_GRID[1]  # input px per heat-map cell (2)
-_ALIGN_IN = 8  # the target net's coarsest stride [input px]
-DET_MEAN_DN = 100.0
-"""mean brightness the target net's input is scaled to [DN]"""
+NET_MEAN_DN = 100.0
+"""mean brightness the net's input is scaled to [DN]"""
 DET_THRESHOLD = 0.35
 """a heat-map peak at least this high is a detection [probability]"""
+_SAMPLE = (slice(None, None, 53), slice(None, None, 61))  # pixels compared to spot a new frame
+_LOAD_GROW = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+"""the load's score grown by a net-input pixel (2 frame px) all round: the net leaves the
+cable's last few pixels before the load as ground, a gap the load detector would not bridge;
+the centroid of a load blob does not move"""
 
 
 class ModelLoadError(RuntimeError):
     """A model file is missing, unreadable or not the network the code expects."""
 
 
-def seg_input(image: Image) -> Image:
-    """The 320x240 BGR image the segmentation net sees."""
-    return cast(Image, cv2.resize(image, SEG_INPUT, interpolation=cv2.INTER_AREA))
+def net_input(image: Image) -> Image:
+    """The 320x240 BGR image the net sees (before its brightness normalisation)."""
+    return cast(Image, cv2.resize(image, NET_INPUT, interpolation=cv2.INTER_AREA))
 
 
-def det_input(image: Image) -> Image:
-    """The 160x120 BGR image the target net sees, brightness normalised."""
-    return normalise_brightness(
-        cast(Image, cv2.resize(image, DET_INPUT, interpolation=cv2.INTER_AREA))
-    )
-
-
-def normalise_brightness(image: Image) -> Image:
-    """``image`` scaled so that its mean over all pixels and channels is ``DET_MEAN_DN``
-    (an auto-exposure: the target net is thereby blind to the overall exposure gain)."""
-    mean = float(np.mean(cv2.mean(image)[:3]))
-    return cast(Image, cv2.convertScaleAbs(image, alpha=DET_MEAN_DN / max(mean, 1.0)))
+def blob(small: Image) -> NDArray[np.float32]:
+    """The net's (1, 3, 240, 320) input from :func:`net_input`'s image: scaled so that its mean
+    over all pixels and channels is ``NET_MEAN_DN``, over 255 (the net is thereby blind to the
+    overall exposure gain)."""
+    mean = float(np.mean(cv2.mean(small)[:3]))
+    scale = NET_MEAN_DN / (255.0 * max(mean, 1.0))
+    return cast(NDArray[np.float32], cv2.dnn.blobFromImage(small, scalefactor=scale))
 
 
 def decode_centre(
@@ -136,70 +134,117 @@ def _sigmoid(x: float) -> float:
     return 1.0 / (1.0 + math.exp(-x))
 
 
-def load_net(path: Path, input_wh: tuple[int, int], out_shape: tuple[int, int, int]) -> cv2.dnn.Net:
-    """An OpenCV dnn net read from ``path`` and checked on a blank input of ``input_wh``;
-    ModelLoadError when the file is missing, unreadable or its output is not ``out_shape``
-    (channels, rows, cols)."""
+def load_net(path: Path) -> cv2.dnn.Net:
+    """An OpenCV dnn net read from ``path`` and checked on a blank input; ModelLoadError when
+    the file is missing, unreadable or its outputs are not those of :data:`OUTPUTS`."""
     if not path.is_file():
         raise ModelLoadError(
-            f"CNN model {path} does not exist; reinstall uavdrop (the models ship in the "
-            "package), train them with scripts/train_detectors.py, or set [perception] "
+            f"CNN model {path} does not exist; reinstall uavdrop (the model ships in the "
+            "package), train it with scripts/train_detectors.py, or set [perception] "
             'detector = "classical"'
         )
+    w, h = NET_INPUT
+    expected = [(1, 3, h, w), (1, 5, *DET_GRID)]
     try:
         net = cv2.dnn.readNetFromONNX(str(path))
         net.setPreferableBackend(cv2.dnn.DNN_BACKEND_OPENCV)
-        w, h = input_wh
         net.setInput(np.zeros((1, 3, h, w), dtype=np.float32))
-        out: NDArray[np.float32] = np.asarray(net.forward(), dtype=np.float32)
+        shapes = [np.shape(o) for o in net.forward(list(OUTPUTS))]
     except cv2.error as exc:
         raise ModelLoadError(
             f"CNN model {path} cannot be read by OpenCV's dnn ({str(exc).strip()[:200]}); "
-            "the file is corrupt or not an ONNX model: retrain with scripts/train_detectors.py "
-            'or set [perception] detector = "classical"'
+            "the file is corrupt or not the ONNX model of this version of uavdrop: retrain "
+            'with scripts/train_detectors.py or set [perception] detector = "classical"'
         ) from exc
-    if out.shape != (1, *out_shape):
+    if shapes != expected:
         raise ModelLoadError(
-            f"CNN model {path} gives outputs of shape {out.shape}, expected {(1, *out_shape)}: "
+            f"CNN model {path} gives outputs {OUTPUTS} of shapes {shapes}, expected {expected}: "
             "it is not the network this version of uavdrop expects; retrain it"
         )
     return net
 
 
-def _forward(net: cv2.dnn.Net, image: Image) -> NDArray[np.float32]:
-    net.setInput(cv2.dnn.blobFromImage(image, scalefactor=1.0 / 255.0))
-    out: NDArray[np.float32] = np.asarray(net.forward(), dtype=np.float32)[0]
-    return out
+@dataclass(frozen=True)
+class NetOutputs:
+    """The net's outputs for one frame."""
+
+    cable: ScoreMap
+    """(240, 320) cable probability x 255 per pixel of the net's input"""
+    load: ScoreMap
+    """(240, 320) load probability x 255"""
+    det: NDArray[np.float32]
+    """(5, 60, 80) target head: heat logit, offset logits (x, y), size / ``DET_SIZE_SCALE_PX``"""
+
+
+class CnnNet:
+    """The shipped net, run once per frame (see the module doc)."""
+
+    def __init__(self, model_dir: Path = MODEL_DIR) -> None:
+        self._net = load_net(model_dir / MODEL)
+        self._last: tuple[Image, Image, NetOutputs] | None = None
+
+    def run(self, image: Image) -> NetOutputs:
+        """The outputs for a 640x480 BGR frame; those of the last call when it is the same
+        frame (the same array with the same content)."""
+        h_img, w_img = image.shape[:2]
+        if (w_img, h_img) != FRAME:
+            raise ValueError(
+                f"the CNN was trained on {FRAME[0]}x{FRAME[1]} frames, got {w_img}x{h_img}; "
+                'use [perception] detector = "classical" or retrain it'
+            )
+        last = self._last
+        if last is not None and last[0] is image and np.array_equal(last[1], image[_SAMPLE]):
+            return last[2]
+        self._net.setInput(blob(net_input(image)))
+        seg, det = (np.asarray(o, dtype=np.float32)[0] for o in self._net.forward(list(OUTPUTS)))
+        cable, load = _class_scores(seg)
+        out = NetOutputs(cable=cable, load=load, det=det)
+        self._last = (image, image[_SAMPLE].copy(), out)
+        return out
 
 
 class CnnCableSegmenter:
-    """Cable and load scores from the segmentation CNN; see the module doc."""
+    """Cable and load scores from the net; see the module doc."""
 
-    def __init__(self, model_dir: Path = MODEL_DIR) -> None:
-        self._net = load_net(model_dir / SEG_MODEL, SEG_INPUT, (3, SEG_INPUT[1], SEG_INPUT[0]))
+    def __init__(self, net: CnnNet | None = None) -> None:
+        """``net`` defaults to the shipped one."""
+        self.net = net or CnnNet()
 
     def segment(self, image: Image) -> CableSegmentation:
-        """Cable and load scores (probability x 255) of a BGR frame, at its resolution."""
-        logits = _forward(self._net, seg_input(image))
-        e = np.exp(logits - logits.max(axis=0, keepdims=True))
-        scale = 255.0 / e.sum(axis=0)
-        size = (image.shape[1], image.shape[0])
-        cable = cast(ScoreMap, cv2.resize((e[1] * scale).astype(np.uint8), size))
-        load = cast(ScoreMap, cv2.resize((e[2] * scale).astype(np.uint8), size))
-        return CableSegmentation(cable=cable, load=load)
+        """Cable and load scores (probability x 255) of a 640x480 BGR frame, at its size."""
+        out = self.net.run(image)
+        load = cast(ScoreMap, cv2.dilate(out.load, _LOAD_GROW))
+        return CableSegmentation(cable=_score_map(out.cable), load=_score_map(load))
+
+
+def _class_scores(logits: NDArray[np.float32]) -> tuple[ScoreMap, ScoreMap]:
+    """Cable and load scores of (3, H, W) background, cable and load logits: each class's
+    probability against the stronger of the other two, x 255 (at least ``SCORE_THRESHOLD``
+    exactly where it is the most likely class; the training's class weights leave a thin
+    cable the most likely class at softmax probabilities below one half)."""
+    background, cable, load = logits
+    return _against(cable, np.maximum(background, load)), _against(
+        load, np.maximum(background, cable)
+    )
+
+
+def _against(logit: NDArray[np.float32], rival: NDArray[np.float32]) -> ScoreMap:
+    """255 / (1 + exp(rival - logit)) as uint8 (the difference clipped at 80: no overflow)."""
+    e = cv2.exp(np.minimum(rival - logit, 80.0))
+    return cast(ScoreMap, cv2.convertScaleAbs(255.0 / (1.0 + e)))
+
+
+def _score_map(score: ScoreMap) -> ScoreMap:
+    return cast(ScoreMap, cv2.resize(score, FRAME, interpolation=cv2.INTER_NEAREST))
 
 
 class CnnTargetDetector:
-    """The box top from the CenterNet-style CNN; see the module doc."""
+    """The box top from the net's CenterNet-style head; see the module doc."""
 
-    def __init__(self, model_dir: Path = MODEL_DIR, threshold: float = DET_THRESHOLD) -> None:
-        self._net = load_net(model_dir / DET_MODEL, DET_INPUT, (5, *DET_GRID))
-        # the same net on a window around the tracked ROI: its own instance, so that neither
-        # is reshaped between calls
-        crop_grid = (ROI_CROP_IN[1] // _IN_PER_CELL, ROI_CROP_IN[0] // _IN_PER_CELL)
-        self._crop_net = load_net(model_dir / DET_MODEL, ROI_CROP_IN, (5, *crop_grid))
+    def __init__(self, net: CnnNet | None = None, threshold: float = DET_THRESHOLD) -> None:
+        """``net`` defaults to the shipped one."""
+        self.net = net or CnnNet()
         self.threshold = threshold
-        self._last: tuple[Image, NDArray[np.float32]] | None = None
 
     def detect(
         self, image: Image, expected_size_px: tuple[float, float], roi: Rect | None = None
@@ -209,20 +254,7 @@ class CnnTargetDetector:
         The box's size is the net's, kept between what ``expected_size_px`` (the box top's
         length and width in pixels) allows at any heading.
         """
-        h_img, w_img = image.shape[:2]
-        if (w_img, h_img) != FRAME:
-            raise ValueError(
-                f"the target CNN was trained on {FRAME[0]}x{FRAME[1]} frames, got "
-                f'{w_img}x{h_img}; use [perception] detector = "classical" or retrain it'
-            )
-        if self._last is not None and self._last[0] is image:
-            out = self._last[1]
-        elif roi is not None and roi[2] <= ROI_MAX_PX[0] and roi[3] <= ROI_MAX_PX[1]:
-            out = self._around(det_input(image), roi)
-        else:
-            out = _forward(self._net, det_input(image))
-            self._last = (image, out)
-        found = decode_centre(out, roi, self.threshold)
+        found = decode_centre(self.net.run(image).det, roi, self.threshold)
         if found is None:
             return None
         (u, v), (bw, bh), confidence = found
@@ -231,6 +263,7 @@ class CnnTargetDetector:
         length, width = expected_size_px
         lo, hi = min(length, width), math.hypot(length, width)
         bw, bh = min(max(bw, lo), hi), min(max(bh, lo), hi)
+        w_img, h_img = FRAME
         x0, y0 = max(0, math.floor(u - 0.5 * bw)), max(0, math.floor(v - 0.5 * bh))
         x1, y1 = min(w_img, math.ceil(u + 0.5 * bw)), min(h_img, math.ceil(v + 0.5 * bh))
         if x1 - x0 < 2 or y1 - y0 < 2:
@@ -239,30 +272,12 @@ class CnnTargetDetector:
             centre_px=(u, v), box=(x0, y0, x1 - x0, y1 - y0), confidence=confidence
         )
 
-    def _around(self, small: Image, roi: Rect) -> NDArray[np.float32]:
-        """The net's output on a ``ROI_CROP_IN`` window of its input ``small`` around ``roi``,
-        as a whole-frame output whose cells outside the window never peak."""
-        scale = FRAME[0] // DET_INPUT[0]  # frame px per input px
-        cw, ch = ROI_CROP_IN
-        # window corners on multiples of the net's coarsest stride: the window's features are
-        # then the whole frame's (up to the context the window cuts off)
-        cx = (roi[0] + 0.5 * roi[2]) / scale
-        cy = (roi[1] + 0.5 * roi[3]) / scale
-        x0 = min(max(0, round((cx - 0.5 * cw) / _ALIGN_IN) * _ALIGN_IN), DET_INPUT[0] - cw)
-        y0 = min(max(0, round((cy - 0.5 * ch) / _ALIGN_IN) * _ALIGN_IN), DET_INPUT[1] - ch)
-        part = _forward(self._crop_net, np.ascontiguousarray(small[y0 : y0 + ch, x0 : x0 + cw]))
-        out = np.zeros((5, *DET_GRID), dtype=np.float32)
-        out[0] = -30.0
-        r0, c0 = y0 // _IN_PER_CELL, x0 // _IN_PER_CELL
-        out[:, r0 : r0 + part.shape[1], c0 : c0 + part.shape[2]] = part
-        return out
-
 
 def make_detectors(cfg: Config, camera: CameraModel) -> tuple[LoadDetector, TargetTracker]:
     """The load detector and target tracker that ``[perception] detector`` asks for.
 
-    With ``"cnn"``, a model that cannot be loaded is reported (a warning naming the file and
-    the fix) and the classical detector takes its place.
+    With ``"cnn"`` both share one :class:`CnnNet`; a model that cannot be loaded is reported (a
+    warning naming the file and the fix) and the classical detectors take its place.
     """
     p = cfg.perception
     segmenter: CnnCableSegmenter | None = None
@@ -270,13 +285,13 @@ def make_detectors(cfg: Config, camera: CameraModel) -> tuple[LoadDetector, Targ
     if p.detector == "cnn":
         model_dir = Path(p.cnn_model_dir) if p.cnn_model_dir else MODEL_DIR
         try:
-            segmenter = CnnCableSegmenter(model_dir)
-            detector = CnnTargetDetector(model_dir)
+            net = CnnNet(model_dir)
         except ModelLoadError as exc:
-            segmenter = detector = None
             message = f"{exc}; using the classical detectors instead"
             warnings.warn(message, RuntimeWarning, stacklevel=2)
             log.warning("cnn_detectors_unavailable", error=message)
+        else:
+            segmenter, detector = CnnCableSegmenter(net), CnnTargetDetector(net)
     loads = LoadDetector(camera, cfg.load.cable_length_m, p, segmenter=segmenter)
     tracker = TargetTracker(camera, cfg.target, p, detector=detector)
     return loads, tracker
