@@ -70,8 +70,6 @@ def test_round_trip_values_and_times(tmp_path: Path) -> None:
         fresh=True,
         high_enough=True,
         calm=True,
-        realised_error_m=None,
-        predictable=False,
         satisfied=False,
         count=0,
         fire=False,

@@ -119,7 +119,7 @@ def fresh_estimates(state: SharedState, now: float, angle_rad: float) -> None:
     n_I = np.array([math.sin(angle_rad), 0.0, -math.cos(angle_rad)])
     state.load = LoadEstimate(now, n_I, np.zeros(3), (0.0, angle_rad), (0.0, 0.0))
     state.release = ReleaseCheck(
-        now, None, None, None, 0.25, True, True, True, True, 0.02, True, False, 0, False
+        now, None, None, None, 0.25, True, True, True, True, False, 0, False
     )
 
 

@@ -154,23 +154,6 @@ def scene(
     return veh, load, pred
 
 
-def history(pred: TargetPrediction, ages_s: tuple[float, ...] = (1.5, 1.0, 0.5)):
-    """The predictions the same constant-velocity target gave ``ages_s`` earlier."""
-    v = pred.v_T_I[0]
-    for age in ages_s:
-        yield TargetPrediction(
-            t=pred.t - age, times=pred.times - age, p_T_I=pred.p_T_I - v * age, v_T_I=pred.v_T_I
-        )
-
-
-def check(rule, t, vehicle, load, pred):
-    """``rule.check`` after the target's earlier predictions (its audit's history)."""
-    if pred is not None:
-        for old in history(pred):
-            rule.audit.add(old)
-    return rule.check(t, vehicle, load, pred)
-
-
 def fall_time(cfg: Config) -> float:
     """Command to touchdown for a 3 m fall from rest with the configured latency [s]."""
     return cfg.release.gripper_latency_s + math.sqrt(6.0 / G)
@@ -178,7 +161,7 @@ def fall_time(cfg: Config) -> float:
 
 def test_aligned_load_satisfies_and_reports_the_prediction(cfg) -> None:
     rule = ReleaseDecider(cfg)
-    chk = check(rule, 10.0, *scene(cfg, x_L=1.0, x_T=1.0))
+    chk = rule.check(10.0, *scene(cfg, x_L=1.0, x_T=1.0))
     assert chk.satisfied and chk.fresh and chk.inside_horizon and chk.high_enough
     assert chk.t_h == pytest.approx(10.0 + fall_time(cfg), rel=1e-12)
     np.testing.assert_allclose(chk.p_land_I, [1.0, 0.0, cfg.target.height_m], atol=1e-12)
@@ -190,7 +173,7 @@ def test_aligned_load_satisfies_and_reports_the_prediction(cfg) -> None:
 
 def test_target_beyond_the_prediction_horizon_is_not_checked(cfg) -> None:
     # Aligned, but the prediction only reaches 0.5 s ahead while the fall takes ~0.83 s.
-    chk = check(ReleaseDecider(cfg), 10.0, *scene(cfg, horizon=0.5))
+    chk = ReleaseDecider(cfg).check(10.0, *scene(cfg, horizon=0.5))
     assert chk.miss_m == pytest.approx(0.0, abs=1e-12)  # held at the end: would look fine
     assert not chk.inside_horizon
     assert not chk.satisfied
@@ -203,22 +186,22 @@ def test_target_beyond_the_prediction_horizon_is_not_checked(cfg) -> None:
 )
 def test_stale_estimates_block(cfg, stale) -> None:
     age = cfg.release.max_estimate_age_s + 0.05
-    chk = check(ReleaseDecider(cfg), 10.0, *scene(cfg, **{stale: age}))
+    chk = ReleaseDecider(cfg).check(10.0, *scene(cfg, **{stale: age}))
     assert not chk.fresh
     assert not chk.satisfied
 
 
 def test_estimates_just_within_age_pass(cfg) -> None:
     age = cfg.release.max_estimate_age_s - 0.01
-    chk = check(ReleaseDecider(cfg), 10.0, *scene(cfg, age_vehicle=age, age_load=age, age_pred=age))
+    chk = ReleaseDecider(cfg).check(10.0, *scene(cfg, age_vehicle=age, age_load=age, age_pred=age))
     assert chk.fresh and chk.satisfied
 
 
 def test_missing_estimates_block(cfg) -> None:
     veh, load, pred = scene(cfg)
     for chk in (
-        check(ReleaseDecider(cfg), 10.0, veh, None, pred),
-        check(ReleaseDecider(cfg), 10.0, veh, load, None),
+        ReleaseDecider(cfg).check(10.0, veh, None, pred),
+        ReleaseDecider(cfg).check(10.0, veh, load, None),
     ):
         assert not chk.fresh and not chk.satisfied
         assert chk.t_h is None and chk.miss_m is None
@@ -229,7 +212,7 @@ def test_low_vehicle_blocks(cfg) -> None:
     # 0.4 m up on its 1.5 m cable, still has a fall to make: an otherwise good drop is blocked.
     c = dataclasses.replace(cfg, target=dataclasses.replace(cfg.target, height_m=0.0))
     z_L = cfg.release.min_height_m - 0.1 - cfg.load.cable_length_m
-    chk = check(ReleaseDecider(c), 10.0, *scene(c, z_L=z_L))
+    chk = ReleaseDecider(c).check(10.0, *scene(c, z_L=z_L))
     assert chk.inside_horizon and chk.miss_m == pytest.approx(0.0, abs=1e-12)
     assert not chk.high_enough and not chk.satisfied
 
@@ -247,7 +230,7 @@ def test_drag_beyond_the_envelope_blocks(cfg, d_east: float, calm: bool) -> None
     shift = 0.5 * d_east * t_fall * t_fall if math.isfinite(d_east) else 0.0
     veh, load, pred = scene(c, x_T=shift)
     load = dataclasses.replace(load, d_I=np.array([d_east, 0.0, 0.0]))
-    chk = check(ReleaseDecider(c), 10.0, veh, load, pred)
+    chk = ReleaseDecider(c).check(10.0, veh, load, pred)
     assert chk.calm is calm
     assert chk.satisfied is calm
     if calm:
@@ -258,19 +241,19 @@ def test_consecutive_count_resets_on_a_miss(cfg) -> None:
     rule = ReleaseDecider(cfg)  # consecutive = 3
     good, bad = scene(cfg), scene(cfg, x_T=1.0)
     pattern = [good, good, bad, good, good, good]
-    results = [check(rule, 10.0 + 0.02 * k, *s) for k, s in enumerate(pattern)]
+    results = [rule.check(10.0 + 0.02 * k, *s) for k, s in enumerate(pattern)]
     assert [r.count for r in results] == [1, 2, 0, 1, 2, 3]
     assert [r.fire for r in results] == [False] * 5 + [True]
 
 
 def test_fires_exactly_once(cfg) -> None:
     rule = ReleaseDecider(with_release(cfg, consecutive=2))
-    fires = [check(rule, 10.0, *scene(cfg)).fire for _ in range(20)]
+    fires = [rule.check(10.0, *scene(cfg)).fire for _ in range(20)]
     assert fires.count(True) == 1 and fires[1]
     assert rule.fired
     rule.reset()
     assert not rule.fired
-    assert [check(rule, 10.0, *scene(cfg)).fire for _ in range(2)] == [False, True]
+    assert [rule.check(10.0, *scene(cfg)).fire for _ in range(2)] == [False, True]
 
 
 @pytest.mark.parametrize(
@@ -289,7 +272,7 @@ def test_moving_target_is_led(cfg, x_T, v_T, v_L, ok) -> None:
     # Hand numbers for the 3 m fall: t_h = 0.05 + sqrt(6 / 9.80665) = 0.05 + 0.7821955
     # = 0.8321955 s; at 2 m/s the lead is 2 * 0.8321955 = 1.664391 m.
     assert fall_time(cfg) == pytest.approx(0.832_195_5, abs=1e-6)
-    chk = check(ReleaseDecider(cfg), 10.0, *scene(cfg, x_T=x_T, v_T=v_T, v=(v_L, 0.0, 0.0)))
+    chk = ReleaseDecider(cfg).check(10.0, *scene(cfg, x_T=x_T, v_T=v_T, v=(v_L, 0.0, 0.0)))
     assert chk.satisfied is ok
     if ok:
         assert chk.miss_m == pytest.approx(0.0, abs=1e-5)
@@ -304,7 +287,7 @@ def test_moving_target_is_led(cfg, x_T, v_T, v_L, ok) -> None:
 def test_simple_rule(cfg, x_T, v_T, ok) -> None:
     # d = 0.15 m, relative speed limit 0.2 m/s.
     rule = SimpleReleaseRule(cfg)
-    chk = check(rule, 10.0, *scene(cfg, x_T=x_T, v_T=v_T))
+    chk = rule.check(10.0, *scene(cfg, x_T=x_T, v_T=v_T))
     assert chk.satisfied is ok
     assert chk.t_h == pytest.approx(10.0 + fall_time(cfg), rel=1e-12)  # logged all the same
 
@@ -312,8 +295,8 @@ def test_simple_rule(cfg, x_T, v_T, ok) -> None:
 def test_simple_rule_shares_the_interlocks(cfg) -> None:
     rule = SimpleReleaseRule(with_release(cfg, consecutive=2))
     stale = scene(cfg, age_load=1.0)
-    assert not check(rule, 10.0, *stale).satisfied
-    fires = [check(rule, 10.0, *scene(cfg)).fire for _ in range(5)]
+    assert not rule.check(10.0, *stale).satisfied
+    fires = [rule.check(10.0, *scene(cfg)).fire for _ in range(5)]
     assert fires == [False, True, False, False, False]
 
 
@@ -324,34 +307,3 @@ def test_simple_rule_shares_the_interlocks(cfg) -> None:
 )
 def test_rule_selection(cfg, name, cls) -> None:
     assert isinstance(make_release_rule(with_release(cfg, rule=name)), cls)
-
-
-# --- the prediction audit ---------------------------------------------------------------------
-@pytest.mark.parametrize(
-    ("swerve_m", "predictable"),
-    [(0.0, True), (0.08, True), (0.3, False)],
-    ids=["held-course", "within-0.1m", "swerved"],
-)
-def test_a_target_that_left_its_predicted_course_blocks(cfg, swerve_m, predictable) -> None:
-    """The prediction made one fall time ago put the target on the line x = v t; now it is
-    ``swerve_m`` north of that line (and predicted on from there, so Eq. 18 alone is met)."""
-    veh, load, pred = scene(cfg, v_T=1.0, x_T=1.0, x_L=1.0 + 1.0 * fall_time(cfg))
-    rule = ReleaseDecider(with_release(cfg, max_realised_error_m=0.1, d_m=0.5))
-    for old in history(pred):
-        rule.audit.add(old)
-    moved = dataclasses.replace(pred, p_T_I=pred.p_T_I + np.array([0.0, swerve_m, 0.0]))
-    chk = rule.check(10.0, veh, load, moved)
-    assert chk.realised_error_m == pytest.approx(swerve_m, abs=1e-9)
-    assert chk.predictable is predictable
-    assert chk.satisfied is predictable
-
-
-def test_without_a_prediction_one_fall_time_old_the_audit_blocks(cfg) -> None:
-    veh, load, pred = scene(cfg)
-    rule = ReleaseDecider(cfg)
-    for old in history(pred, ages_s=(0.5, 0.2)):  # younger than the 0.83 s fall
-        rule.audit.add(old)
-    chk = rule.check(10.0, veh, load, pred)
-    assert chk.realised_error_m is None and not chk.predictable and not chk.satisfied
-    rule.reset()
-    assert rule.check(10.0, veh, load, pred).realised_error_m is None  # reset forgets

@@ -258,12 +258,6 @@ class ReleaseConfig:
     )
     max_estimate_age_s: float = spec("oldest estimate a release may rely on [s]", gt=0, le=5)
     min_height_m: float = spec("lowest vehicle height above ground for a release [m]", ge=0)
-    max_realised_error_m: float = spec(
-        "largest error of the target prediction made one fall time ago, at the newest sample: "
-        "a target that moved unpredictably is not trusted over the next fall [m]",
-        gt=0,
-        le=100,
-    )
     max_drag_mps2: float = spec(
         "largest horizontal drag acceleration of the load (the UKF's d_I) a release may rely on: "
         "wind beyond it is outside the envelope the prediction was tested in [m/s^2]",

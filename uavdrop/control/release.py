@@ -17,10 +17,8 @@ Assumptions, stated once:
 
 Interlocks on every rule: estimates no older than ``max_estimate_age_s``, the vehicle higher than
 ``min_height_m``, the load's horizontal drag acceleration within ``max_drag_mps2`` (wind beyond
-the envelope the prediction was tested in: refuse rather than extrapolate), the target's recent
-predictions come true to within ``max_realised_error_m`` over the fall time
-(:mod:`uavdrop.control.prediction_audit`), the condition held on ``consecutive`` successive
-checks, and one firing only.
+the envelope the prediction was tested in: refuse rather than extrapolate), the condition held
+on ``consecutive`` successive checks, and one firing only.
 """
 
 from __future__ import annotations
@@ -34,7 +32,6 @@ import numpy as np
 from scipy import constants
 
 from uavdrop.config import Config
-from uavdrop.control.prediction_audit import PredictionAudit
 from uavdrop.state import LoadEstimate, TargetPrediction, Vec, VehicleState
 
 G_MPS2 = constants.g
@@ -110,10 +107,6 @@ class ReleaseCheck:
     """whether the vehicle is above min_height_m"""
     calm: bool
     """whether the load's horizontal drag acceleration is within max_drag_mps2"""
-    realised_error_m: float | None
-    """error of the prediction made t_h - t_N ago, at t_N (prediction_audit.py) [m]"""
-    predictable: bool
-    """whether that error is known and within max_realised_error_m"""
     satisfied: bool
     """whether this check met the rule, interlocks included"""
     count: int
@@ -154,8 +147,6 @@ class _Rule(ABC):
         self._h = config.target.height_m
         self._count = 0
         self._fired = False
-        self.audit = PredictionAudit()
-        """the target predictions seen, for the realised-error interlock"""
 
     @property
     def fired(self) -> bool:
@@ -163,10 +154,9 @@ class _Rule(ABC):
         return self._fired
 
     def reset(self) -> None:
-        """Re-arm: clear the count, the fired flag and the audit's predictions (a new track)."""
+        """Re-arm: clear the count and the fired flag (a new load on board)."""
         self._count = 0
         self._fired = False
-        self.audit.reset()
 
     def check(
         self,
@@ -182,11 +172,8 @@ class _Rule(ABC):
         p_land: Vec | None = None
         p_T: Vec | None = None
         miss: float | None = None
-        inside = met = fresh = predictable = False
-        realised: float | None = None
+        inside = met = fresh = False
         calm = load is not None and _drag_within(load, cfg.max_drag_mps2)
-        if prediction is not None:
-            self.audit.add(prediction)
         if load is not None and prediction is not None:
             ages = (t - vehicle.t_position, t - load.t, t - prediction.t)
             fresh = all(age <= cfg.max_estimate_age_s for age in ages)
@@ -197,12 +184,10 @@ class _Rule(ABC):
                 p_T = prediction.at(t_h)[0]
                 miss = float(np.hypot(*(p_land[:2] - p_T[:2])))
                 inside = bool(prediction.t <= t_h <= float(prediction.times[-1]))
-                realised = self.audit.realised_error(prediction, t_h - prediction.t)
-                predictable = realised is not None and realised <= cfg.max_realised_error_m
             met = self._condition(
                 t=t, p_L_I=p_L, v_L_I=v_L, prediction=prediction, inside_horizon=inside, miss_m=miss
             )
-        satisfied = fresh and high_enough and calm and predictable and met
+        satisfied = fresh and high_enough and calm and met
         self._count = self._count + 1 if satisfied else 0
         fire = not self._fired and self._count >= cfg.consecutive
         self._fired = self._fired or fire
@@ -216,8 +201,6 @@ class _Rule(ABC):
             fresh=fresh,
             high_enough=high_enough,
             calm=calm,
-            realised_error_m=realised,
-            predictable=predictable,
             satisfied=satisfied,
             count=self._count,
             fire=fire,
