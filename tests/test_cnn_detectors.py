@@ -86,7 +86,7 @@ def test_cnn_target_centre_near_the_label(
     assert max(errors) <= 12.0
 
 
-def test_roi_reports_the_peak_inside_it(
+def test_roi_reports_the_peak_in_and_around_it(
     frames: list[tuple[SceneSnapshot, RenderedFrame]],
 ) -> None:
     detector = cnn.CnnTargetDetector()
@@ -96,6 +96,9 @@ def test_roi_reports_the_peak_inside_it(
         again = detector.detect(frame.image, BOX_PX, found.box)
         assert again is not None and again.centre_px == found.centre_px
         x, y, w, h = found.box
+        # a KCF box lagging a whole box width behind is still re-checked (the margin)
+        lagging = detector.detect(frame.image, BOX_PX, (x + w, y, w, h))
+        assert lagging is not None and lagging.centre_px == found.centre_px
         # the same size of window on the far side of the image holds no box top
         far = (640 - w if x < 320 - w // 2 else 0, 480 - h if y < 240 - h // 2 else 0, w, h)
         assert detector.detect(frame.image, BOX_PX, far) is None

@@ -14,7 +14,7 @@ auto-exposure) and gives, from one shared encoder:
   the peak, which :class:`CnnTargetDetector` (a
   :class:`~uavdrop.perception.detection.TargetDetectorModel`) decodes. It seeds and re-checks
   the KCF tracker as the classical detector does; with a ROI it reports the strongest peak
-  inside it.
+  in and around it.
 
 Both wrap one :class:`CnnNet`, which runs the net once per frame: the load detector and the
 tracker asking about the same frame share one forward pass (``make_detectors`` builds them so).
@@ -249,18 +249,24 @@ class CnnTargetDetector:
     def detect(
         self, image: Image, expected_size_px: tuple[float, float], roi: Rect | None = None
     ) -> TargetDetection | None:
-        """The strongest box-top centre in ``image`` (inside ``roi`` when given), or None.
+        """The strongest box-top centre in ``image`` (near ``roi`` when given), or None.
 
-        The box's size is the net's, kept between what ``expected_size_px`` (the box top's
-        length and width in pixels) allows at any heading.
+        A ``roi`` (the tracker's box) is searched with a margin of 3/4 of the box top's
+        diagonal + 4 px all round, as the classical detector's rectangle fit does: KCF's box
+        lags a fast-moving target by more than half its size, and the re-check must still find
+        the box to re-seed it. The box's size is the net's, kept between what
+        ``expected_size_px`` (the box top's length and width in pixels) allows at any heading.
         """
+        length, width = expected_size_px
+        if roi is not None:
+            pad = math.ceil(0.75 * math.hypot(length, width)) + 4
+            roi = (roi[0] - pad, roi[1] - pad, roi[2] + 2 * pad, roi[3] + 2 * pad)
         found = decode_centre(self.net.run(image).det, roi, self.threshold)
         if found is None:
             return None
         (u, v), (bw, bh), confidence = found
         # the axis-aligned box of a length x width rectangle at any heading has sides between
         # min(length, width) and its diagonal: keep the net's size within that
-        length, width = expected_size_px
         lo, hi = min(length, width), math.hypot(length, width)
         bw, bh = min(max(bw, lo), hi), min(max(bh, lo), hi)
         w_img, h_img = FRAME
