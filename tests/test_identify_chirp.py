@@ -92,6 +92,26 @@ def test_plan_inputs_follow_the_config() -> None:
         identification_plan(cfg, chirp_s=2.0)
     with pytest.raises(ConfigError, match="identify_inputs"):
         load_config(overrides={"mission": {"identify_inputs": "sines"}})
+    with pytest.raises(ConfigError, match=r"sweep 'exp': must be 'linear' or 'log'"):
+        identification_plan(cfg, sweep="exp")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("f0", "f1", "duration", "sweep", "match"),
+    [
+        (0.0, 2.0, 10.0, "log", r"roll: band f0_hz=0.0, f1_hz=2.0 must rise"),
+        (1.0, 1.0, 10.0, "log", r"roll: band f0_hz=1.0, f1_hz=1.0 must rise"),
+        (2.0, 0.3, 10.0, "linear", r"roll: band f0_hz=2.0, f1_hz=0.3 must rise"),
+        (0.3, 2.0, 0.0, "log", r"roll: duration_s=0.0 must be > 0 s"),
+        (0.3, 2.0, 10.0, "exp", r"roll: sweep 'exp' is not 'linear' or 'log'"),
+    ],
+    ids=["f0-zero", "flat-band", "falling-band", "no-length", "unknown-sweep"],
+)
+def test_a_bad_chirp_is_refused_with_its_field(
+    f0: float, f1: float, duration: float, sweep: str, match: str
+) -> None:
+    with pytest.raises(ValueError, match=match):
+        PlanChirp("roll", 0.1, f0, f1, duration, sweep)  # type: ignore[arg-type]
 
 
 def test_plan_controller_adds_the_chirp_to_the_drift_brake() -> None:

@@ -120,6 +120,19 @@ class PlanChirp:
     """``linear``: f = f0 + (f1 - f0) t / T; ``log``: f = f0 (f1 / f0)^(t / T), as long at each
     octave"""
 
+    def __post_init__(self) -> None:
+        if not (0.0 < self.f0_hz < self.f1_hz and math.isfinite(self.f1_hz)):
+            raise ValueError(
+                f"PlanChirp {self.axis}: band f0_hz={self.f0_hz}, f1_hz={self.f1_hz} must rise "
+                "from above 0 Hz (0 < f0_hz < f1_hz)"
+            )
+        if not (self.duration_s > 0.0 and math.isfinite(self.duration_s)):
+            raise ValueError(f"PlanChirp {self.axis}: duration_s={self.duration_s} must be > 0 s")
+        if self.sweep not in ("linear", "log"):
+            raise ValueError(
+                f"PlanChirp {self.axis}: sweep {self.sweep!r} is not 'linear' or 'log'"
+            )
+
     def phase(self, t_s: float) -> float:
         """phase(t) [rad] at ``t_s`` [s] into the sweep, 0 at its start."""
         f0, f1, T = self.f0_hz, self.f1_hz, self.duration_s
@@ -178,6 +191,8 @@ def identification_plan(
         problems.append(f"chirp length {chirp_s} s: must be in [5, 60]")
     if inputs not in ("steps", "chirps", "both"):
         problems.append(f"inputs {inputs!r}: must be 'steps', 'chirps' or 'both'")
+    if sweep not in ("linear", "log"):
+        problems.append(f"sweep {sweep!r}: must be 'linear' or 'log'")
     if problems:
         raise ConfigError("identification plan: " + "; ".join(problems))
     tilt, yaw = math.radians(tilt_deg), math.radians(yaw_deg)
