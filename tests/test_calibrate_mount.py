@@ -166,3 +166,12 @@ def test_cli_demo_views(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert len(list(tmp_path.glob("rest_*.png"))) == len(DEMO_ATTITUDES_DEG)
     rows = (tmp_path / "attitude.csv").read_text().splitlines()
     assert rows[0] == "image,roll_deg,pitch_deg,yaw_deg" and len(rows) == 10
+
+
+def test_cli_demo_into_an_unwritable_place_is_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    blocked = tmp_path / "a-file"
+    blocked.write_text("not a folder")
+    assert main(["calibrate", "mount-demo", str(blocked / "views")]) == 2
+    assert f"mount-demo: cannot create the folder {blocked / 'views'}" in capsys.readouterr().err

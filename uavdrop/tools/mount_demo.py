@@ -19,7 +19,7 @@ import numpy as np
 from uavdrop.config import Config
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.sim.renderer import Renderer, SceneSnapshot
-from uavdrop.tools.calibrate import Image, attitude_matrix
+from uavdrop.tools.calibrate import CalibrationError, Image, attitude_matrix
 
 DEMO_ATTITUDES_DEG: tuple[tuple[float, float, float], ...] = tuple(
     (r, p, y) for r in (-8.0, 0.0, 8.0) for p in (-8.0, 0.0, 8.0) for y in (30.0,)
@@ -69,8 +69,14 @@ def write_demo(
     attitudes_deg: Sequence[tuple[float, float, float]] = DEMO_ATTITUDES_DEG,
 ) -> tuple[list[Path], Path]:
     """Write ``rest_NN.png`` views and ``attitude.csv`` into ``directory`` (created); returns the
-    image paths and the CSV's path."""
-    directory.mkdir(parents=True, exist_ok=True)
+    image paths and the CSV's path; CalibrationError when the folder cannot be written."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CalibrationError(
+            f"mount-demo: cannot create the folder {directory} ({exc.strerror}); name a new or "
+            "writable folder"
+        ) from exc
     paths = []
     lines = ["image,roll_deg,pitch_deg,yaw_deg"]
     for i, (image, rpy) in enumerate(
@@ -78,7 +84,7 @@ def write_demo(
     ):
         path = directory / f"rest_{i:02d}.png"
         if not cv2.imwrite(str(path), image):
-            raise OSError(f"{path}: could not write the image")
+            raise CalibrationError(f"mount-demo: could not write the image {path}")
         paths.append(path)
         lines.append(f"{path.name},{rpy[0]:.3f},{rpy[1]:.3f},{rpy[2]:.3f}")
     csv_path = directory / "attitude.csv"
