@@ -88,10 +88,6 @@ class PlanStep:
     duration_s: float
     """how long it is held [s]"""
 
-    def value_at(self, t_s: float) -> float:
-        """The setpoint ``t_s`` [s] into the step: ``value``."""
-        return self.value
-
     def describe(self) -> str:
         """The step's setpoint in degrees or m/s, for a human."""
         if self.value == 0.0:
