@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
 
 import numpy as np
 import pytest
 
+from uavdrop.config import load_config
+from uavdrop.estimation.pipeline import EstimationPipeline
 from uavdrop.estimation.pose_history import PoseHistory
 from uavdrop.estimation.position_jump import position_jump
 from uavdrop.prediction.window import TargetWindow
-from uavdrop.state import VehicleState
+from uavdrop.state import SharedState, TargetPrediction, TargetTrack, VehicleState
 
 
 def sample(t: float, p: tuple[float, float, float], v: tuple[float, float, float]) -> VehicleState:
@@ -73,3 +76,44 @@ def test_window_and_pose_history_shift_with_the_jump() -> None:
     pose = poses.at(0.05)
     assert pose is not None
     np.testing.assert_allclose(pose[0], [5.05, 0.0, 5.0], atol=1e-12)
+
+
+async def test_pipeline_shifts_the_held_track_by_a_jump_and_only_then() -> None:
+    """The estimation stage's input loop: a 5 m east EKF reset moves the published target and
+    prediction and the Bezier window by (5, 0, 0); a sample carried on by its velocity moves
+    nothing."""
+    state = SharedState()
+    pipeline = EstimationPipeline(load_config(), state, fast=True)
+    for k in range(3):
+        pipeline.predictor.add(0.1 * k, [1.0 + k, 2.0, 0.4])
+    state.target = TargetTrack(t=0.2, p_T_I=np.array([3.0, 2.0, 0.4]))
+    times = 0.2 + 0.05 * np.arange(4)
+    p = np.column_stack([3.0 + times, np.full(4, 2.0), np.full(4, 0.4)])
+    state.prediction = TargetPrediction(0.2, times, p, np.tile([1.0, 0.0, 0.0], (4, 1)))
+    target, prediction = state.target, state.prediction
+
+    async def telemetry(*samples: VehicleState) -> None:
+        for s in samples:
+            state.vehicle = s
+            for _ in range(5):  # a few turns of the input loop
+                await asyncio.sleep(0.01)
+
+    task = asyncio.create_task(pipeline.run())
+    try:
+        await telemetry(
+            sample(1.0, (2.0, 0.0, 5.0), (2.0, 0.0, 0.0)),
+            sample(1.05, (2.1, 0.0, 5.0), (2.0, 0.0, 0.0)),  # as flown: no jump
+        )
+        assert pipeline.position_jumps == 0 and state.target is target
+        await telemetry(sample(1.1, (7.2, 0.0, 5.0), (2.0, 0.0, 0.0)))  # 5 m east
+    finally:
+        task.cancel()
+    assert pipeline.position_jumps == 1
+    assert state.target is not None and state.prediction is not None
+    np.testing.assert_allclose(state.target.p_T_I, [8.0, 2.0, 0.4], atol=1e-12)
+    np.testing.assert_allclose(state.prediction.p_T_I, p + np.array([5.0, 0.0, 0.0]), atol=1e-12)
+    np.testing.assert_allclose(state.prediction.times, prediction.times)
+    np.testing.assert_allclose(pipeline.predictor.window.xy, [[6.0, 2.0], [7.0, 2.0], [8.0, 2.0]])
+    pose = pipeline.poses.at(1.025)  # between the two samples before the jump, now shifted
+    assert pose is not None
+    np.testing.assert_allclose(pose[0], [7.05, 0.0, 5.0], atol=1e-9)
