@@ -58,6 +58,6 @@ def test_relight_is_gain_then_gamma() -> None:
         defocus_sigma_px=0.0,
     )
     out = scenes._relight(image, labels, light)
-    # 255 (128/255 g)^2, the 1.5 gain clipped at 1 first
+    # 255 (200/255 g)^2 per channel, the 1.5 gain (300 DN) clipped at 255 first
     expected = [round(255 * (200 / 255 * 0.5) ** 2), round(255 * (200 / 255) ** 2), 255]
     assert out[0, 0].tolist() == expected
