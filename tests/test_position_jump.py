@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from uavdrop.config import load_config
+from uavdrop.control.nmpc_approach import ApproachReference
 from uavdrop.estimation.pipeline import EstimationPipeline
 from uavdrop.estimation.pose_history import PoseHistory
-from uavdrop.estimation.position_jump import position_jump
+from uavdrop.estimation.position_jump import MAX_SAMPLE_GAP_S, position_jump
 from uavdrop.prediction.window import TargetWindow
 from uavdrop.state import SharedState, TargetPrediction, TargetTrack, VehicleState
 
@@ -52,14 +53,15 @@ def test_jump_is_the_departure_from_the_mean_velocity(
         np.testing.assert_allclose(jump, expected, atol=1e-12)
 
 
-def test_no_jump_without_a_fix_a_new_time_or_finite_values() -> None:
+def test_no_jump_without_a_fix_a_new_time_finite_values_or_after_a_gap() -> None:
     previous = sample(10.0, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0))
     far = sample(10.05, (50.0, 0.0, 5.0), (0.0, 0.0, 0.0))
     no_fix = VehicleState(t=10.05, p_I=np.array([50.0, 0.0, 5.0]), t_position=10.05)
     stale = sample(10.0, (50.0, 0.0, 5.0), (0.0, 0.0, 0.0))
     nan = sample(10.05, (math.nan, 0.0, 5.0), (0.0, 0.0, 0.0))
+    after_gap = sample(10.0 + MAX_SAMPLE_GAP_S + 0.01, (50.0, 0.0, 5.0), (0.0, 0.0, 0.0))
     assert position_jump(previous, far, 1.0) is not None
-    for new in (no_fix, stale, nan):
+    for new in (no_fix, stale, nan, after_gap):
         assert position_jump(previous, new, 1.0) is None
 
 
@@ -117,3 +119,25 @@ async def test_pipeline_shifts_the_held_track_by_a_jump_and_only_then() -> None:
     pose = pipeline.poses.at(1.025)  # between the two samples before the jump, now shifted
     assert pose is not None
     np.testing.assert_allclose(pose[0], [7.05, 0.0, 5.0], atol=1e-9)
+
+
+def test_the_approach_reference_follows_a_jump() -> None:
+    """A reference settled on a still target: after a 5 m east jump of the position estimate
+    (target and load now reported 5 m east) it stays on the target when told of the jump, and
+    is dragged up to approach_max_lag_m the other way when not."""
+    cfg = load_config()
+    p_T = np.tile([0.0, 0.0, 0.4], (21, 1))
+    v_T = np.zeros((21, 3))
+    load = np.array([0.0, 0.0, 3.4])
+    offsets = []
+    for told in (True, False):
+        ref = ApproachReference(cfg)
+        for k in range(50):
+            ref.reference(0.02 * k, load, np.zeros(3), p_T, v_T)
+        jump = np.array([5.0, 0.0, 0.0])
+        if told:
+            ref.shift(jump)
+        p_ref, _ = ref.reference(1.0, load + jump, np.zeros(3), p_T + jump, v_T)
+        offsets.append(float(np.linalg.norm(p_ref[0, :2] - (p_T[0, :2] + jump[:2]))))
+    assert offsets[0] < 1e-6
+    assert offsets[1] == pytest.approx(cfg.nmpc.approach_max_lag_m, rel=1e-6)

@@ -143,7 +143,15 @@ def scene(
         v_I=np.array(v, float),
         t_position=t - age_vehicle,
     )
-    load = LoadEstimate(t=t - age_load, n_I=DOWN, ndot_I=np.zeros(3), eta_L=(0, 0), etadot_L=(0, 0))
+    load = LoadEstimate(
+        t=t - age_load,
+        n_I=DOWN,
+        ndot_I=np.zeros(3),
+        eta_L=(0, 0),
+        etadot_L=(0, 0),
+        d_I=np.zeros(3),
+        d_std_mps2=0.0,
+    )
     t_N = t - age_pred
     times = np.array([t_N, t_N + horizon])
     p0 = np.array([x_T - v_T * age_pred, 0.0, h])
@@ -218,18 +226,25 @@ def test_low_vehicle_blocks(cfg) -> None:
 
 
 @pytest.mark.parametrize(
-    ("d_east", "calm"),
-    [(0.9, True), (1.1, False), (math.nan, False)],
-    ids=["within-limit", "beyond-limit", "non-finite"],
+    ("d_east", "d_std", "calm"),
+    [
+        (0.9, 0.0, True),
+        (1.1, 0.0, False),
+        (0.5, 0.2, True),  # 0.5 + 2 x 0.2 = 0.9
+        (0.5, 0.3, False),  # 1.1: not known well enough to be within the limit
+        (0.0, math.inf, False),  # never estimated
+        (math.nan, 0.0, False),
+    ],
+    ids=["within-limit", "beyond-limit", "uncertain-within", "uncertain-beyond", "unknown", "nan"],
 )
-def test_drag_beyond_the_envelope_blocks(cfg, d_east: float, calm: bool) -> None:
+def test_drag_beyond_the_envelope_blocks(cfg, d_east: float, d_std: float, calm: bool) -> None:
     """The target waits where the drag carries the load (0.5 d t_h^2 east): only the limit
-    ([release] max_drag_mps2 = 1.0) decides."""
+    ([release] max_drag_mps2 = 1.0) on |d| + 2 std decides."""
     c = with_release(cfg, max_drag_mps2=1.0)
     t_fall = math.sqrt(6.0 / G)
     shift = 0.5 * d_east * t_fall * t_fall if math.isfinite(d_east) else 0.0
     veh, load, pred = scene(c, x_T=shift)
-    load = dataclasses.replace(load, d_I=np.array([d_east, 0.0, 0.0]))
+    load = dataclasses.replace(load, d_I=np.array([d_east, 0.0, 0.0]), d_std_mps2=d_std)
     chk = ReleaseDecider(c).check(10.0, veh, load, pred)
     assert chk.calm is calm
     assert chk.satisfied is calm

@@ -218,6 +218,9 @@ class SharedState:
     """writer: the target-perception task"""
     prediction: TargetPrediction | None = None
     """writer: the prediction task"""
+    position_shift_I: Vec = field(default_factory=lambda: np.zeros(3))
+    """sum of the position-estimate jumps the estimation stage followed, in I [m] (consumers
+    holding positions of their own shift them by its changes); writer: the estimation stage"""
     setpoint: Setpoint | None = None
     """writer: the control task"""
     release: ReleaseCheck | None = None

@@ -88,6 +88,13 @@ class ApproachReference:
         """Start afresh at the next call (from the load's offset then)."""
         self._e = None
 
+    def shift(self, offset_I: Vec) -> None:
+        """The position estimate jumped by ``offset_I`` [m]: the target and the load now come
+        in the new frame, so the reference's memory of the target moves with them (else the
+        jump would read as a target leap, and e would take it up)."""
+        p_prev, v_prev = self._target
+        self._target = (p_prev + np.asarray(offset_I, dtype=float)[:2], v_prev)
+
     def _accel(
         self, ex: float, ey: float, vx: float, vy: float, a_T: tuple[float, float]
     ) -> tuple[float, float]:

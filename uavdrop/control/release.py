@@ -16,8 +16,9 @@ Assumptions, stated once:
 - the miss of Eq. 18 is horizontal (both points lie on the plane z = h).
 
 Interlocks on every rule: estimates no older than ``max_estimate_age_s``, the vehicle higher than
-``min_height_m``, the load's horizontal drag acceleration within ``max_drag_mps2`` (wind beyond
-the envelope the prediction was tested in: refuse rather than extrapolate), the condition held
+``min_height_m``, the load's horizontal drag acceleration within ``max_drag_mps2`` with two
+standard deviations of its estimate added (wind beyond the envelope the prediction was tested
+in, or a drag not yet estimated: refuse rather than extrapolate), the condition held
 on ``consecutive`` successive checks, and one firing only.
 """
 
@@ -106,7 +107,7 @@ class ReleaseCheck:
     high_enough: bool
     """whether the vehicle is above min_height_m"""
     calm: bool
-    """whether the load's horizontal drag acceleration is within max_drag_mps2"""
+    """whether the load's horizontal drag acceleration, plus 2 std, is within max_drag_mps2"""
     satisfied: bool
     """whether this check met the rule, interlocks included"""
     count: int
@@ -265,8 +266,9 @@ class SimpleReleaseRule(_Rule):
 
 
 def _drag_within(load: LoadEstimate, limit_mps2: float) -> bool:
-    """Whether the load's horizontal drag acceleration is finite and within ``limit_mps2``."""
-    d = float(np.hypot(load.d_I[0], load.d_I[1]))
+    """Whether the load's horizontal drag acceleration, two standard deviations of its estimate
+    added, is finite and within ``limit_mps2`` (an unestimated drag has an infinite std)."""
+    d = float(np.hypot(load.d_I[0], load.d_I[1])) + 2.0 * load.d_std_mps2
     return math.isfinite(d) and d <= limit_mps2
 
 

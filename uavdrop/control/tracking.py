@@ -62,6 +62,7 @@ class NmpcTracker:
         self._max_gap_s = _MAX_GAP_PERIODS / cfg.control.rate_hz
         self._u_applied: Vec | None = None
         self._t_prev: float | None = None
+        self._shift_seen: Vec | None = None
 
     def reset(self) -> None:
         """Start afresh: no warm start, no approach offset, no input in force."""
@@ -78,6 +79,11 @@ class NmpcTracker:
             raise RuntimeError("NMPC tracking without a target prediction; the mission must wait")
         if self._t_prev is not None and not 0.0 <= t - self._t_prev <= self._max_gap_s:
             self.reset()
+        if self._shift_seen is not None and not np.array_equal(
+            state.position_shift_I, self._shift_seen
+        ):
+            self.approach.shift(state.position_shift_I - self._shift_seen)
+        self._shift_seen = state.position_shift_I.copy()
         x = np.zeros(NX)
         x[0:3], x[3:6], x[6:9] = v.p_I, v.v_I, v.rpy
         if state.load is not None:

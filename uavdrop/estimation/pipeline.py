@@ -172,6 +172,7 @@ class EstimationPipeline:
         )
         self.poses.shift(jump)
         self.predictor.shift(jump)
+        self.state.position_shift_I = self.state.position_shift_I + jump
         offset = np.array([jump[0], jump[1], 0.0])
         if self.state.target is not None:
             target = self.state.target

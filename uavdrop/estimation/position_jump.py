@@ -13,18 +13,23 @@ import numpy as np
 
 from uavdrop.state import Vec, VehicleState
 
+MAX_SAMPLE_GAP_S = 0.5
+"""samples further apart are not compared: carried forward at constant velocity over a longer
+telemetry gap, a vehicle that changed its acceleration could look like a jump [s]"""
+
 
 def position_jump(previous: VehicleState, new: VehicleState, limit_m: float) -> Vec | None:
     """The jump [m] in I between two position samples, or None when there is none.
 
     The jump is the new position's departure from the previous one carried forward at the mean
     of the two velocities; it counts when longer than ``limit_m``. Samples without a fix,
-    non-finite ones or ones not newer than ``previous`` give None.
+    non-finite ones, ones not newer than ``previous`` or more than ``MAX_SAMPLE_GAP_S`` after it
+    give None.
     """
     if not (previous.has_position and new.has_position):
         return None
     dt = new.t_position - previous.t_position
-    if not dt > 0.0:
+    if not 0.0 < dt <= MAX_SAMPLE_GAP_S:
         return None
     expected = previous.p_I + 0.5 * (previous.v_I + new.v_I) * dt
     jump: Vec = np.asarray(new.p_I - expected, dtype=float)

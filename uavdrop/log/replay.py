@@ -146,8 +146,15 @@ def _load(m: dict[str, Any]) -> LoadEstimate:
         eta_L=(float(m["eta_L"][0]), float(m["eta_L"][1])),
         etadot_L=(float(m["etadot_L"][0]), float(m["etadot_L"][1])),
         tension_n=math.nan if m.get("tension_n") is None else float(m["tension_n"]),
-        d_I=_vec(m["d_I"]) if m.get("d_I") is not None else np.zeros(3),  # older logs: none
-        d_std_mps2=math.inf if m.get("d_std_mps2") is None else float(m["d_std_mps2"]),
+        # logs from before the drag state: no drag, as that code assumed
+        d_I=_vec(m["d_I"]) if "d_I" in m else np.zeros(3),
+        d_std_mps2=(
+            0.0
+            if "d_I" not in m
+            else math.inf
+            if m.get("d_std_mps2") is None
+            else float(m["d_std_mps2"])
+        ),
     )
 
 
