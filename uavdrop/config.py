@@ -100,7 +100,7 @@ class CameraConfig:
         le=180,
     )
     rate_hz: float = spec("frame rate [Hz]", gt=0, le=240)
-    device: str = spec("real camera: VideoCapture index (\"0\"), device path or GStreamer pipeline")
+    device: str = spec('real camera: VideoCapture index ("0"), device path or GStreamer pipeline')
     latency_s: float = spec("capture-to-application latency of a frame [s]", ge=0, le=1)
 
     @property
