@@ -35,6 +35,7 @@ def cfg() -> Config:
         gripper_latency_s=0.05,
         consecutive=3,
         max_estimate_age_s=0.15,
+        max_telemetry_age_s=0.06,
         min_height_m=2.0,
         simple_max_speed_mps=0.2,
     )
@@ -199,9 +200,20 @@ def test_stale_estimates_block(cfg, stale) -> None:
     assert not chk.satisfied
 
 
+def test_telemetry_older_than_its_own_limit_blocks(cfg) -> None:
+    """Vehicle telemetry 0.1 s old is within max_estimate_age_s (0.15 s) but not within
+    max_telemetry_age_s (0.06 s): a link that went silent 0.1 s ago stops the release."""
+    c = with_release(cfg, max_telemetry_age_s=0.06)
+    assert not ReleaseDecider(c).check(10.0, *scene(c, age_vehicle=0.1)).fresh
+    assert ReleaseDecider(c).check(10.0, *scene(c, age_vehicle=0.05)).fresh
+
+
 def test_estimates_just_within_age_pass(cfg) -> None:
     age = cfg.release.max_estimate_age_s - 0.01
-    chk = ReleaseDecider(cfg).check(10.0, *scene(cfg, age_vehicle=age, age_load=age, age_pred=age))
+    telemetry_age = cfg.release.max_telemetry_age_s - 0.01
+    chk = ReleaseDecider(cfg).check(
+        10.0, *scene(cfg, age_vehicle=telemetry_age, age_load=age, age_pred=age)
+    )
     assert chk.fresh and chk.satisfied
 
 
@@ -254,9 +266,11 @@ def test_drag_beyond_the_envelope_blocks(cfg, d_east: float, d_std: float, calm:
 
 def test_consecutive_count_resets_on_a_miss(cfg) -> None:
     rule = ReleaseDecider(cfg)  # consecutive = 3
-    good, bad = scene(cfg), scene(cfg, x_T=1.0)
-    pattern = [good, good, bad, good, good, good]
-    results = [rule.check(10.0 + 0.02 * k, *s) for k, s in enumerate(pattern)]
+    pattern = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]  # the target 1 m off at the third check
+    times = [10.0 + 0.02 * k for k in range(len(pattern))]
+    results = [
+        rule.check(t, *scene(cfg, t=t, x_T=x_T)) for t, x_T in zip(times, pattern, strict=True)
+    ]
     assert [r.count for r in results] == [1, 2, 0, 1, 2, 3]
     assert [r.fire for r in results] == [False] * 5 + [True]
 

@@ -257,6 +257,9 @@ class ReleaseConfig:
         "consecutive satisfied checks before the gripper opens [-]", ge=1, le=100
     )
     max_estimate_age_s: float = spec("oldest estimate a release may rely on [s]", gt=0, le=5)
+    max_telemetry_age_s: float = spec(
+        "oldest vehicle telemetry a release may rely on (a few telemetry periods) [s]", gt=0, le=5
+    )
     min_height_m: float = spec("lowest vehicle height above ground for a release [m]", ge=0)
     max_drag_mps2: float = spec(
         "largest horizontal drag acceleration of the load (the UKF's d_I) a release may rely on: "

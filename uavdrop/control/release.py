@@ -15,7 +15,10 @@ Assumptions, stated once:
 - the box top is the horizontal plane z = h of I, h = ``config.target.height_m`` (ground at z = 0);
 - the miss of Eq. 18 is horizontal (both points lie on the plane z = h).
 
-Interlocks on every rule: estimates no older than ``max_estimate_age_s``, the vehicle higher than
+Interlocks on every rule: load and prediction no older than ``max_estimate_age_s`` and the
+vehicle's telemetry no older than ``max_telemetry_age_s`` (a few of its periods: a link that has
+just gone silent stops a release at once, long before the supervisor's link timeout), the vehicle
+higher than
 ``min_height_m``, the load's horizontal drag acceleration within ``max_drag_mps2`` with two
 standard deviations of its estimate added (wind beyond the envelope the prediction was tested
 in, or a drag not yet estimated: refuse rather than extrapolate), the condition held
@@ -103,7 +106,8 @@ class ReleaseCheck:
     inside_horizon: bool
     """whether ``t_h`` lies in the prediction's horizon [t_N, t_p]"""
     fresh: bool
-    """whether vehicle, load and prediction are all no older than max_estimate_age_s"""
+    """whether load and prediction are no older than max_estimate_age_s and the vehicle's
+    telemetry no older than max_telemetry_age_s"""
     high_enough: bool
     """whether the vehicle is above min_height_m"""
     calm: bool
@@ -176,8 +180,10 @@ class _Rule(ABC):
         inside = met = fresh = False
         calm = load is not None and _drag_within(load, cfg.max_drag_mps2)
         if load is not None and prediction is not None:
-            ages = (t - vehicle.t_position, t - load.t, t - prediction.t)
-            fresh = all(age <= cfg.max_estimate_age_s for age in ages)
+            ages = (t - load.t, t - prediction.t)
+            fresh = t - vehicle.t_position <= cfg.max_telemetry_age_s and all(
+                age <= cfg.max_estimate_age_s for age in ages
+            )
             p_L, v_L = load_kinematics(vehicle, load, self._l, t, cfg.max_estimate_age_s)
             fall = release_point(p_L, v_L, self._h, cfg.gripper_latency_s, load.d_I)
             if fall is not None:
@@ -225,6 +231,7 @@ class ReleaseDecider(_Rule):
     """Eq. 18: release when the predicted miss at t_h is within d and t_h is inside the horizon.
 
     Settings from ``config.release`` (d_m, gripper_latency_s, consecutive, max_estimate_age_s,
+    max_telemetry_age_s,
     min_height_m), the cable length and the box-top height h.
     """
 
