@@ -59,6 +59,7 @@ from uavdrop.model.frames import (
     euler_enu_to_ned,
     euler_from_quaternion,
     euler_ned_to_enu,
+    euler_to_matrix,
     wrap_pi,
 )
 from uavdrop.sim.airframe import Airframe, G, PointMassAirframe
@@ -121,20 +122,6 @@ WAKE_PERIOD_S = 0.005
 
 def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else float(x)
-
-
-def _body_to_enu(roll: float, pitch: float, yaw: float) -> Vec:
-    """``frames.euler_to_matrix`` multiplied out: one array instead of three and two products."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 def _sqrt_controller(error: float, kp: float, accel: float) -> float:
@@ -247,7 +234,7 @@ class SimAutopilot:
     @property
     def R_I_B(self) -> Vec:
         """True attitude ^I R_B (ENU/FLU)."""
-        return _body_to_enu(*self.rpy)
+        return euler_to_matrix(*self.rpy)
 
     @property
     def thrust_accel_mps2(self) -> float:
@@ -345,7 +332,7 @@ class SimAutopilot:
         yaw = wrap_pi(yaw0 + yaw_rate * dt)
         self._rpy = [roll, pitch, yaw]
         self._rpy_dot = ((roll - roll0) / dt, (pitch - pitch0) / dt, yaw_rate)
-        R_I_B = _body_to_enu(roll, pitch, yaw)
+        R_I_B = euler_to_matrix(roll, pitch, yaw)
         self._thrust = self._vertical(dt, climb_c, R_I_B) if fly else 0.0
         if not fly:
             self._v_ref = self._a_ref = 0.0
