@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from campaign_rig import write_quick
 
 from uavdrop import cli
 from uavdrop.config import ConfigError, default_config_path, load_config
@@ -31,29 +32,10 @@ from uavdrop.sim.campaign import (
 from uavdrop.sim.campaign_report import percentiles, summarize, worst_runs
 from uavdrop.sim.scenario import Scenario, load_scenario
 
-QUICK_SCENARIO = """\
-name = "quick"
-description = "a short flight: low, no camera rendering, coarse physics, quick EKF and landing"
-duration_s = 1.0
-
-[config.mission]
-takeoff_alt_m = 3.0
-
-[config.sim]
-render_camera = false
-physics_hz = 200.0
-
-[config.sim.autopilot]
-land_speed_mps = 2.5
-ekf_ready_s = 0.5
-"""
-
 
 @pytest.fixture
 def quick(tmp_path: Path) -> Path:
-    path = tmp_path / "quick.toml"
-    path.write_text(QUICK_SCENARIO, encoding="utf-8")
-    return path
+    return write_quick(tmp_path)
 
 
 def fake_summary(scenario: Scenario, log_path: Path | None = None) -> dict[str, Any]:

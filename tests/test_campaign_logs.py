@@ -5,34 +5,17 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from campaign_rig import write_quick
 
 from uavdrop.log import topics
 from uavdrop.log.reader import read_log
 from uavdrop.sim.campaign import RUN_LOG, CampaignSpec, run_campaign
 from uavdrop.sim.campaign_report import refly_command, write_report
 
-QUICK_SCENARIO = """\
-name = "quick"
-description = "a short flight: low, no camera rendering, quick EKF and landing"
-duration_s = 1.0
-
-[config.mission]
-takeoff_alt_m = 3.0
-
-[config.sim]
-render_camera = false
-
-[config.sim.autopilot]
-land_speed_mps = 2.5
-ekf_ready_s = 0.5
-"""
-
 
 @pytest.fixture
 def quick(tmp_path: Path) -> Path:
-    path = tmp_path / "quick.toml"
-    path.write_text(QUICK_SCENARIO, encoding="utf-8")
-    return path
+    return write_quick(tmp_path)
 
 
 def test_logs_keep_each_runs_readable_flight_log(quick: Path, tmp_path: Path) -> None:
