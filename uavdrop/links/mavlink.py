@@ -384,50 +384,39 @@ class MavlinkLink:
         one streams ('' if neither: ``a_I`` then stays zero). Raises CommandError when
         ATTITUDE or LOCAL_POSITION_NED is refused.
         """
-        period_us = 1e6 / self.links.telemetry_hz
+        hz = self.links.telemetry_hz
         for msg_id in (
             mavlink2.MAVLINK_MSG_ID_ATTITUDE,
             mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
         ):
-            await self._command_ok(
-                f"message interval of {mavlink2.mavlink_map[msg_id].msgname}",
-                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
-                msg_id,
-                period_us,
-            )
+            await self._set_interval(msg_id, hz)
         self.imu_message = ""
         for msg_id in (mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_SCALED_IMU):
             name = mavlink2.mavlink_map[msg_id].msgname
             try:
-                await self._command_ok(
-                    f"message interval of {name}",
-                    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
-                    msg_id,
-                    period_us,
-                )
+                await self._set_interval(msg_id, hz)
             except CommandError as exc:
                 log.warning("imu stream refused", message=name, error=str(exc))
                 continue
             self.imu_message = name
             break
         try:  # a mode change (a pilot taking over) must be seen in well under a second
-            await self._command_ok(
-                "message interval of HEARTBEAT",
-                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
-                mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
-                1e6 / HEARTBEAT_REQUEST_HZ,
-            )
+            await self._set_interval(mavlink2.MAVLINK_MSG_ID_HEARTBEAT, HEARTBEAT_REQUEST_HZ)
         except CommandError as exc:
             log.warning("faster heartbeat refused: mode changes seen within 1 s", error=str(exc))
         try:
-            await self._command_ok(
-                "message interval of SYS_STATUS",
-                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
-                mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
-                1e6 / SYS_STATUS_HZ,
-            )
+            await self._set_interval(mavlink2.MAVLINK_MSG_ID_SYS_STATUS, SYS_STATUS_HZ)
         except CommandError as exc:
             log.warning("battery stream refused", error=str(exc))
+
+    async def _set_interval(self, msg_id: int, hz: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for ``msg_id`` at ``hz`` [Hz]; CommandError if refused."""
+        await self._command_ok(
+            f"message interval of {mavlink2.mavlink_map[msg_id].msgname}",
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+            msg_id,
+            1e6 / hz,
+        )
 
     # ---------------------------------------------------------------- receiving
 
