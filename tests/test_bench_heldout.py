@@ -35,9 +35,13 @@ def test_both_detectors_with_the_asked_keys(
     for kind in DETECTORS:
         scores = printed["detectors"][kind]
         assert set(KEYS) <= set(scores)
-        assert 0.0 <= scores["cable_iou"] <= 1.0
-        assert 0.0 <= scores["detection_rate"] <= 1.0
-        assert scores["false_detections"] >= 0
+        # these six frames are easy (measured: every target and load found, none false, both
+        # detectors within 2.4 px): a detector or a metric that breaks shows here
+        assert scores["detection_rate"] == 1.0
+        assert scores["false_detections"] == 0
+        assert scores["load_px_err"] <= 3.0  # the load-pixel goal
+        assert scores["target_center_px_err"] <= 3.0
+        assert 0.5 <= scores["cable_iou"] <= 1.0
         assert 0.0 < scores["ms_median"] <= scores["ms_p99"]
     assert printed["detectors"]["cnn"]["detector_in_use"] == "CnnTargetDetector"
 
