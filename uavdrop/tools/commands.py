@@ -163,10 +163,15 @@ def _calibrate_camera(args: argparse.Namespace) -> int:
     for name in cal.rejected:
         print(f"{name}: no {cols}x{rows} board found, not used")
     print(f"RMS reprojection error {cal.rms_px:.3f} px over {len(cal.per_image_px)} views")
-    args.out.write_text(cal.fragment(), encoding="utf-8")
-    print(cal.fragment(), end="")
-    print(f"config fragment: {args.out}  (copy its keys into [camera] of config.toml)")
+    _write_fragment(args.out, cal.fragment(), "its keys into [camera]")
     return EXIT_OK
+
+
+def _write_fragment(path: Path, fragment: str, what: str) -> None:
+    """Write a config.toml fragment to ``path``, show it, and say what to copy where."""
+    path.write_text(fragment, encoding="utf-8")
+    print(fragment, end="")
+    print(f"config fragment: {path}  (copy {what} of config.toml)")
 
 
 def _calibrate_mount(args: argparse.Namespace) -> int:
@@ -193,9 +198,7 @@ def _calibrate_mount(args: argparse.Namespace) -> int:
     sightings.require_views()
     cal = calibrate_mount(camera, sightings.load_px, sightings.R_I_B, cfg.load.cable_length_m)
     print(f"the load found in {len(sightings.used)} of {len(images)} images")
-    args.out.write_text(cal.fragment(), encoding="utf-8")
-    print(cal.fragment(), end="")
-    print(f"config fragment: {args.out}  (copy mount_rpy_deg into [camera] of config.toml)")
+    _write_fragment(args.out, cal.fragment(), "mount_rpy_deg into [camera]")
     return EXIT_OK
 
 
