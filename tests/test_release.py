@@ -275,6 +275,37 @@ def test_consecutive_count_resets_on_a_miss(cfg) -> None:
     assert [r.fire for r in results] == [False] * 5 + [True]
 
 
+@pytest.mark.parametrize(
+    ("closest", "fires_at"),
+    [(False, 2), (True, 5)],
+    ids=["first-inside-d", "closest-approach"],
+)
+def test_landing_point_sweeping_across_the_target(cfg, closest: bool, fires_at: int) -> None:
+    """The target's offset from the landing point shrinks by 2 cm a check, to 1 cm, then grows
+    (d = 0.1 m, consecutive = 3): the rule opens at its third check inside d, or with
+    closest_approach at the first check after the smallest miss."""
+    rule = ReleaseDecider(with_release(cfg, d_m=0.1, consecutive=3, closest_approach=closest))
+    offsets = [0.09, 0.07, 0.05, 0.03, 0.01, 0.02, 0.04, 0.06]
+    times = [10.0 + 0.02 * k for k in range(len(offsets))]
+    checks = [rule.check(t, *scene(cfg, t=t, x_T=x)) for t, x in zip(times, offsets, strict=True)]
+    assert [c.miss_m for c in checks] == pytest.approx(offsets, abs=1e-9)
+    assert [c.fire for c in checks].index(True) == fires_at
+    assert sum(c.fire for c in checks) == 1
+
+
+def test_closest_approach_does_not_wait_past_the_circle(cfg) -> None:
+    """A miss still shrinking when an interlock drops (stale telemetry) restarts the count: the
+    rule does not open on the strength of checks before the gap."""
+    rule = ReleaseDecider(with_release(cfg, consecutive=2, closest_approach=True))
+    ages = [0.0, 0.0, 0.0, 1.0, 0.0]
+    offsets = [0.09, 0.07, 0.05, 0.03, 0.04]
+    fires = [
+        rule.check(10.0, *scene(cfg, x_T=x, age_vehicle=a)).fire
+        for x, a in zip(offsets, ages, strict=True)
+    ]
+    assert fires == [False, False, False, False, False]
+
+
 def test_fires_exactly_once(cfg) -> None:
     rule = ReleaseDecider(with_release(cfg, consecutive=2))
     fires = [rule.check(10.0, *scene(cfg)).fire for _ in range(20)]

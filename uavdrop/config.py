@@ -217,6 +217,18 @@ class NmpcConfig:
     approach_max_lag_m: float = spec(
         "approach reference: kept within this distance of the load [m]", gt=0
     )
+    integral_gain_ps: float = spec(
+        "integral action: reference shift per second per metre of the load's lag behind it "
+        "(control/nmpc_integral.py; 0 = off) [1/s]",
+        ge=0,
+        le=10,
+    )
+    integral_limit_m: float = spec("integral action: largest reference shift [m]", ge=0, le=5)
+    integral_band_m: float = spec(
+        "integral action: integrates only while the load is this close to its reference [m]",
+        gt=0,
+        le=5,
+    )
     max_consecutive_failures: int = spec(
         "failed NMPC steps in a row beyond which the application's failsafe takes over [-]",
         ge=1,
@@ -255,6 +267,10 @@ class ReleaseConfig:
     gripper_latency_s: float = spec("command-to-open delay of the gripper [s]", ge=0, le=2)
     consecutive: int = spec(
         "consecutive satisfied checks before the gripper opens [-]", ge=1, le=100
+    )
+    closest_approach: bool = spec(
+        "after the consecutive checks, wait while the predicted miss still shrinks: open at its "
+        "minimum instead of where the landing point first enters the d circle"
     )
     max_estimate_age_s: float = spec("oldest estimate a release may rely on [s]", gt=0, le=5)
     max_telemetry_age_s: float = spec(
@@ -481,7 +497,11 @@ class SafetyConfig:
 class MissionConfig:
     """The mission the application flies."""
 
-    takeoff_alt_m: float = spec("take-off height above ground [m]", gt=0, le=100)
+    takeoff_alt_m: float = spec(
+        "take-off height above ground; the search and the return fly at it too [m]",
+        gt=0,
+        le=100,
+    )
     track_timeout_s: float = spec(
         "longest tracking without a release before landing with the load [s]", gt=0, le=3600
     )

@@ -78,11 +78,15 @@ def hold_here(app: Application, climb_m: float = 0.0) -> HoldController:
 
 class WaypointController:
     """Flies the load over a list of ground points (I, z ignored) with the cascaded PID, no
-    faster than ``max_speed_mps`` [m/s] (default: ``[control.pid] max_speed_mps``) and
-    accelerating no harder than ``[mission] waypoint_accel_mps2`` (the load's swing)."""
+    faster than ``max_speed_mps`` [m/s] (default: ``[control.pid] max_speed_mps``),
+    accelerating no harder than ``[mission] waypoint_accel_mps2`` (the load's swing), at the
+    take-off height ``[mission] takeoff_alt_m`` (the tracking height, the load z_des above the
+    box top, may be too low for the camera to see much of the ground)."""
 
     def __init__(self, cfg: Config, points: list[Vec], max_speed_mps: float | None = None) -> None:
-        self.pid = CascadedPid(cfg, max_speed_mps, cfg.mission.waypoint_accel_mps2)
+        self.pid = CascadedPid(
+            cfg, max_speed_mps, cfg.mission.waypoint_accel_mps2, cfg.mission.takeoff_alt_m
+        )
         self.points = points
         self.index = 0
         self.cfg = cfg
@@ -406,7 +410,7 @@ class DropMission:
         self._entered = app.now()
 
     async def _return_home(self, app: Application, why: str, home: Vec | None = None) -> str:
-        """Fly back over home at the current height, then land."""
+        """Fly back over home at the take-off height, then land."""
         self.end_reason = why
         log.info("returning home", why=why)
         self._enter(app, Phase.RETURN, why)

@@ -62,7 +62,7 @@ class CascadedPid:
 
     Gains come from ``config.control.pid``; limits from ``config.vehicle``; the height and yaw
     references from ``config.nmpc`` (``z_des_m``, ``psi_des_deg``) and ``config.target.height_m``
-    (the box top, with the ground at z = 0 of I).
+    (the box top, with the ground at z = 0 of I), or a given vehicle height.
     """
 
     def __init__(
@@ -70,17 +70,24 @@ class CascadedPid:
         config: Config,
         max_speed_mps: float | None = None,
         max_accel_mps2: float | None = None,
+        vehicle_alt_m: float | None = None,
     ) -> None:
         """``max_speed_mps``: the horizontal speed limit [m/s], default ``[control.pid]``'s;
         ``max_accel_mps2``: the horizontal acceleration limit [m/s^2], default the tilt limit's
-        g tan(max_tilt) (a lower one caps the load's swing, about twice atan(a / g))."""
+        g tan(max_tilt) (a lower one caps the load's swing, about twice atan(a / g));
+        ``vehicle_alt_m``: the vehicle height above ground to hold [m], default the one that
+        hangs the load z_des above the box top."""
         self._pid = config.control.pid
         self._max_speed_mps = (
             config.control.pid.max_speed_mps if max_speed_mps is None else max_speed_mps
         )
         self._vehicle = config.vehicle
         self._l = config.load.cable_length_m
-        self._z_load_des = config.target.height_m + config.nmpc.z_des_m
+        self._z_load_des = (
+            config.target.height_m + config.nmpc.z_des_m
+            if vehicle_alt_m is None
+            else vehicle_alt_m - self._l
+        )
         self._yaw_des = math.radians(config.nmpc.psi_des_deg)
         self._a_max = G_MPS2 * math.tan(config.vehicle.max_tilt_rad)
         if max_accel_mps2 is not None:

@@ -22,7 +22,11 @@ higher than
 ``min_height_m``, the load's horizontal drag acceleration within ``max_drag_mps2`` with two
 standard deviations of its estimate added (wind beyond the envelope the prediction was tested
 in, or a drag not yet estimated: refuse rather than extrapolate), the condition held
-on ``consecutive`` successive checks, and one firing only.
+on ``consecutive`` successive checks, and one firing only. With ``closest_approach`` the rule
+then also waits while its distance (the predicted miss) still shrinks from one check to the
+next: the landing point sweeps across the target at the relative speed (~1 m/s), so opening at
+the first check inside d lands near the circle's edge, and opening one check past the minimum
+lands near its centre.
 """
 
 from __future__ import annotations
@@ -152,6 +156,7 @@ class _Rule(ABC):
         self._h = config.target.height_m
         self._count = 0
         self._fired = False
+        self._last_distance = math.inf
 
     @property
     def fired(self) -> bool:
@@ -162,6 +167,7 @@ class _Rule(ABC):
         """Re-arm: clear the count and the fired flag (a new load on board)."""
         self._count = 0
         self._fired = False
+        self._last_distance = math.inf
 
     def check(
         self,
@@ -177,7 +183,8 @@ class _Rule(ABC):
         p_land: Vec | None = None
         p_T: Vec | None = None
         miss: float | None = None
-        inside = met = fresh = False
+        inside = fresh = False
+        distance: float | None = None
         calm = load is not None and _drag_within(load, cfg.max_drag_mps2)
         if load is not None and prediction is not None:
             ages = (t - load.t, t - prediction.t)
@@ -191,12 +198,18 @@ class _Rule(ABC):
                 p_T = prediction.at(t_h)[0]
                 miss = float(np.hypot(*(p_land[:2] - p_T[:2])))
                 inside = bool(prediction.t <= t_h <= float(prediction.times[-1]))
-            met = self._condition(
+            distance = self._condition(
                 t=t, p_L_I=p_L, v_L_I=v_L, prediction=prediction, inside_horizon=inside, miss_m=miss
             )
-        satisfied = fresh and high_enough and calm and met
+        satisfied = fresh and high_enough and calm and distance is not None
         self._count = self._count + 1 if satisfied else 0
-        fire = not self._fired and self._count >= cfg.consecutive
+        shrinking = distance is not None and distance < self._last_distance
+        self._last_distance = distance if satisfied and distance is not None else math.inf
+        fire = (
+            not self._fired
+            and self._count >= cfg.consecutive
+            and not (cfg.closest_approach and shrinking)
+        )
         self._fired = self._fired or fire
         return ReleaseCheck(
             t=t,
@@ -223,16 +236,17 @@ class _Rule(ABC):
         prediction: TargetPrediction,
         inside_horizon: bool,
         miss_m: float | None,
-    ) -> bool:
-        """The rule's own condition, before the interlocks (load state at ``t`` in I)."""
+    ) -> float | None:
+        """The rule's own condition, before the interlocks (load state at ``t`` in I): the
+        distance it judges by [m] when the condition holds, None when it does not."""
 
 
 class ReleaseDecider(_Rule):
     """Eq. 18: release when the predicted miss at t_h is within d and t_h is inside the horizon.
 
-    Settings from ``config.release`` (d_m, gripper_latency_s, consecutive, max_estimate_age_s,
-    max_telemetry_age_s,
-    min_height_m), the cable length and the box-top height h.
+    Settings from ``config.release`` (d_m, gripper_latency_s, consecutive, closest_approach,
+    max_estimate_age_s, max_telemetry_age_s, min_height_m), the cable length and the box-top
+    height h.
     """
 
     def _condition(
@@ -244,8 +258,8 @@ class ReleaseDecider(_Rule):
         prediction: TargetPrediction,
         inside_horizon: bool,
         miss_m: float | None,
-    ) -> bool:
-        return inside_horizon and miss_m is not None and miss_m <= self._cfg.d_m
+    ) -> float | None:
+        return miss_m if inside_horizon and miss_m is not None and miss_m <= self._cfg.d_m else None
 
 
 class SimpleReleaseRule(_Rule):
@@ -265,11 +279,12 @@ class SimpleReleaseRule(_Rule):
         prediction: TargetPrediction,
         inside_horizon: bool,
         miss_m: float | None,
-    ) -> bool:
+    ) -> float | None:
         p_T, v_T = prediction.at(t)
         offset = float(np.hypot(*(p_L_I[:2] - p_T[:2])))
         speed = float(np.hypot(*(v_L_I[:2] - v_T[:2])))
-        return offset <= self._cfg.d_m and speed <= self._cfg.simple_max_speed_mps
+        held = offset <= self._cfg.d_m and speed <= self._cfg.simple_max_speed_mps
+        return offset if held else None
 
 
 def _drag_within(load: LoadEstimate, limit_mps2: float) -> bool:

@@ -14,6 +14,7 @@ from uavdrop.config import Config
 from uavdrop.control.failure import ControllerError
 from uavdrop.control.nmpc import NmpcController, NmpcResult, sample_prediction
 from uavdrop.control.nmpc_approach import ApproachReference
+from uavdrop.control.nmpc_integral import TrackingIntegral
 from uavdrop.control.pid import CascadedPid
 from uavdrop.model import dynamics
 from uavdrop.model.dynamics import NX
@@ -44,7 +45,8 @@ class NmpcTracker:
     the moment the setpoint takes effect (the measurements' age plus ``[nmpc]
     setpoint_latency_s``) under the setpoint already in force, samples the target prediction at
     the stage times from that moment, offsets it by the approach reference
-    (:mod:`uavdrop.control.nmpc_approach`) and sends the first input of the plan. After a pause
+    (:mod:`uavdrop.control.nmpc_approach`) and by the integral action's bias
+    (:mod:`uavdrop.control.nmpc_integral`) and sends the first input of the plan. After a pause
     (the mission flew another controller meanwhile) it starts afresh.
 
     Health goes to ``state.health`` (``nmpc_*``). A failed step flies the NMPC's fallback; more
@@ -56,6 +58,7 @@ class NmpcTracker:
         self.cfg = cfg
         self.nmpc = nmpc or NmpcController(cfg)
         self.approach = ApproachReference(cfg)
+        self.integral = TrackingIntegral(cfg)
         self.last: NmpcResult | None = None
         """the newest solve, for the flight log and the supervisor"""
         self.max_failures = cfg.nmpc.max_consecutive_failures
@@ -65,9 +68,10 @@ class NmpcTracker:
         self._shift_seen: Vec | None = None
 
     def reset(self) -> None:
-        """Start afresh: no warm start, no approach offset, no input in force."""
+        """Start afresh: no warm start, no approach offset or bias, no input in force."""
         self.nmpc.reset()
         self.approach.reset()
+        self.integral.reset()
         self._u_applied = None
         self._t_prev = None
 
@@ -97,13 +101,11 @@ class NmpcTracker:
         p_T, v_T = sample_prediction(prediction, t_effect, self.nmpc.dt_s, self.nmpc.stages)
         if np.all(np.isfinite(x0)):  # else the step fails below; keep the offset clean
             model = self.nmpc.spec.model
+            p_L = dynamics.load_position(x0, model)
             p_T, v_T = self.approach.reference(
-                t_effect,
-                dynamics.load_position(x0, model),
-                dynamics.load_velocity(x0, model),
-                p_T,
-                v_T,
+                t_effect, p_L, dynamics.load_velocity(x0, model), p_T, v_T
             )
+            p_T[:, :2] -= self.integral.update(t_effect, p_L, p_T[0])
         shift = None if self._t_prev is None else t - self._t_prev
         result = self.nmpc.solve(x0, p_T, v_T, shift_s=shift)
         self.last, self._t_prev, self._u_applied = result, t, result.u
