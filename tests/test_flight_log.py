@@ -69,6 +69,7 @@ def test_round_trip_values_and_times(tmp_path: Path) -> None:
         inside_horizon=False,
         fresh=True,
         high_enough=True,
+        short_fall=True,
         calm=True,
         satisfied=False,
         count=0,

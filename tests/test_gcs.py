@@ -119,7 +119,19 @@ def fresh_estimates(state: SharedState, now: float, angle_rad: float) -> None:
     n_I = np.array([math.sin(angle_rad), 0.0, -math.cos(angle_rad)])
     state.load = LoadEstimate(now, n_I, np.zeros(3), (0.0, angle_rad), (0.0, 0.0))
     state.release = ReleaseCheck(
-        now, None, None, None, 0.25, True, True, True, True, False, 0, False
+        t=now,
+        t_h=None,
+        p_land_I=None,
+        p_T_I=None,
+        miss_m=0.25,
+        inside_horizon=True,
+        fresh=True,
+        high_enough=True,
+        short_fall=True,
+        calm=True,
+        satisfied=False,
+        count=0,
+        fire=False,
     )
 
 

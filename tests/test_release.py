@@ -37,6 +37,7 @@ def cfg() -> Config:
         max_estimate_age_s=0.15,
         max_telemetry_age_s=0.06,
         min_height_m=2.0,
+        max_fall_s=1.0,  # the hand-worked scenes fall 3 m (0.83 s)
         simple_max_speed_mps=0.2,
     )
 
@@ -304,6 +305,21 @@ def test_closest_approach_does_not_wait_past_the_circle(cfg) -> None:
         for x, a in zip(offsets, ages, strict=True)
     ]
     assert fires == [False, False, False, False, False]
+
+
+@pytest.mark.parametrize(
+    ("drop_m", "short"),
+    [(1.0, True), (1.5, False)],
+    ids=["from-z-des-0.50s", "still-descending-0.60s"],
+)
+def test_a_fall_longer_than_max_fall_s_blocks(cfg, drop_m: float, short: bool) -> None:
+    """From rest, the fall takes latency + sqrt(2 drop / g): 0.05 + 0.452 = 0.502 s from 1 m,
+    0.05 + 0.553 = 0.603 s from 1.5 m; max_fall_s = 0.6 s lets only the first through."""
+    c = with_release(cfg, max_fall_s=0.6)
+    chk = ReleaseDecider(c).check(10.0, *scene(c, z_L=c.target.height_m + drop_m))
+    assert chk.t_h - 10.0 == pytest.approx(0.05 + math.sqrt(2.0 * drop_m / G), rel=1e-12)
+    assert chk.short_fall is short
+    assert chk.satisfied is short
 
 
 def test_fires_exactly_once(cfg) -> None:

@@ -97,19 +97,20 @@ def test_lost_target_guess(
 
 
 @pytest.mark.parametrize(
-    ("z_m", "sign"),
-    [(2.9, 1.0), (5.0, 0.0), (7.0, -1.0)],
+    ("above_takeoff_m", "sign"),
+    [(-3.6, 1.0), (0.0, 0.0), (2.0, -1.0)],
     ids=["climbs-from-tracking-height", "holds-takeoff-height", "descends-from-above"],
 )
-def test_waypoints_fly_at_the_takeoff_height(cfg: Config, z_m: float, sign: float) -> None:
-    """The search and return hold [mission] takeoff_alt_m (5 m), not the tracking height (the
+def test_waypoints_fly_at_the_takeoff_height(
+    cfg: Config, above_takeoff_m: float, sign: float
+) -> None:
+    """The search and return hold [mission] takeoff_alt_m (6.5 m), not the tracking height (the
     load z_des above the box top: 2.9 m for the vehicle): climb below it, hold at it, descend
     above it."""
-    assert cfg.mission.takeoff_alt_m == 5.0
     controller = WaypointController(cfg, [np.array([100.0, 0.0, 0.0])])
     s = SharedState()
     s.vehicle, s.load = _flying_east(0.0)
-    s.vehicle.p_I[2] = z_m
+    s.vehicle.p_I[2] = cfg.mission.takeoff_alt_m + above_takeoff_m
     climb = controller.update(1.0, s).climb_mps
     assert climb == pytest.approx(0.0, abs=1e-9) if sign == 0.0 else climb * sign > 0.5
 

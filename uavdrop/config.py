@@ -277,6 +277,12 @@ class ReleaseConfig:
         "oldest vehicle telemetry a release may rely on (a few telemetry periods) [s]", gt=0, le=5
     )
     min_height_m: float = spec("lowest vehicle height above ground for a release [m]", ge=0)
+    max_fall_s: float = spec(
+        "longest fall (open command to the box top, gripper latency included) a release may "
+        "start [s]",
+        gt=0,
+        le=10,
+    )
     max_drag_mps2: float = spec(
         "largest horizontal drag acceleration of the load (the UKF's d_I) a release may rely on: "
         "wind beyond it is outside the envelope the prediction was tested in [m/s^2]",

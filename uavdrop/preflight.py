@@ -72,6 +72,11 @@ def config_sanity(cfg: Config) -> list[str]:
             f"[bezier] horizon_s = {cfg.bezier.horizon_s} s is shorter than the fall from z_des "
             f"plus the gripper latency ({fall_s:.2f} s): the release check could never run"
         )
+    if cfg.release.max_fall_s < fall_s:
+        problems.append(
+            f"[release] max_fall_s = {cfg.release.max_fall_s} s is shorter than the fall from "
+            f"z_des plus the gripper latency ({fall_s:.2f} s): the load could never be released"
+        )
     if (
         cfg.vehicle.max_tilt_deg > cfg.sim.autopilot.angle_max_deg
         and cfg.links.autopilot == "ardupilot"

@@ -6,7 +6,7 @@ load state comes from the estimates (p_L = p + l n, v_L = v + l n_dot, Eq. 1) in
 Assumptions, stated once:
 - after the gripper opens the load falls under gravity (Eq. 17, no cable pull) and keeps the
   horizontal drag acceleration it felt on the cable (the load UKF's ``d_I``): the air the load
-  moves through stays the same over the ~0.8 s fall and its horizontal speed changes little, so
+  moves through stays the same over the 0.5-0.8 s fall and its horizontal speed changes little, so
   the drag does too; the vertical drag of the fall itself is neglected (it lengthens a 3 m fall
   by under 2 %);
 - until it opens, i.e. over the estimates' age up to the check time and then over the gripper's
@@ -18,8 +18,9 @@ Assumptions, stated once:
 Interlocks on every rule: load and prediction no older than ``max_estimate_age_s`` and the
 vehicle's telemetry no older than ``max_telemetry_age_s`` (a few of its periods: a link that has
 just gone silent stops a release at once, long before the supervisor's link timeout), the vehicle
-higher than
-``min_height_m``, the load's horizontal drag acceleration within ``max_drag_mps2`` with two
+higher than ``min_height_m``, a fall no longer than ``max_fall_s`` (the target's prediction
+error grows with the fall time squared: no release on the way down from the search height),
+the load's horizontal drag acceleration within ``max_drag_mps2`` with two
 standard deviations of its estimate added (wind beyond the envelope the prediction was tested
 in, or a drag not yet estimated: refuse rather than extrapolate), the condition held
 on ``consecutive`` successive checks, and one firing only. With ``closest_approach`` the rule
@@ -114,6 +115,8 @@ class ReleaseCheck:
     telemetry no older than max_telemetry_age_s"""
     high_enough: bool
     """whether the vehicle is above min_height_m"""
+    short_fall: bool
+    """whether the fall, t_h - t (gripper latency included), is no longer than max_fall_s"""
     calm: bool
     """whether the load's horizontal drag acceleration, plus 2 std, is within max_drag_mps2"""
     satisfied: bool
@@ -183,7 +186,7 @@ class _Rule(ABC):
         p_land: Vec | None = None
         p_T: Vec | None = None
         miss: float | None = None
-        inside = fresh = False
+        inside = fresh = short_fall = False
         distance: float | None = None
         calm = load is not None and _drag_within(load, cfg.max_drag_mps2)
         if load is not None and prediction is not None:
@@ -195,13 +198,14 @@ class _Rule(ABC):
             fall = release_point(p_L, v_L, self._h, cfg.gripper_latency_s, load.d_I)
             if fall is not None:
                 t_h, p_land = t + fall[0], fall[1]
+                short_fall = fall[0] <= cfg.max_fall_s
                 p_T = prediction.at(t_h)[0]
                 miss = float(np.hypot(*(p_land[:2] - p_T[:2])))
                 inside = bool(prediction.t <= t_h <= float(prediction.times[-1]))
             distance = self._condition(
                 t=t, p_L_I=p_L, v_L_I=v_L, prediction=prediction, inside_horizon=inside, miss_m=miss
             )
-        satisfied = fresh and high_enough and calm and distance is not None
+        satisfied = fresh and high_enough and short_fall and calm and distance is not None
         self._count = self._count + 1 if satisfied else 0
         shrinking = distance is not None and distance < self._last_distance
         self._last_distance = distance if satisfied and distance is not None else math.inf
@@ -220,6 +224,7 @@ class _Rule(ABC):
             inside_horizon=inside,
             fresh=fresh,
             high_enough=high_enough,
+            short_fall=short_fall,
             calm=calm,
             satisfied=satisfied,
             count=self._count,
@@ -245,8 +250,8 @@ class ReleaseDecider(_Rule):
     """Eq. 18: release when the predicted miss at t_h is within d and t_h is inside the horizon.
 
     Settings from ``config.release`` (d_m, gripper_latency_s, consecutive, closest_approach,
-    max_estimate_age_s, max_telemetry_age_s, min_height_m), the cable length and the box-top
-    height h.
+    max_estimate_age_s, max_telemetry_age_s, min_height_m, max_fall_s), the cable length and the
+    box-top height h.
     """
 
     def _condition(

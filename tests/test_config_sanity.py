@@ -1,0 +1,49 @@
+"""preflight.config_sanity: settings that each validate alone but cannot fly together."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+import pytest
+
+from uavdrop.config import Config, load_config
+from uavdrop.preflight import config_sanity
+
+
+@pytest.fixture(scope="module")
+def cfg() -> Config:
+    return load_config()
+
+
+def test_the_shipped_config_is_consistent(cfg: Config) -> None:
+    assert config_sanity(cfg) == []
+
+
+@pytest.mark.parametrize(
+    ("section", "changes", "message"),
+    [
+        # the fall from z_des = 1 m takes sqrt(2 / g) + 0.05 = 0.50 s
+        (
+            "release",
+            {"max_fall_s": 0.45},
+            r"max_fall_s = 0.45 s is shorter than the fall .*0\.50 s",
+        ),
+        (
+            "release",
+            {"min_height_m": 3.0},
+            r"min_height_m = 3.0 m is above the tracking height 2\.9",
+        ),
+        ("bezier", {"horizon_s": 0.4}, r"horizon_s = 0.4 s is shorter than the fall .*0\.50 s"),
+    ],
+    ids=["fall-cap-below-the-fall", "release-height-above-tracking", "horizon-below-the-fall"],
+)
+def test_settings_that_forbid_every_release(
+    cfg: Config, section: str, changes: dict[str, float], message: str
+) -> None:
+    bad = dataclasses.replace(
+        cfg, **{section: dataclasses.replace(getattr(cfg, section), **changes)}
+    )
+    problems = config_sanity(bad)
+    assert len(problems) == 1, problems
+    assert re.search(message, problems[0]), problems
