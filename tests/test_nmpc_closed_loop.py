@@ -256,3 +256,26 @@ def test_bench_nmpc_json_keys(capsys: pytest.CaptureFixture[str]) -> None:
             assert isinstance(r[key], int | float), (name, key)
         assert r["solves"] > 0
         assert r["median_ms"] <= r["p99_ms"] <= r["max_ms"]
+
+
+@pytest.mark.parametrize(
+    ("offset_m", "rise_m"),
+    [(0.5, 0.0), (0.9, 0.0), (1.5, 1.0), (2.0, 1.875), (5.0, 3.6)],
+    ids=["close", "just-in-view", "1.5m-off", "2m-off", "capped-at-takeoff-height"],
+)
+def test_reference_rises_to_keep_the_target_in_view(
+    cfg: Config, offset_m: float, rise_m: float
+) -> None:
+    """The camera 2.5 m above the box top sees 2.5 x 240 / 420 = 1.43 m to the side (narrow
+    half of the view); with the 0.5 m margin a target 1.5 m off needs (1.5 + 0.5) x 420 / 240
+    = 3.5 m, a rise of 1.0 m; never above the 6.5 m take-off height (a rise of 3.6 m)."""
+    assert (cfg.nmpc.z_des_m, cfg.mission.takeoff_alt_m, cfg.nmpc.approach_view_margin_m) == (
+        1.0,
+        6.5,
+        0.5,
+    )
+    ref = ApproachReference(cfg)
+    p_T, v_T = still_target(21)
+    load = np.array([offset_m, 0.0, 0.4 + cfg.nmpc.z_des_m])
+    p_ref, _ = ref.reference(0.0, load, np.zeros(3), p_T, v_T)
+    np.testing.assert_allclose(p_ref[:, 2] - p_T[:, 2], rise_m, atol=1e-9)

@@ -217,6 +217,12 @@ class NmpcConfig:
     approach_max_lag_m: float = spec(
         "approach reference: kept within this distance of the load [m]", gt=0
     )
+    approach_view_margin_m: float = spec(
+        "approach reference: rises above z_des so that the target stays this far inside the "
+        "camera's view [m]",
+        ge=0,
+        le=10,
+    )
     integral_gain_ps: float = spec(
         "integral action: reference shift per second per metre of the load's lag behind it "
         "(control/nmpc_integral.py; 0 = off) [1/s]",

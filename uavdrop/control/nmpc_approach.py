@@ -6,7 +6,7 @@ tilt and swings the load (53 deg from 8 m away), and far enough out the single G
 iteration loses the optimum altogether. The NMPC therefore tracks a reference that starts where
 the load is and follows the target with bounded acceleration:
 
-    p_ref(t) = p_T(t) + e(t),   v_ref(t) = v_T(t) + e_dot(t)        (horizontal; z untouched)
+    p_ref(t) = p_T(t) + e(t),   v_ref(t) = v_T(t) + e_dot(t)        (horizontal)
 
 The offset e (2-D, in I) obeys a critically damped second-order law with a speed limit, and
 the reference's own acceleration is limited,
@@ -25,6 +25,15 @@ acceleration swings a pendulum to twice its steady angle, so capping a_ref caps 
 reference asks for, also when the target accelerates harder than that: then e grows and decays
 again afterwards. While the target accelerates less, an offset that has decayed stays zero and
 the reference is the target's prediction itself.
+
+Vertically, the reference rises above z_des while the load is far from the target, so that the
+downward camera, at the tracking height (h + z_des + l above the ground, ~2.5 m above the box
+top), keeps the target in its view: a target d off the load stays ``approach_view_margin_m``
+inside the narrow half of the view, of half-angle atan(min(cx / fx, cy / fy)), when the camera is
+(d + margin) / tan(half-angle) above the box top. The rise is that height less the tracking one,
+at least 0, at most up to the take-off height (``[mission] takeoff_alt_m``, where the search
+flies), and the same at every stage; it shrinks to 0 as the load closes in (under ~0.9 m at the
+defaults). The view's centre is taken under the vehicle (the camera is 0.15 m ahead of it).
 
 e starts at the load's offset when tracking starts; it runs in real time between control steps
 and is predicted over the horizon by the same law. When a new prediction moves the target (a
@@ -70,6 +79,14 @@ class ApproachReference:
         self.brake_mps2 = max(n.approach_brake_mps2, n.approach_accel_mps2)
         self.brake_speed_mps = n.approach_brake_speed_mps
         self.max_lag_m = n.approach_max_lag_m
+        cam = cfg.camera
+        self.view_slope = min(cam.cx_px / cam.fx_px, cam.cy_px / cam.fy_px)
+        """tangent of the view's narrow half-angle [-]"""
+        self.view_margin_m = n.approach_view_margin_m
+        self.camera_height_m = n.z_des_m + cfg.load.cable_length_m
+        """the camera's height above the box top at the tracking height [m]"""
+        track_alt = cfg.target.height_m + self.camera_height_m
+        self.max_rise_m = max(0.0, cfg.mission.takeoff_alt_m - track_alt)
         self.dt_s = n.dt_s
         """stage length of the horizon, also the longest step between control calls [s]"""
         self._e: Vec | None = None
@@ -94,6 +111,12 @@ class ApproachReference:
         jump would read as a target leap, and e would take it up)."""
         p_prev, v_prev = self._target
         self._target = (p_prev + np.asarray(offset_I, dtype=float)[:2], v_prev)
+
+    def view_rise_m(self, offset_m: float) -> float:
+        """How far above z_des the reference keeps the load [m] while the target is
+        ``offset_m`` [m] off it horizontally (the module doc's vertical part)."""
+        needed = (offset_m + self.view_margin_m) / self.view_slope - self.camera_height_m
+        return min(max(needed, 0.0), self.max_rise_m) if math.isfinite(needed) else 0.0
 
     def _accel(
         self, ex: float, ey: float, vx: float, vy: float, a_T: tuple[float, float]
@@ -144,6 +167,7 @@ class ApproachReference:
         self._target = (p_T[0, :2].copy(), v_T[0, :2].copy())
         self._e = actual + _limit_norm(self._e - actual, self.max_lag_m)
         offsets = np.zeros((p_T.shape[0], 3))
+        offsets[:, 2] = self.view_rise_m(math.hypot(*actual))
         rates = np.zeros_like(offsets)
         e, e_dot = self._e, self._e_dot
         for k in range(p_T.shape[0]):
