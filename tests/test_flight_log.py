@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from release_rig import waiting_check
 
 from uavdrop.control.release import ReleaseCheck
 from uavdrop.log import topics
@@ -60,21 +61,7 @@ def test_round_trip_values_and_times(tmp_path: Path) -> None:
         p_T_I=np.arange(15.0).reshape(5, 3),
         v_T_I=np.full((5, 3), 0.25),
     )
-    check = ReleaseCheck(
-        t=100.6,
-        t_h=None,
-        p_land_I=None,
-        p_T_I=None,
-        miss_m=None,
-        inside_horizon=False,
-        fresh=True,
-        high_enough=True,
-        short_fall=True,
-        calm=True,
-        satisfied=False,
-        count=0,
-        fire=False,
-    )
+    check = waiting_check(100.6)
     with FlightRecorder(path, clock=clock, metadata={"uavdrop.info": {"seed": "7"}}) as rec:
         for i, t in enumerate(times):
             rec.record(topics.VEHICLE, float(t), vehicle(float(t)))

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from link_rig import Tap, virtual
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from release_rig import waiting_check
 
 from uavdrop.config import Config, load_config
-from uavdrop.control.release import ReleaseCheck
 from uavdrop.links.gcs import GcsReporter, figures, statustext_chunks
 from uavdrop.links.mavlink import MavlinkLink
 from uavdrop.links.transport import memory_pipe
@@ -118,21 +118,7 @@ def test_long_failsafe_goes_as_chunks_and_repeats_are_dropped() -> None:
 def fresh_estimates(state: SharedState, now: float, angle_rad: float) -> None:
     n_I = np.array([math.sin(angle_rad), 0.0, -math.cos(angle_rad)])
     state.load = LoadEstimate(now, n_I, np.zeros(3), (0.0, angle_rad), (0.0, 0.0))
-    state.release = ReleaseCheck(
-        t=now,
-        t_h=None,
-        p_land_I=None,
-        p_T_I=None,
-        miss_m=0.25,
-        inside_horizon=True,
-        fresh=True,
-        high_enough=True,
-        short_fall=True,
-        calm=True,
-        satisfied=False,
-        count=0,
-        fire=False,
-    )
+    state.release = waiting_check(now, miss_m=0.25)
 
 
 def test_figures_closed_forms_and_staleness() -> None:

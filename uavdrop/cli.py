@@ -123,6 +123,12 @@ def _parser() -> argparse.ArgumentParser:
     bench_perc.add_argument("--sequences", type=int, default=12, help="held-out sequences")
     bench_perc.add_argument("--frames", type=int, default=30, help="frames per sequence (30 Hz)")
     bench_perc.add_argument("--seed", type=int, default=2024, help="seed of the held-out scenes")
+    bench_pred = bench_sub.add_parser(
+        "prediction", help="Bezier prediction of the simulated driver over fall times (no timing)"
+    )
+    bench_pred.add_argument("--json", action="store_true", help="print JSON instead of lines")
+    bench_pred.add_argument("--drives", type=int, default=60, help="random drives of 40 s")
+    bench_pred.add_argument("--seed", type=int, default=0, help="seed of the drives and noise")
     bench_fuzz = bench_sub.add_parser(
         "fuzz", help="fuzz the Arduino line parser and the MAVLink intake (hypothesis)"
     )
@@ -212,6 +218,13 @@ def _bench(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             gap_samples=args.gap_samples,
         )
+    if args.bench_command == "prediction":
+        from uavdrop.prediction.driver_bench import main as bench_prediction_main
+
+        if args.drives < 1:
+            print(f"uavdrop: --drives = {args.drives}: give at least 1 drive", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        return bench_prediction_main(as_json=args.json, drives=args.drives, seed=args.seed)
     if args.bench_command == "durability":
         from uavdrop.log.durability import main as durability_main
 
