@@ -38,3 +38,5 @@ def test_cli_prints_json_and_refuses_no_drives(capsys: pytest.CaptureFixture[str
     assert printed["drives"] == 1 and "fall_0.5s" in printed
     assert cli.main(["bench", "prediction", "--drives", "0"]) == 2
     assert "--drives = 0" in capsys.readouterr().err
+    assert cli.main(["bench", "prediction", "--config", "/nonexistent/config.toml"]) == 2
+    assert "no such file" in capsys.readouterr().err

@@ -129,6 +129,7 @@ def _parser() -> argparse.ArgumentParser:
     bench_pred.add_argument("--json", action="store_true", help="print JSON instead of lines")
     bench_pred.add_argument("--drives", type=int, default=60, help="random drives of 40 s")
     bench_pred.add_argument("--seed", type=int, default=0, help="seed of the drives and noise")
+    bench_pred.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
     bench_fuzz = bench_sub.add_parser(
         "fuzz", help="fuzz the Arduino line parser and the MAVLink intake (hypothesis)"
     )
@@ -224,7 +225,9 @@ def _bench(args: argparse.Namespace) -> int:
         if args.drives < 1:
             print(f"uavdrop: --drives = {args.drives}: give at least 1 drive", file=sys.stderr)
             return EXIT_BAD_INPUT
-        return bench_prediction_main(as_json=args.json, drives=args.drives, seed=args.seed)
+        return bench_prediction_main(
+            as_json=args.json, drives=args.drives, seed=args.seed, config_path=args.config
+        )
     if args.bench_command == "durability":
         from uavdrop.log.durability import main as durability_main
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -98,9 +99,10 @@ def bench_driver(cfg: Config, bench: DriverBench) -> dict[str, object]:
     return result
 
 
-def main(*, as_json: bool, drives: int, seed: int) -> int:
-    """``uavdrop bench prediction``: print the figures as JSON or as lines; exit 0."""
-    result = bench_driver(load_config(), DriverBench(drives=drives, seed=seed))
+def main(*, as_json: bool, drives: int, seed: int, config_path: Path | None = None) -> int:
+    """``uavdrop bench prediction``: print the figures as JSON or as lines; exit 0. The
+    ``[bezier]`` settings (and the campaign's drive ranges) come from ``config_path``."""
+    result = bench_driver(load_config(config_path), DriverBench(drives=drives, seed=seed))
     if as_json:
         print(json.dumps(result, indent=2))
         return 0
