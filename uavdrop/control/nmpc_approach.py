@@ -51,13 +51,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavdrop.config import Config
+from uavdrop.control.limits import limit_norm
 
 Vec = NDArray[np.float64]
-
-
-def _limit_norm(v: Vec, limit: float) -> Vec:
-    norm = float(np.linalg.norm(v))
-    return v * (limit / norm) if norm > limit else v
 
 
 def _clip(x: float, y: float, limit: float) -> tuple[float, float]:
@@ -165,7 +161,7 @@ class ApproachReference:
             self._e_dot = self._e_dot + v_prev + span * a_prev - v_T[0, :2]
         self._t, self._a_T = t, (float(a_T[0, 0]), float(a_T[0, 1]))
         self._target = (p_T[0, :2].copy(), v_T[0, :2].copy())
-        self._e = actual + _limit_norm(self._e - actual, self.max_lag_m)
+        self._e = actual + limit_norm(self._e - actual, self.max_lag_m)
         offsets = np.zeros((p_T.shape[0], 3))
         offsets[:, 2] = self.view_rise_m(math.hypot(*actual))
         rates = np.zeros_like(offsets)

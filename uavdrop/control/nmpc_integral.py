@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from uavdrop.config import Config
+from uavdrop.control.limits import limit_norm
 from uavdrop.state import Vec
 
 
@@ -55,9 +56,6 @@ class TrackingIntegral:
         error = np.asarray(p_L_I, dtype=float)[:2] - np.asarray(p_ref_I, dtype=float)[:2]
         dt = 0.0 if self._t is None else t - self._t
         self._t = t
-        within = bool(np.all(np.isfinite(error))) and math.hypot(*error) <= self.band_m
-        if within and dt > 0.0:
-            b = self._b + (self.gain_ps * dt) * error
-            norm = math.hypot(*b)
-            self._b = b * (self.limit_m / norm) if norm > self.limit_m else b
+        if math.hypot(*error) <= self.band_m and dt > 0.0:  # False for a non-finite error
+            self._b = limit_norm(self._b + (self.gain_ps * dt) * error, self.limit_m)
         return self._b.copy()

@@ -25,6 +25,7 @@ import numpy as np
 from scipy import constants
 
 from uavdrop.config import Config
+from uavdrop.control.limits import limit_norm
 from uavdrop.state import LoadEstimate, Setpoint, TargetPrediction, TargetTrack, Vec, VehicleState
 
 G_MPS2 = constants.g
@@ -49,12 +50,6 @@ def tilt_from_acceleration(a_I: Vec, yaw: float) -> tuple[float, float]:
     pitch = math.atan(a_fwd / G_MPS2)
     roll = -math.atan(a_left * math.cos(pitch) / G_MPS2)
     return roll, pitch
-
-
-def _limit_norm(v: Vec, limit: float) -> Vec:
-    """``v`` scaled down to norm ``limit`` if longer (direction kept)."""
-    norm = float(np.linalg.norm(v))
-    return v * (limit / norm) if norm > limit else v
 
 
 class CascadedPid:
@@ -132,18 +127,18 @@ class CascadedPid:
         else:
             p_T, v_T = target.p_T_I, np.zeros(3)
 
-        v_des = _limit_norm(self._pid.kp_pos * (p_T[:2] - p_L[:2]) + v_T[:2], self._max_speed_mps)
+        v_des = limit_norm(self._pid.kp_pos * (p_T[:2] - p_L[:2]) + v_T[:2], self._max_speed_mps)
         e_v = v_des - v_I[:2]
         a_pd = self._pid.kp_vel * e_v + self._pid.kd_swing * v_rel[:2]
         a_raw = a_pd + self._pid.ki_vel * self._integral
         saturated = float(np.linalg.norm(a_raw)) > self._a_max
-        a_cmd = _limit_norm(a_raw, self._a_max)
+        a_cmd = limit_norm(a_raw, self._a_max)
         # Anti-windup (conditional integration): integrate only while the command is not
         # saturated, or when the error pulls the command back inside its limit.
         if dt > 0.0 and (not saturated or float(np.dot(e_v, a_raw)) < 0.0):
             self._integral = self._integral + e_v * dt
             if self._pid.ki_vel > 0.0:
-                self._integral = _limit_norm(self._integral, self._a_max / self._pid.ki_vel)
+                self._integral = limit_norm(self._integral, self._a_max / self._pid.ki_vel)
         roll, pitch = tilt_from_acceleration(a_cmd, vehicle.rpy[2])
 
         climb = self._pid.kp_z * (self._z_load_des - float(p_L[2]))
