@@ -35,10 +35,16 @@ def test_the_shipped_config_is_consistent(cfg: Config) -> None:
             r"min_height_m = 3.0 m is above the tracking height 2\.9",
         ),
         ("bezier", {"horizon_s": 0.4}, r"horizon_s = 0.4 s is shorter than the fall .*0\.50 s"),
+        ("nmpc", {"approach_brake_mps2": 0.5}, r"approach_brake_mps2 = 0.5 m/s\^2 is below"),
     ],
-    ids=["fall-cap-below-the-fall", "release-height-above-tracking", "horizon-below-the-fall"],
+    ids=[
+        "fall-cap-below-the-fall",
+        "release-height-above-tracking",
+        "horizon-below-the-fall",
+        "brake-below-the-gentle-cap",
+    ],
 )
-def test_settings_that_forbid_every_release(
+def test_settings_that_cannot_fly_together(
     cfg: Config, section: str, changes: dict[str, float], message: str
 ) -> None:
     bad = dataclasses.replace(

@@ -72,6 +72,12 @@ def config_sanity(cfg: Config) -> list[str]:
             f"[bezier] horizon_s = {cfg.bezier.horizon_s} s is shorter than the fall from z_des "
             f"plus the gripper latency ({fall_s:.2f} s): the release check could never run"
         )
+    if cfg.nmpc.approach_brake_mps2 < cfg.nmpc.approach_accel_mps2:
+        problems.append(
+            f"[nmpc] approach_brake_mps2 = {cfg.nmpc.approach_brake_mps2} m/s^2 is below "
+            f"approach_accel_mps2 = {cfg.nmpc.approach_accel_mps2} m/s^2: the brake cap must be "
+            "at least the gentle one"
+        )
     if cfg.release.max_fall_s < fall_s:
         problems.append(
             f"[release] max_fall_s = {cfg.release.max_fall_s} s is shorter than the fall from "

@@ -72,8 +72,9 @@ class ApproachReference:
         self.omega_rps = n.approach_omega_rps
         self.accel_mps2 = n.approach_accel_mps2
         self.speed_mps = n.approach_speed_mps
-        self.brake_mps2 = max(n.approach_brake_mps2, n.approach_accel_mps2)
-        self.brake_speed_mps = n.approach_brake_speed_mps
+        self.brake_mps2 = n.approach_brake_mps2
+        self._brake_gain = (self.brake_mps2 - self.accel_mps2) / n.approach_brake_speed_mps
+        """rise of the acceleration cap per m/s of excess relative speed [1/s]"""
         self.max_lag_m = n.approach_max_lag_m
         cam = cfg.camera
         self.view_slope = min(cam.cx_px / cam.fx_px, cam.cy_px / cam.fy_px)
@@ -121,8 +122,7 @@ class ApproachReference:
         w = self.omega_rps
         cx, cy = _clip(-0.5 * w * ex, -0.5 * w * ey, self.speed_mps)
         excess = max(0.0, math.hypot(vx, vy) - math.hypot(cx, cy))
-        share = min(1.0, excess / self.brake_speed_mps)
-        limit = self.accel_mps2 + share * (self.brake_mps2 - self.accel_mps2)
+        limit = min(self.brake_mps2, self.accel_mps2 + self._brake_gain * excess)
         ax, ay = _clip(a_T[0] + 2.0 * w * (cx - vx), a_T[1] + 2.0 * w * (cy - vy), limit)
         return ax - a_T[0], ay - a_T[1]
 
