@@ -154,7 +154,9 @@ def test_an_unforeseen_target_velocity_step_leaves_the_reference_continuous(
     jumped_p[:, 0] += 0.02  # where it got to at 1 m/s
     _, v_ref1 = ref.reference(0.02, p_ref0[0], v_ref0[0], jumped_p, jumped_v)
     assert abs(v_ref1[0, 0] - 1.0) <= cap * 0.02 + 1e-9  # no jump: at most the cap's change
-    assert np.all(np.diff(v_ref1[:, 0]) / 0.05 <= cap + 1e-9)  # then catching up at the cap
+    catch_up = np.diff(v_ref1[:, 0]) / 0.05
+    assert np.all(catch_up <= cap + 1e-9)  # then catching up at the cap
+    assert bool(catch_up.max() > 0.8 + 0.1) is (brake > 0.8)  # beyond the gentle cap: braking
 
 
 def test_reference_stays_within_max_lag_of_the_load(cfg: Config) -> None:

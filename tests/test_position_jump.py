@@ -111,6 +111,7 @@ async def test_pipeline_shifts_the_held_track_by_a_jump_and_only_then() -> None:
     finally:
         task.cancel()
     assert pipeline.position_jumps == 1
+    np.testing.assert_allclose(state.position_shift_I, [5.0, 0.0, 0.0], atol=1e-9)  # for the NMPC
     assert state.target is not None and state.prediction is not None
     np.testing.assert_allclose(state.target.p_T_I, [8.0, 2.0, 0.4], atol=1e-12)
     np.testing.assert_allclose(state.prediction.p_T_I, p + np.array([5.0, 0.0, 0.0]), atol=1e-12)
