@@ -1,13 +1,15 @@
 """How well the Bezier prediction foresees the simulated driver over a fall (``uavdrop bench
 prediction``): the figure behind the choice of z_des (docs/campaigns.md).
 
-Random drives of the simulator's target (:class:`~uavdrop.sim.target.GroundTarget`, the
-campaign's ranges of peak speed, mean speed and turn rate, 1 m/s^2) are measured at 30 Hz with
-Gaussian position noise and fed to the :class:`~uavdrop.prediction.bezier.BezierPredictor` of
-``[bezier]``. Every 7th frame after the first 5 s, its prediction ``T`` ahead is compared with
-where the target then is, for each fall time ``T``; so is the oracle that extrapolates the true
-position at the true velocity (the error no estimate of the present can remove). Errors are
-horizontal, in I [m]. No wall time is measured: the numbers depend only on the seed.
+Drives of the simulator's target (:class:`~uavdrop.sim.target.GroundTarget`) with the peak
+speed, mean speed and turn rate that ``uavdrop campaign --seed`` draws for its first runs
+(:func:`~uavdrop.sim.campaign.draw_params`; 1 m/s^2), each with its run's seed, are measured
+at 30 Hz with Gaussian position noise and fed to the
+:class:`~uavdrop.prediction.bezier.BezierPredictor` of ``[bezier]``. Every 7th frame after the
+first 5 s, its prediction ``T`` ahead is compared with where the target then is, for each fall
+time ``T``; so is the oracle that extrapolates the true position at the true velocity (the
+error no estimate of the present can remove). Errors are horizontal, in I [m]. No wall time is
+measured: the numbers depend only on the seed.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 
 from uavdrop.config import Config, load_config
 from uavdrop.prediction.bezier import BezierPredictor
+from uavdrop.sim.campaign import draw_params, run_seeds
 from uavdrop.sim.target import GroundTarget, TargetMotion
 
 CAMERA_HZ = 30.0
@@ -50,15 +53,14 @@ def bench_driver(cfg: Config, bench: DriverBench) -> dict[str, object]:
     errors: dict[float, list[float]] = {t: [] for t in FALL_TIMES_S}
     oracle: dict[float, list[float]] = {t: [] for t in FALL_TIMES_S}
     v_errors: list[float] = []
-    c = cfg.campaign
-    for _ in range(bench.drives):
-        peak = cfg.sim.target.peak_speed_mps * rng.uniform(*c.target_peak_share)
+    for seed in run_seeds(bench.seed, bench.drives):
+        drawn = draw_params(seed, cfg)
         motion = TargetMotion(
-            mean_speed_mps=peak * rng.uniform(*c.target_mean_share),
-            peak_speed_mps=peak,
+            mean_speed_mps=drawn.target_mean_speed_mps,
+            peak_speed_mps=drawn.target_peak_speed_mps,
             max_accel_mps2=cfg.sim.target.max_accel_mps2,
-            max_turn_rate_dps=rng.uniform(*c.target_turn_rate_dps),
-            seed=int(rng.integers(1 << 30)),
+            max_turn_rate_dps=drawn.target_turn_rate_dps,
+            seed=seed,
         )
         target = GroundTarget(motion, cfg.target.box_size_m, cfg.target.height_m)
         steps = round(DRIVE_S / STEP_S)
