@@ -117,8 +117,8 @@ def _identify(args: argparse.Namespace) -> int:
 
     if args.plan:
         cfg = load_config(args.config)
-        print("\n".join(plan_lines(identification_plan(cfg, inputs=args.inputs))))
         inputs = args.inputs or cfg.mission.identify_inputs
+        print("\n".join(plan_lines(identification_plan(cfg, inputs=inputs))))
         if inputs != cfg.mission.identify_inputs:
             print(f'to fly it set [mission] identify_inputs = "{inputs}" in config.toml')
         print("fly it with: uavdrop fly mission --identify  (then: uavdrop identify LOG)")

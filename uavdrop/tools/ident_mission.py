@@ -307,32 +307,22 @@ class PlanController:
         v = state.vehicle
         i = self._index(t)
         step = self.plan[i] if i < len(self.plan) else None
-        c, s = math.cos(v.rpy[2]), math.sin(v.rpy[2])
-        v_fwd = c * float(v.v_I[0]) + s * float(v.v_I[1])
-        v_left = -s * float(v.v_I[0]) + c * float(v.v_I[1])
         e_I = self.hold_I - v.p_I  # towards the hold point
-        e_fwd = c * float(e_I[0]) + s * float(e_I[1])
-        e_left = -s * float(e_I[0]) + c * float(e_I[1])
+        # the brake-and-hold tilt demand in I, turned into the body's forward and left axes;
         # positive pitch accelerates forward, positive roll to the right (FLU)
-        roll = _clip(BRAKE_RAD_PER_MPS * v_left - BRAKE_RAD_PER_M * e_left, BRAKE_MAX_RAD)
-        pitch = _clip(-BRAKE_RAD_PER_MPS * v_fwd + BRAKE_RAD_PER_M * e_fwd, BRAKE_MAX_RAD)
-        climb = _clip(HOLD_KP_Z * float(e_I[2]), HOLD_CLIMB_MAX_MPS)
-        yaw = self.yaw0
+        b_x, b_y = BRAKE_RAD_PER_MPS * v.v_I[:2] - BRAKE_RAD_PER_M * e_I[:2]
+        c, s = math.cos(v.rpy[2]), math.sin(v.rpy[2])
+        sp = {
+            "roll": _clip(-s * float(b_x) + c * float(b_y), BRAKE_MAX_RAD),
+            "pitch": _clip(-(c * float(b_x) + s * float(b_y)), BRAKE_MAX_RAD),
+            "yaw": self.yaw0,
+            "climb": _clip(HOLD_KP_Z * float(e_I[2]), HOLD_CLIMB_MAX_MPS),
+        }
         if isinstance(step, PlanChirp):  # on top of the brake and the hold
-            value = step.value_at(t - (float(self._ends[i]) - step.duration_s))
-            roll += value if step.axis == "roll" else 0.0
-            pitch += value if step.axis == "pitch" else 0.0
-            yaw += value if step.axis == "yaw" else 0.0
-            climb += value if step.axis == "climb" else 0.0
-        elif step is not None:
-            if step.axis == "roll":
-                roll = step.value
-            elif step.axis == "pitch":
-                pitch = step.value
-            elif step.axis == "yaw":
-                yaw = self.yaw0 + step.value
-            elif step.axis == "climb" and step.value != 0.0:
-                climb = step.value
+            sp[step.axis] += step.value_at(t - (float(self._ends[i]) - step.duration_s))
+        elif step is not None and not (step.axis == "climb" and step.value == 0.0):
+            sp[step.axis] = self.yaw0 + step.value if step.axis == "yaw" else step.value
+        roll, pitch, yaw, climb = sp["roll"], sp["pitch"], sp["yaw"], sp["climb"]
         return Setpoint(t=t, roll=roll, pitch=pitch, yaw=yaw, climb_mps=climb)
 
 
