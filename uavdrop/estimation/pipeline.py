@@ -145,7 +145,7 @@ class EstimationPipeline:
             v = s.vehicle
             if v.t > last_vehicle_t:
                 last_vehicle_t = v.t
-                if previous is not None and v.t_position > previous.t_position:
+                if previous is not None:  # position_jump skips samples that are not newer
                     self._follow_jump(previous, v)
                 if v.has_position:
                     previous = v

@@ -32,7 +32,7 @@ def position_jump(previous: VehicleState, new: VehicleState, limit_m: float) -> 
     if not 0.0 < dt <= MAX_SAMPLE_GAP_S:
         return None
     expected = previous.p_I + 0.5 * (previous.v_I + new.v_I) * dt
-    jump: Vec = np.asarray(new.p_I - expected, dtype=float)
+    jump: Vec = new.p_I - expected
     if not bool(np.all(np.isfinite(jump))) or float(np.linalg.norm(jump)) <= limit_m:
         return None
     return jump
