@@ -10,50 +10,29 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ident_rig import (
+    CLIMB_TOLERANCE,
+    DEAD_TIME_TILT,
+    T63_CLIMB,
+    TAU_YAW,
+    TRUE_TILT,
+    fly_plan,
+    noisy,
+    quick_config,
+    step_response,
+)
 
-from uavdrop import clock
 from uavdrop.cli import main
-from uavdrop.config import Config, ConfigError, load_config
-from uavdrop.flight import build_app
-from uavdrop.links.px4 import make_autopilot_link
-from uavdrop.log.attach import attach_recorder
+from uavdrop.config import ConfigError, load_config
 from uavdrop.log.reader import read_log
-from uavdrop.sim.session import SimSession
 from uavdrop.state import SharedState
 from uavdrop.tools.ident_mission import (
-    IdentifyMission,
     PlanController,
-    PlanSegment,
     PlanStep,
     identification_plan,
     plan_duration_s,
 )
 from uavdrop.tools.identify import AxisData, IdentifyError, extract_axes, fit_axis, identify
-
-TRUE_TILT = {"tau_tilt_s": 0.2, "delay_tilt_s": 0.08}
-TRUE_CLIMB = {"tau_climb_s": 0.4, "delay_climb_s": 0.2}
-CONTROL_CHARGE_S = 0.002
-"""fast mode charges fast_control_ms before each setpoint goes out: part of the dead time"""
-PHYSICS_STEP_S = 0.005
-"""the simulated autopilot steps at [sim] physics_hz = 200 Hz and acts on a setpoint at the first
-step delay_tilt_s after it arrived"""
-DEAD_TIME_TILT = PHYSICS_STEP_S * math.ceil(
-    (TRUE_TILT["delay_tilt_s"] + CONTROL_CHARGE_S) / PHYSICS_STEP_S
-)
-"""the simulated tilt loop's dead time: 80 + 2 ms rounded up to the 5 ms physics grid [s]"""
-TAU_YAW = -PHYSICS_STEP_S / math.log(1.0 - PHYSICS_STEP_S / TRUE_TILT["tau_tilt_s"])
-"""the simulated yaw's lag: its rate (error / tau_tilt_s) is integrated by Euler steps, whose
-pole 1 - h / tau is that of a lag of -h / ln(1 - h / tau) [s]"""
-T63_CLIMB = TRUE_CLIMB["tau_climb_s"] + TRUE_CLIMB["delay_climb_s"] + CONTROL_CHARGE_S
-"""63 % time of the simulated climb-rate step response [s]"""
-CLIMB_TOLERANCE = 0.08
-"""a first-order fit of the second-order climb loop is biased by a few per cent"""
-
-
-def step_response(t: np.ndarray, k: float, tau: float, delay: float, t_step: float) -> np.ndarray:
-    """Closed form of tau y' = K u(t - L) - y for a unit step at t_step, y(0) = 0."""
-    s = np.clip(t - t_step - delay, 0.0, None)
-    return k * (1.0 - np.exp(-s / tau))
 
 
 @pytest.mark.parametrize(
@@ -81,44 +60,6 @@ def test_fit_refuses_an_input_that_never_moves() -> None:
     t = np.arange(0.0, 5.0, 0.02)
     with pytest.raises(IdentifyError, match="never changes"):
         fit_axis("pitch", [AxisData(t, np.zeros_like(t), t, np.zeros_like(t))])
-
-
-def quick_config() -> Config:
-    """The simulator with the test's true loops, calm air, no camera, truth estimates."""
-    return load_config(
-        overrides={
-            "sim": {
-                "autopilot": {"ekf_ready_s": 0.5, "land_speed_mps": 1.5, **TRUE_TILT, **TRUE_CLIMB},
-                "render_camera": False,
-                "wind": {"gust_intensity_mps": 0.0},
-            },
-            "estimation": {"source": "truth"},
-        }
-    )
-
-
-def fly_plan(cfg: Config, path: Path, plan: list[PlanSegment]) -> tuple[str, IdentifyMission]:
-    """Fly ``plan`` in the fast simulator, logging to ``path``; (outcome, mission)."""
-
-    async def go() -> tuple[str, IdentifyMission]:
-        state = SharedState()
-        session = SimSession(cfg, fast=True, seed=3)
-        stream, arduino = await session.start(state)
-        recorder = None
-        try:
-            mav = make_autopilot_link(stream, cfg, state)
-            app, _ = build_app(cfg, state, mav, arduino, session.camera, fast=True)
-            session.attach(app)
-            mission = IdentifyMission(plan)
-            recorder = attach_recorder(app, path, session=session, mission=mission)
-            summary = await app.run(mission)
-            return summary.outcome, mission
-        finally:
-            if recorder is not None:
-                recorder.close()
-            await session.stop()
-
-    return clock.run(go(), virtual=True)
 
 
 @pytest.fixture(scope="module")
@@ -174,10 +115,6 @@ def test_intervals_cover_the_truth_under_heavy_noise(flown: Path) -> None:
         assert f.tau_ci_s > 0.01  # wide: the plan is too short for this much noise
         covered += abs(f.tau_s - TRUE_TILT["tau_tilt_s"]) <= 1.5 * f.tau_ci_s
     assert covered >= 7
-
-
-def noisy(d: AxisData, sigma: float, rng: np.random.Generator) -> AxisData:
-    return AxisData(d.t_u, d.u, d.t_y, d.y + rng.normal(0.0, sigma, d.y.shape))
 
 
 def test_cli_identify_writes_a_valid_fragment(

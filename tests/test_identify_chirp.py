@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from test_identify import (
+from ident_rig import (
     CLIMB_TOLERANCE,
     DEAD_TIME_TILT,
     T63_CLIMB,
