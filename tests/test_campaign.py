@@ -275,6 +275,36 @@ def test_record_of_a_release(
     assert r["params"]["camera_latency_s"] == params.camera_latency_s
 
 
+def test_record_splits_the_miss_into_load_and_target_errors() -> None:
+    summary: dict[str, Any] = {
+        "released": True,
+        "miss_distance_m": 0.5,
+        # predicted: load at (1, 2), box at (1, 2.1); measured: load at (1.3, 2.4) (a 3-4-5
+        # triangle, 0.5 m), box at (1.05, 1.98) (0.13 m from where it was predicted)
+        "release_predicted_landing_xy_I": [1.0, 2.0],
+        "release_predicted_target_xy_I": [1.0, 2.1],
+        "landing_xy_I": [1.3, 2.4],
+        "box_centre_at_landing_xy_I": [1.05, 1.98],
+    }
+    task = RunTask(0, 42, Path("42.toml"), default_config_path(), campaign_mod.fly_fast)
+    r = make_record(task, draw_params(42, load_config()), _outcome(summary), 0.25, 0.15)
+    assert r["load_error_m"] == pytest.approx(0.5)
+    assert r["target_error_m"] == pytest.approx(0.13)
+    unreleased = make_record(task, draw_params(42, load_config()), _outcome({}), 0.25, 0.15)
+    assert unreleased["load_error_m"] is None and unreleased["target_error_m"] is None
+    s = summarize(
+        [
+            _record(load_error_m=0.1, target_error_m=0.3),
+            _record(load_error_m=0.3, target_error_m=0.1),
+            _record(released=False, load_error_m=None, target_error_m=None),
+        ],
+        0.25,
+        0.15,
+    )
+    assert s["load_error_m"] == pytest.approx({"p50": 0.2, "p95": 0.29, "max": 0.3})
+    assert s["target_error_m"] == pytest.approx({"p50": 0.2, "p95": 0.29, "max": 0.3})
+
+
 def test_record_of_a_run_that_raised() -> None:
     task = RunTask(0, 42, Path("42.toml"), default_config_path(), campaign_mod.fly_fast)
     r = make_record(

@@ -32,7 +32,7 @@ from uavdrop.log.recorder import ClockMap
 from uavdrop.mission import DropMission
 from uavdrop.perception.camera import FrameSource, VideoCaptureSource
 from uavdrop.sim.scenario import Scenario
-from uavdrop.sim.session import SimSession
+from uavdrop.sim.session import SimSession, summary_xy
 from uavdrop.state import SharedState
 from uavdrop.tools.ident_mission import IdentifyMission, identification_plan
 
@@ -147,6 +147,8 @@ def _mission_figures(
         "release_predicted_miss_m": (
             None if check is None or check.miss_m is None else round(check.miss_m, 4)
         ),
+        "release_predicted_landing_xy_I": summary_xy(None if check is None else check.p_land_I),
+        "release_predicted_target_xy_I": summary_xy(None if check is None else check.p_T_I),
         "release_refused": mission.interlock.refused,
         "end_reason": mission.end_reason,
         "nmpc_fallbacks": app.state.health.nmpc_fallbacks,

@@ -336,6 +336,10 @@ def make_record(
     ``false_release`` compares the predicted miss at the release (``release_predicted_miss_m`` of
     the summary, None where the summary lacks it) with the release radius ``d_m``; ``log`` is the
     run's flight log, None when it wrote none.
+
+    A miss splits into two errors of the release's prediction (horizontal, [m]):
+    ``load_error_m`` between the predicted and the measured touch-down, and
+    ``target_error_m`` between the box centre predicted for the touch-down and where it was.
     """
     s = outcome.summary or {}
     miss = _number(s.get("miss_distance_m"))
@@ -360,6 +364,10 @@ def make_record(
         "success": miss is not None and miss <= success_radius_m,
         "predicted_miss_m": predicted,
         "false_release": None if not released or predicted is None else predicted > d_m,
+        "load_error_m": _distance(s.get("release_predicted_landing_xy_I"), s.get("landing_xy_I")),
+        "target_error_m": _distance(
+            s.get("release_predicted_target_xy_I"), s.get("box_centre_at_landing_xy_I")
+        ),
         "max_swing_deg": _number(s.get("max_load_angle_deg")),
         "tracking_rms_m": _number(s.get("tracking_rms_m")),
         "target_speed_max_mps": _number(s.get("target_speed_max_mps")),
@@ -368,6 +376,13 @@ def make_record(
         "log": str(task.log_path) if task.log_path and task.log_path.is_file() else None,
         "params": params.as_dict(),
     }
+
+
+def _distance(a: object, b: object) -> float | None:
+    """Horizontal distance [m] between two ``[x, y]`` lists of a summary; None if one is absent."""
+    if not (isinstance(a, list) and isinstance(b, list) and len(a) == len(b) == 2):
+        return None
+    return round(math.hypot(float(a[0]) - float(b[0]), float(a[1]) - float(b[1])), 4)
 
 
 def _number(value: object) -> float | None:

@@ -2,7 +2,9 @@
 
 The statistics are over the runs that have the figure: ``miss_m`` over the runs whose load
 touched down, ``max_swing_deg`` over the runs that flew, ``time_to_release_s`` over the runs that
-released. Percentiles interpolate linearly between order statistics (``numpy.percentile``).
+released, ``load_error_m`` and ``target_error_m`` (the miss split into the release's errors in
+predicting the load's touch-down and the target) over the runs whose load touched down.
+Percentiles interpolate linearly between order statistics (``numpy.percentile``).
 """
 
 from __future__ import annotations
@@ -64,6 +66,10 @@ def summarize(
         "no_release": sum(1 for r in results if r["error"] is None and not r["released"]),
         "errors": sum(1 for r in results if r["error"] is not None),
         "time_to_release_s": {"p50": percentiles(release_times, 50)["p50"]},
+        **{
+            key: percentiles([r[key] for r in results if r.get(key) is not None], 50, 95)
+            for key in ("load_error_m", "target_error_m")
+        },
     }
 
 
@@ -129,6 +135,8 @@ def summary_rows(campaign: Mapping[str, Any]) -> list[tuple[str, str]]:
         ),
         ("miss [m] p50 / p95 / max", _triple(campaign["miss_m"])),
         ("max swing [deg] p50 / p95 / max", _triple(campaign["max_swing_deg"])),
+        ("miss's load error [m] p50 / p95 / max", _triple(campaign["load_error_m"])),
+        ("miss's target error [m] p50 / p95 / max", _triple(campaign["target_error_m"])),
         (
             f"false releases (predicted miss > d = {campaign['d_m']:g} m)",
             "n/a (summaries lack release_predicted_miss_m)" if false is None else str(false),
@@ -140,7 +148,17 @@ def summary_rows(campaign: Mapping[str, Any]) -> list[tuple[str, str]]:
     ]
 
 
-_RUN_HEADER = ("seed", "released", "t_rel s", "miss m", "pred m", "swing deg", "result")
+_RUN_HEADER = (
+    "seed",
+    "released",
+    "t_rel s",
+    "miss m",
+    "pred m",
+    "load err m",
+    "target err m",
+    "swing deg",
+    "result",
+)
 
 
 def _run_row(r: Mapping[str, Any], radius: float) -> tuple[str, ...]:
@@ -150,6 +168,8 @@ def _run_row(r: Mapping[str, Any], radius: float) -> tuple[str, ...]:
         _f(r["time_to_release_s"], ".1f"),
         _f(r["miss_m"], ".3f"),
         _f(r["predicted_miss_m"], ".3f"),
+        _f(r.get("load_error_m"), ".3f"),
+        _f(r.get("target_error_m"), ".3f"),
         _f(r["max_swing_deg"], ".1f"),
         _result(r, radius),
     )

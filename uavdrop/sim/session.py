@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import structlog
+from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from uavdrop.app import Application
@@ -65,6 +66,11 @@ class Metrics:
     tracking_sq_sum_m2: float = 0.0
     tracking_samples: int = 0
     target_speed_max_mps: float = 0.0
+
+
+def summary_xy(p_I: NDArray[np.float64] | None) -> list[float] | None:
+    """The horizontal part of a position in I [m], rounded to 0.1 mm, for ``summary.json``."""
+    return None if p_I is None else [round(float(p_I[0]), 4), round(float(p_I[1]), 4)]
 
 
 def scene_snapshot(world: World, cfg: Config, *, hide_target: bool = False) -> SceneSnapshot:
@@ -318,6 +324,10 @@ class SimSession:
             "released": world.released,
             "miss_distance_m": None if landing is None else round(landing.miss_distance_m, 4),
             "landed_in_box": bool(landing is not None and landing.in_box),
+            "landing_xy_I": None if landing is None else summary_xy(landing.p_I),
+            "box_centre_at_landing_xy_I": None
+            if landing is None
+            else summary_xy(landing.box_centre_I),
             "max_load_angle_deg": round(math.degrees(m.max_load_angle_rad), 3),
             "tracking_rms_m": (
                 round(math.sqrt(m.tracking_sq_sum_m2 / m.tracking_samples), 4)
