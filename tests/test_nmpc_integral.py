@@ -32,7 +32,7 @@ def test_a_constant_lag_integrates_linearly_then_saturates(cfg: Config) -> None:
         with_integral(cfg, integral_gain_ps=0.5, integral_limit_m=0.6, integral_band_m=0.5)
     )
     load, ref = np.array([3.0, -0.2, 1.4]), np.array([3.0, 0.0, 1.4])
-    b = [integral.update(0.02 * k, load, ref) for k in range(501)]
+    b = [integral.update(0.02 * k, load, ref, 0.0) for k in range(501)]
     np.testing.assert_allclose(b[0], [0.0, 0.0], atol=1e-15)  # the first call has no interval
     np.testing.assert_allclose(b[50], [0.0, -0.5 * 0.2 * 1.0], atol=1e-12)
     np.testing.assert_allclose(b[500], [0.0, -0.6], atol=1e-12)
@@ -40,17 +40,25 @@ def test_a_constant_lag_integrates_linearly_then_saturates(cfg: Config) -> None:
 
 
 @pytest.mark.parametrize(
-    "load",
-    [np.array([0.0, -0.8, 1.4]), np.array([np.nan, 0.0, 1.4])],
-    ids=["outside-the-band", "not-finite"],
+    ("load", "approach_offset_m"),
+    [
+        (np.array([0.0, -0.8, 1.4]), 0.0),
+        (np.array([np.nan, 0.0, 1.4]), 0.0),
+        (np.array([0.0, -0.1, 1.4]), 0.25),
+    ],
+    ids=["outside-the-band", "not-finite", "reference-still-closing-in"],
 )
-def test_b_holds_when_the_error_is_not_a_steady_lag(cfg: Config, load: np.ndarray) -> None:
-    integral = TrackingIntegral(with_integral(cfg, integral_gain_ps=0.5, integral_band_m=0.5))
+def test_b_holds_when_the_error_is_not_a_steady_lag(
+    cfg: Config, load: np.ndarray, approach_offset_m: float
+) -> None:
+    integral = TrackingIntegral(
+        with_integral(cfg, integral_gain_ps=0.5, integral_band_m=0.5, integral_settle_m=0.2)
+    )
     ref = np.zeros(3)
-    integral.update(0.0, np.array([0.0, -0.1, 1.4]), ref)
-    held = integral.update(1.0, np.array([0.0, -0.1, 1.4]), ref)
+    integral.update(0.0, np.array([0.0, -0.1, 1.4]), ref, 0.19)
+    held = integral.update(1.0, np.array([0.0, -0.1, 1.4]), ref, 0.19)
     np.testing.assert_allclose(held, [0.0, -0.05], atol=1e-12)
-    np.testing.assert_allclose(integral.update(2.0, load, ref), held, atol=0.0)
+    np.testing.assert_allclose(integral.update(2.0, load, ref, approach_offset_m), held, atol=0.0)
     integral.reset()
     np.testing.assert_allclose(integral.bias, [0.0, 0.0], atol=0.0)
 

@@ -235,6 +235,12 @@ class NmpcConfig:
         gt=0,
         le=5,
     )
+    integral_settle_m: float = spec(
+        "integral action: ... and only while the approach offset (the reference's catch-up) "
+        "is below this: no wind-up while the reference itself still closes in [m]",
+        gt=0,
+        le=5,
+    )
     max_consecutive_failures: int = spec(
         "failed NMPC steps in a row beyond which the application's failsafe takes over [-]",
         ge=1,

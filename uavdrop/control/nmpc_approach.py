@@ -98,6 +98,11 @@ class ApproachReference:
         """The current offset e [m] and its rate [m/s] (horizontal, I), None before the start."""
         return None if self._e is None else (self._e.copy(), self._e_dot.copy())
 
+    @property
+    def offset_m(self) -> float:
+        """The current offset's length |e| [m] (horizontal), infinite before the start."""
+        return math.inf if self._e is None else math.hypot(float(self._e[0]), float(self._e[1]))
+
     def reset(self) -> None:
         """Start afresh at the next call (from the load's offset then)."""
         self._e = None

@@ -13,9 +13,12 @@ horizontal error of the load against the NMPC's reference at the first stage, ``
 
 and the whole reference horizon is shifted by -b, so a load that lags is asked to lead by b
 until it sits on the reference, where b stops changing. It integrates only while the load is
-within ``integral_band_m`` of the reference (an approach or a gust is the approach reference's
-business, and would only wind b up) and holds b otherwise. b is a difference of positions, so a
-jump of the position estimate (which moves load and target alike) leaves it unchanged.
+within ``integral_band_m`` of the reference and the approach reference has closed in (its
+offset from the target below ``integral_settle_m``), and holds b otherwise: an approach, a
+catch-up or a gust is the approach reference's business. Integrating the NMPC's lag behind a
+reference that still closes in winds b up: b then drives the load past the target, and the
+brake swings it. b is a difference of positions, so a jump of the position estimate (which
+moves load and target alike) leaves it unchanged.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ class TrackingIntegral:
         self.gain_ps = n.integral_gain_ps
         self.limit_m = n.integral_limit_m
         self.band_m = n.integral_band_m
+        self.settle_m = n.integral_settle_m
         self._b = np.zeros(2)
         self._t: float | None = None
 
@@ -50,12 +54,14 @@ class TrackingIntegral:
         self._b = np.zeros(2)
         self._t = None
 
-    def update(self, t: float, p_L_I: Vec, p_ref_I: Vec) -> Vec:
+    def update(self, t: float, p_L_I: Vec, p_ref_I: Vec, approach_offset_m: float) -> Vec:
         """Integrate the load's error ``p_L_I - p_ref_I`` (their horizontal parts, I [m]) from
-        the previous call to ``t`` [s]; returns b [m], to subtract from the reference."""
+        the previous call to ``t`` [s], while the approach reference is ``approach_offset_m``
+        [m] off the target; returns b [m], to subtract from the reference."""
         error = np.asarray(p_L_I, dtype=float)[:2] - np.asarray(p_ref_I, dtype=float)[:2]
         dt = 0.0 if self._t is None else t - self._t
         self._t = t
-        if math.hypot(*error) <= self.band_m and dt > 0.0:  # False for a non-finite error
+        settled = approach_offset_m < self.settle_m
+        if settled and math.hypot(*error) <= self.band_m and dt > 0.0:  # False if not finite
             self._b = limit_norm(self._b + (self.gain_ps * dt) * error, self.limit_m)
         return self._b.copy()
