@@ -10,8 +10,8 @@ one spins on a busy machine). ``--cache FILE.npz`` keeps the rendered sets.
 One MobileNet-style net (depthwise-separable convolutions, batch norm folded at export), 320x240
 brightness-normalised BGR in (``cnn.blob``), one encoder and two heads:
 
-- ``seg``: background, cable and load logits at 320x240 (a U-Net-like decoder from 1/8 to 1/2,
-  the last factor 2 by depth-to-space);
+- ``seg``: background, cable, load and box-top logits at 320x240 (a U-Net-like decoder from 1/8
+  to 1/2, the last factor 2 by depth-to-space);
 - ``det``: a CenterNet-style head at 80x60: box-top centre heat-map (logit), the centre's
   sub-cell offset (logits of 0-1 in x, y) and the box's bounding size / 64 [px of the 640x480
   frame].
@@ -63,8 +63,8 @@ def stem(cout: int) -> nn.Sequential:
 
 
 class DetectorNet(nn.Module):
-    """(N, 3, 240, 320) brightness-normalised frames -> background/cable/load logits
-    (N, 3, 240, 320) and
+    """(N, 3, 240, 320) brightness-normalised frames -> background/cable/load/box-top logits
+    (N, 4, 240, 320) and
     the target head (N, 5, 60, 80): heat logit, offset logits (2), size (2).
 
     One encoder for both: 1/2 (8 channels), 1/4 (24), 1/8 (32), 1/16 (48, the target's
@@ -82,7 +82,7 @@ class DetectorNet(nn.Module):
         self.e6 = dws(48, 48)
         self.d3 = dws(32 + 24, 8)  # 1/4
         self.d2 = dws(8, 8)  # 1/2
-        self.seg_head = nn.Conv2d(8, 3 * 4, 1)
+        self.seg_head = nn.Conv2d(8, cnn.SEG_CLASSES * 4, 1)
         self.t4 = dws(48 + 32, 24)  # 1/8
         self.t3 = dws(24 + 24, 16)  # 1/4
         self.det_head = nn.Conv2d(16, 5, 1)
@@ -137,13 +137,15 @@ def build_set(
 
 
 def _seg_label(segmentation: np.ndarray) -> np.ndarray:
-    """(240, 320) class ids 0 background, 1 cable, 2 load: a 2x2 block is cable if any pixel
-    is, else load if any is."""
+    """(240, 320) class ids 0 background, 1 cable, 2 load, 3 box top: a 2x2 block is cable if
+    any pixel is, else load if two are, else box top if two are."""
     h, w = segmentation.shape
     blocks = segmentation.reshape(h // 2, 2, w // 2, 2)
     cable = (blocks == Segment.CABLE).any(axis=(1, 3))
     load = (blocks == Segment.LOAD).sum(axis=(1, 3)) >= 2
+    top = (blocks == Segment.TARGET_TOP).sum(axis=(1, 3)) >= 2
     out = np.zeros((h // 2, w // 2), dtype=np.uint8)
+    out[top] = 3
     out[load] = 2
     out[cable] = 1
     return out
@@ -176,12 +178,13 @@ def _det_target(
 
 CROP = (160, 128)
 """(width, height) of the net-input crops it is trained on [px] (it is fully convolutional);
-the corners sit on multiples of ``ALIGN`` so that the crop's cells are the frame's"""
-ALIGN = 8
+the corners sit on multiples of ``ALIGN``, the encoder's coarsest stride, so that the crop's
+cells at every scale are the frame's"""
+ALIGN = 16
 BATCH = 16
 LR = 3e-3
-SEG_CLASS_WEIGHT = (1.0, 8.0, 3.0)
-"""cross-entropy weights of background, cable and load pixels (the last two are rare)"""
+SEG_CLASS_WEIGHT = (1.0, 8.0, 3.0, 2.0)
+"""cross-entropy weights of background, cable, load and box-top pixels (the last three rare)"""
 SEG_LOSS_WEIGHT = 5.0
 """weight of the cable/load loss (a mean over pixels) beside the target's (per box)"""
 CHANNEL_GAIN = (0.8, 1.2)
@@ -352,10 +355,10 @@ def train(data: dict[str, np.ndarray], epochs: int, seed: int) -> tuple[Detector
 
 
 def held_out_scores(net: DetectorNet, data: dict[str, np.ndarray]) -> dict[str, float]:
-    """On whole held-out frames: cable and load IoU at 320x240 (probability >= 0.5), and the
+    """On whole held-out frames: cable, load and box-top IoU at 320x240 (the likeliest class), the
     target's detection rate, false detections and median centre error [px of 640x480]."""
     net.eval()
-    inter, union = np.zeros(2), np.zeros(2)
+    inter, union = np.zeros(3), np.zeros(3)
     errs: list[float] = []
     found = false = total = 0
     with torch.no_grad():
@@ -364,7 +367,7 @@ def held_out_scores(net: DetectorNet, data: dict[str, np.ndarray]) -> dict[str, 
             seg, det = net(normalise(x))
             pred = seg.argmax(1).numpy()
             lab = data["seg_lab"][b : b + 32]
-            for c in (0, 1):
+            for c in (0, 1, 2):
                 inter[c] += np.count_nonzero((pred == c + 1) & (lab == c + 1))
                 union[c] += np.count_nonzero((pred == c + 1) | (lab == c + 1))
             for k, out in enumerate(det.numpy()):
@@ -387,6 +390,7 @@ def held_out_scores(net: DetectorNet, data: dict[str, np.ndarray]) -> dict[str, 
     return {
         "cable_iou_320x240": float(inter[0] / union[0]),
         "load_iou_320x240": float(inter[1] / union[1]),
+        "box_top_iou_320x240": float(inter[2] / union[2]),
         "detection_rate": found / max(1, total),
         "false_detections": false,
         "centre_px_err_median": float(np.median(errs)) if errs else math.nan,
@@ -512,7 +516,7 @@ def main() -> int:
             "input_wh": cnn.NET_INPUT,
             "input_normalisation": "frame brightness scaled to a mean of cnn.NET_MEAN_DN",
             "outputs": {
-                "seg": "background, cable, load logits",
+                "seg": "background, cable, load, box-top logits",
                 "det": "target heat logit, offset logits, size / cnn.DET_SIZE_SCALE_PX",
             },
             "parameters": sum(p.numel() for p in net.parameters()),

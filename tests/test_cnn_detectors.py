@@ -255,3 +255,54 @@ def test_unknown_detector_kind_is_refused(tmp_path: Path) -> None:
     path.write_text(text)
     with pytest.raises(ConfigError, match="detector"):
         load_config(path)
+
+
+def segmented_logits(
+    centre: tuple[float, float], size: tuple[float, float], theta_deg: float, load_at: float
+) -> np.ndarray:
+    """(4, 240, 320) class logits of a box top (``size`` frame px, turned by ``theta_deg``)
+    at ``centre`` (frame px), the load's disc of 22 px radius ``load_at`` x the half length
+    along the top's long axis from its centre, and the cable from the disc up the image."""
+    w_net, h_net = cnn.NET_INPUT
+    ys, xs = np.mgrid[0:h_net, 0:w_net]
+    u, v = 2.0 * xs + 0.5, 2.0 * ys + 0.5  # a net pixel's centre in frame px
+    c, s = math.cos(math.radians(theta_deg)), math.sin(math.radians(theta_deg))
+    along = (u - centre[0]) * c + (v - centre[1]) * s
+    across = -(u - centre[0]) * s + (v - centre[1]) * c
+    top = (np.abs(along) <= size[0] / 2) & (np.abs(across) <= size[1] / 2)
+    lu, lv = centre[0] + load_at * size[0] / 2 * c, centre[1] + load_at * size[0] / 2 * s
+    load = np.hypot(u - lu, v - lv) <= 22.0
+    cable = (np.abs(u - lu) <= 2.0) & (v < lv) & ~load
+    logits = np.zeros((4, h_net, w_net), dtype=np.float32)
+    label = np.select([cable, load, top], [1, 2, 3], default=0)
+    np.put_along_axis(logits, label[None], 6.0, axis=0)
+    return logits
+
+
+@pytest.mark.parametrize(
+    ("centre", "theta_deg", "load_at"),
+    [
+        ((331.3, 207.8), 25.0, 5.0),  # the load well off the top
+        ((331.3, 207.8), 25.0, 0.6),  # the load hides one end
+        ((300.6, 250.2), -70.0, -0.4),  # ... the other end, the top turned the other way
+        ((18.2, 300.7), 10.0, 5.0),  # the top runs out of the image on the left
+    ],
+    ids=["clear", "load-on-one-end", "load-on-other-end", "beyond-the-image"],
+)
+def test_segmented_top_fit_finds_the_hidden_centre(
+    centre: tuple[float, float], theta_deg: float, load_at: float
+) -> None:
+    size = (84.0, 56.0)
+    seg = segmented_logits(centre, size, theta_deg, load_at)
+    guess = (centre[0] + 5.0, centre[1] - 4.0)  # the heat-map's centre is a few px off
+    found = cnn.fit_segmented_top(seg, guess, *size)
+    assert found is not None
+    # the net's pixels are 2 frame px: the rectangle's edges are known to about a pixel
+    assert math.dist(found.centre_px, centre) <= 1.5
+    x, y, w, h = found.box
+    assert x <= found.centre_px[0] <= x + w and y <= found.centre_px[1] <= y + h
+
+
+def test_segmented_top_fit_needs_a_top() -> None:
+    seg = segmented_logits((331.3, 207.8), (84.0, 56.0), 25.0, 5.0)
+    assert cnn.fit_segmented_top(seg, (100.0, 400.0), 84.0, 56.0) is None

@@ -167,7 +167,7 @@ def test_labels_agree_with_the_camera_model(renderer: Renderer, camera: CameraMo
     u, v = np.rint(proj.pixels[0]).astype(int)
     assert labels.segmentation[v, u] == Segment.LOAD
     u, v = np.rint(proj.pixels[1]).astype(int)
-    assert labels.segmentation[v, u] == Segment.TARGET
+    assert labels.segmentation[v, u] == Segment.TARGET_TOP
     # the load's disc covers the cable's lower end; the cable runs from it out of the image
     cable_v, _ = np.nonzero(labels.cable_mask)
     assert len(cable_v) > 50
@@ -176,6 +176,33 @@ def test_labels_agree_with_the_camera_model(renderer: Renderer, camera: CameraMo
     assert np.count_nonzero(labels.segmentation == Segment.LOAD) == pytest.approx(
         expected_area, rel=0.08
     )
+
+
+@pytest.mark.parametrize("name", list(POSES), ids=list(POSES))
+def test_box_top_label_is_the_projected_top_face(
+    renderer: Renderer, camera: CameraModel, name: str
+) -> None:
+    pose = POSES[name]
+    heading = 0.4
+    scene = make_scene(pose["p_I"], pose["rpy"], None, pose["target"], heading=heading)
+    labels = renderer.render(scene, labels=True).labels
+    assert labels is not None
+    length, width = CONFIG.target.box_size_m
+    along = np.array([math.cos(heading), math.sin(heading)])
+    across = np.array([-along[1], along[0]])
+    corners_xy = [
+        np.array(pose["target"]) + 0.5 * (a * length * along + b * width * across)
+        for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1))
+    ]
+    corners_I = np.array([[*xy, CONFIG.target.height_m] for xy in corners_xy])
+    quad = camera.project(corners_I, scene.p_I, scene.R_I_B).pixels.astype(np.float32)
+    top = labels.segmentation == Segment.TARGET_TOP
+    # the face's rim pixels are drawn whole: up to about half a pixel beyond its edges
+    area, rim = abs(cv2.contourArea(quad)), cv2.arcLength(quad, closed=True)
+    assert area <= np.count_nonzero(top) <= area + 0.75 * rim
+    np.testing.assert_allclose(centroid(top), quad.mean(axis=0), atol=0.75)
+    # the sides and the chassis keep their own class
+    assert np.count_nonzero(labels.segmentation == Segment.TARGET) > 0
 
 
 # --- occlusion ------------------------------------------------------------------------------

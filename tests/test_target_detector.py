@@ -114,8 +114,9 @@ def test_box_partly_hidden_by_the_load(
     frame = render(renderer, sc)
     whole = render(renderer, dataclasses.replace(sc, p_L_I=None, cable_end_I=None))
     assert frame.labels is not None and whole.labels is not None
-    seen = np.count_nonzero(frame.labels.segmentation == Segment.TARGET)
-    hidden = 1.0 - seen / np.count_nonzero(whole.labels.segmentation == Segment.TARGET)
+    box = (Segment.TARGET, Segment.TARGET_TOP)
+    seen = np.count_nonzero(np.isin(frame.labels.segmentation, box))
+    hidden = 1.0 - seen / np.count_nonzero(np.isin(whole.labels.segmentation, box))
     assert 0.15 <= hidden <= 0.6  # box and chassis
     obs = tracker(camera).update(frame.image, sc.p_I, sc.R_I_B)
     assert isinstance(obs, TargetObservation), obs

@@ -5,8 +5,8 @@ The net is trained on rendered frames by ``scripts/train_detectors.py`` (``model
 records how). It sees the frame shrunk to 320x240 with its brightness normalised (an
 auto-exposure) and gives, from one shared encoder:
 
-- background, cable and load logits per pixel of its input (``seg``), whose softmax
-  probabilities :class:`CnnCableSegmenter` (a
+- background, cable, load and box-top logits per pixel of its input (``seg``), whose cable and
+  load probabilities :class:`CnnCableSegmenter` (a
   :class:`~uavdrop.perception.detection.CableSegmenter`) enlarges to the frame; the load
   detector then fits the cable and finds the load on them;
 - a CenterNet-style head (``det``) on an 80x60 grid (one cell is ``DET_STRIDE_PX`` frame
@@ -15,6 +15,13 @@ auto-exposure) and gives, from one shared encoder:
   :class:`~uavdrop.perception.detection.TargetDetectorModel`) decodes. It seeds and re-checks
   the KCF tracker as the classical detector does; with a ROI it reports the strongest peak
   in and around it.
+
+The heat-map finds the box; it does not place it well when the load hangs over it: its peak
+follows the visible part of the top (in flight 8 cm off, median, with the load 40-60 px from
+the box's centre, against 2 cm with the load clear). So the centre is then fitted to the
+segmented top (:func:`fit_segmented_top`): the expected rectangle, placed where it covers the
+most box top and the least background, blind to the cable and the load, as the classical
+detector's fit is blind to what its colour rules call occluders.
 
 Both wrap one :class:`CnnNet`, which runs the net once per frame: the load detector and the
 tracker asking about the same frame share one forward pass (``make_detectors`` builds them so).
@@ -27,6 +34,7 @@ detectors.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from dataclasses import dataclass
@@ -48,7 +56,7 @@ from uavdrop.perception.detection import (
 )
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.perception.load_detector import LoadDetector
-from uavdrop.perception.target_detector import TargetTracker
+from uavdrop.perception.target_detector import MIN_CONFIDENCE_ROI, TargetTracker, fit_box_top
 
 log = structlog.get_logger(__name__)
 
@@ -60,8 +68,10 @@ FRAME = (640, 480)
 """(width, height) of the camera frames the net was trained on [px]"""
 NET_INPUT = (320, 240)
 """(width, height) the net sees [px]"""
+SEG_CLASSES = 4
+"""the segmentation's classes: background, cable, load, box top"""
 OUTPUTS = ("seg", "det")
-"""the net's outputs: (3, 240, 320) background, cable and load logits; (5, 60, 80) target head"""
+"""the net's outputs: (4, 240, 320) class logits (``SEG_CLASSES``); (5, 60, 80) target head"""
 DET_STRIDE_PX = 8
 """one target heat-map cell is this many frame pixels"""
 DET_GRID = (FRAME[1] // DET_STRIDE_PX, FRAME[0] // DET_STRIDE_PX)
@@ -144,7 +154,7 @@ def load_net(path: Path) -> cv2.dnn.Net:
             'detector = "classical"'
         )
     w, h = NET_INPUT
-    expected = [(1, 3, h, w), (1, 5, *DET_GRID)]
+    expected = [(1, SEG_CLASSES, h, w), (1, 5, *DET_GRID)]
     try:
         net = cv2.dnn.readNetFromONNX(str(path))
         net.setPreferableBackend(cv2.dnn.DNN_BACKEND_OPENCV)
@@ -172,6 +182,8 @@ class NetOutputs:
     """(240, 320) cable probability x 255 per pixel of the net's input"""
     load: ScoreMap
     """(240, 320) load probability x 255"""
+    seg: NDArray[np.float32]
+    """(4, 240, 320) the class logits: background, cable, load, box top"""
     det: NDArray[np.float32]
     """(5, 60, 80) target head: heat logit, offset logits (x, y), size / ``DET_SIZE_SCALE_PX``"""
 
@@ -198,7 +210,7 @@ class CnnNet:
         self._net.setInput(blob(net_input(image)))
         seg, det = (np.asarray(o, dtype=np.float32)[0] for o in self._net.forward(list(OUTPUTS)))
         cable, load = _class_scores(seg)
-        out = NetOutputs(cable=cable, load=load, det=det)
+        out = NetOutputs(cable=cable, load=load, seg=seg, det=det)
         self._last = (image, image[_SAMPLE].copy(), out)
         return out
 
@@ -218,14 +230,13 @@ class CnnCableSegmenter:
 
 
 def _class_scores(logits: NDArray[np.float32]) -> tuple[ScoreMap, ScoreMap]:
-    """Cable and load scores of (3, H, W) background, cable and load logits: each class's
-    probability against the stronger of the other two, x 255 (at least ``SCORE_THRESHOLD``
-    exactly where it is the most likely class; the training's class weights leave a thin
-    cable the most likely class at softmax probabilities below one half)."""
-    background, cable, load = logits
-    return _against(cable, np.maximum(background, load)), _against(
-        load, np.maximum(background, cable)
-    )
+    """Cable and load scores of (4, H, W) background, cable, load and box-top logits: each
+    class's probability against the strongest of the others, x 255 (at least
+    ``SCORE_THRESHOLD`` exactly where it is the most likely class; the training's class weights
+    leave a thin cable the most likely class at softmax probabilities below one half)."""
+    background, cable, load, top = logits
+    ground = np.maximum(background, top)
+    return _against(cable, np.maximum(ground, load)), _against(load, np.maximum(ground, cable))
 
 
 def _against(logit: NDArray[np.float32], rival: NDArray[np.float32]) -> ScoreMap:
@@ -261,10 +272,14 @@ class CnnTargetDetector:
         if roi is not None:
             pad = math.ceil(0.75 * math.hypot(length, width)) + 4
             roi = (roi[0] - pad, roi[1] - pad, roi[2] + 2 * pad, roi[3] + 2 * pad)
-        found = decode_centre(self.net.run(image).det, roi, self.threshold)
+        out = self.net.run(image)
+        found = decode_centre(out.det, roi, self.threshold)
         if found is None:
             return None
         (u, v), (bw, bh), confidence = found
+        fitted = fit_segmented_top(out.seg, (u, v), length, width)
+        if fitted is not None:
+            return dataclasses.replace(fitted, confidence=confidence)
         # the axis-aligned box of a length x width rectangle at any heading has sides between
         # min(length, width) and its diagonal: keep the net's size within that
         lo, hi = min(length, width), math.hypot(length, width)
@@ -277,6 +292,49 @@ class CnnTargetDetector:
         return TargetDetection(
             centre_px=(u, v), box=(x0, y0, x1 - x0, y1 - y0), confidence=confidence
         )
+
+
+def fit_segmented_top(
+    seg: NDArray[np.float32], guess_px: tuple[float, float], length: float, width: float
+) -> TargetDetection | None:
+    """The box top of ``length`` x ``width`` [frame px] near ``guess_px`` (frame px), fitted
+    by :func:`~uavdrop.perception.target_detector.fit_box_top` to the net's class logits
+    ``seg`` (4, 240, 320): the score is P(box top) - P(background), brought to the frame's
+    resolution. Cable and load pixels score about 0 (neither), so the fit is blind to what
+    hides the top, as the classical fit is; the heat-map's centre is not (it follows the
+    visible part). None when the window shows too little of the top for a fit."""
+    s = FRAME[0] // NET_INPUT[0]
+    reach = 1.25 * math.hypot(length, width) + 4.0  # the rectangle and the fit's margin
+    u, v = guess_px
+    nx0, ny0 = math.floor((u - reach) / s), math.floor((v - reach) / s)
+    nx1, ny1 = math.ceil((u + reach) / s) + 1, math.ceil((v + reach) / s) + 1
+    w_net, h_net = NET_INPUT
+    cx0, cy0, cx1, cy1 = max(0, nx0), max(0, ny0), min(w_net, nx1), min(h_net, ny1)
+    if cx1 - cx0 < 2 or cy1 - cy0 < 2:
+        return None
+    logits = seg[:, cy0:cy1, cx0:cx1]
+    e = np.exp(logits - logits.max(axis=0))
+    p_bg, p_top = e[0], e[3]
+    score_net = ((p_top - p_bg) / e.sum(axis=0)).astype(np.float32)
+    score = cv2.resize(
+        score_net, ((cx1 - cx0) * s, (cy1 - cy0) * s), interpolation=cv2.INTER_LINEAR
+    )
+    # beyond the image the top may go on: unknown, as in the classical fit
+    score = cast(
+        NDArray[np.float32],
+        cv2.copyMakeBorder(
+            score,
+            (cy0 - ny0) * s,
+            (ny1 - cy1) * s,
+            (cx0 - nx0) * s,
+            (nx1 - cx1) * s,
+            cv2.BORDER_CONSTANT,
+            value=0.0,
+        ),
+    )
+    return fit_box_top(
+        score, (nx0 * s, ny0 * s), length, width, min_confidence=MIN_CONFIDENCE_ROI, image_wh=FRAME
+    )
 
 
 def make_detectors(cfg: Config, camera: CameraModel) -> tuple[LoadDetector, TargetTracker]:

@@ -144,30 +144,52 @@ class ClassicalTargetDetector:
                 score, cy0 - y0, y1 - cy1, cx0 - x0, x1 - cx1, cv2.BORDER_CONSTANT, value=0.0
             ),
         )
-        ys, xs = np.nonzero(top)
-        pts = np.column_stack([xs + (cx0 - x0), ys + (cy0 - y0)]).astype(np.float32)
-        angle = float(cv2.minAreaRect(pts)[2])
-        best: tuple[float, float, float, float] | None = None
-        for theta in (angle, angle + 90.0):
-            fit = _best_rectangle(score, theta, length, width)
-            if best is None or fit[0] > best[0]:
-                best = (*fit, theta)
-        assert best is not None
-        value_best, cu, cv, theta = best
-        confidence = max(0.0, min(1.0, value_best / (length * width)))
-        if confidence < min_confidence:
-            return None
-        centre = (cu + x0, cv + y0)
-        corners = cv2.boxPoints((centre, (length, width), theta))
-        bx0 = max(0, math.floor(float(corners[:, 0].min())))
-        by0 = max(0, math.floor(float(corners[:, 1].min())))
-        bx1 = min(w_img, math.ceil(float(corners[:, 0].max())) + 1)
-        by1 = min(h_img, math.ceil(float(corners[:, 1].max())) + 1)
-        if bx1 <= bx0 or by1 <= by0:
-            return None
-        return TargetDetection(
-            centre_px=centre, box=(bx0, by0, bx1 - bx0, by1 - by0), confidence=confidence
+        return fit_box_top(
+            score, (x0, y0), length, width, min_confidence=min_confidence, image_wh=(w_img, h_img)
         )
+
+
+def fit_box_top(
+    score: NDArray[np.float32],
+    origin_px: tuple[int, int],
+    length: float,
+    width: float,
+    *,
+    min_confidence: float,
+    image_wh: tuple[int, int],
+) -> TargetDetection | None:
+    """The ``length`` x ``width`` [px] rectangle, at any heading, that best covers the box top
+    in ``score``: a window of the image whose pixel (0, 0) is image pixel ``origin_px``,
+    positive on the box top, about 0 where the top may be hidden (occluders, beyond the image)
+    and negative elsewhere. Its confidence is the score covered per pixel of the rectangle;
+    None below ``min_confidence`` or when the window shows no box top."""
+    ys, xs = np.nonzero(score > 0.0)
+    if len(xs) < 3:
+        return None
+    pts = np.column_stack([xs, ys]).astype(np.float32)
+    angle = float(cv2.minAreaRect(pts)[2])
+    best: tuple[float, float, float, float] | None = None
+    for theta in (angle, angle + 90.0):
+        fit = _best_rectangle(score, theta, length, width)
+        if best is None or fit[0] > best[0]:
+            best = (*fit, theta)
+    assert best is not None
+    value_best, cu, cv, theta = best
+    confidence = max(0.0, min(1.0, value_best / (length * width)))
+    if confidence < min_confidence:
+        return None
+    w_img, h_img = image_wh
+    centre = (cu + origin_px[0], cv + origin_px[1])
+    corners = cv2.boxPoints((centre, (length, width), theta))
+    bx0 = max(0, math.floor(float(corners[:, 0].min())))
+    by0 = max(0, math.floor(float(corners[:, 1].min())))
+    bx1 = min(w_img, math.ceil(float(corners[:, 0].max())) + 1)
+    by1 = min(h_img, math.ceil(float(corners[:, 1].max())) + 1)
+    if bx1 <= bx0 or by1 <= by0:
+        return None
+    return TargetDetection(
+        centre_px=centre, box=(bx0, by0, bx1 - bx0, by1 - by0), confidence=confidence
+    )
 
 
 def _best_rectangle(

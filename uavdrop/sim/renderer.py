@@ -77,8 +77,11 @@ class Segment(IntEnum):
 
     GROUND = 0
     TARGET = 1
+    """the target's chassis and the box's sides"""
     CABLE = 2
     LOAD = 3
+    TARGET_TOP = 4
+    """the box's top face, where the load is to land"""
 
 
 def _zeros3() -> Vec:
@@ -385,9 +388,10 @@ class Renderer:
                 continue
             base = CHASSIS_COLOUR_BGR if face < len(_CUBOID_FACE_IDX) else top
             colour = _shade(base, normals_I[face])
+            segment = Segment.TARGET_TOP if face == _BOX_TOP_FACE else Segment.TARGET
             if inside[k]:
-                shapes.append(_Shape(next(outlines), colour, Segment.TARGET, True))
-            elif (shape := self._polygon(quads[k], colour, Segment.TARGET)) is not None:
+                shapes.append(_Shape(next(outlines), colour, segment, True))
+            elif (shape := self._polygon(quads[k], colour, segment)) is not None:
                 shapes.append(shape)
         return shapes
 
@@ -515,6 +519,7 @@ _CUBOID_XY = np.array(_CUBOID_SIGNS * 2, dtype=float)
 # chassis faces (corners 0-7), then the box's (8-15): painted in this order
 _TARGET_FACE_IDX = np.vstack([_CUBOID_FACE_IDX, _CUBOID_FACE_IDX + 8])
 _TARGET_NORMALS = np.vstack([_CUBOID_NORMALS, _CUBOID_NORMALS])
+_BOX_TOP_FACE = len(_TARGET_FACE_IDX) - 1
 
 
 @functools.lru_cache(maxsize=8)
