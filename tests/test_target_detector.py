@@ -153,20 +153,26 @@ def test_hidden_box_is_carried_by_the_tracker_and_redetected(
 ) -> None:
     """The target drives north right behind the load's image (x = -0.36 m: on the ray from the
     camera, 0.15 m ahead of the anchor, through the load hanging 1.5 m below it). While the load
-    covers the whole box, KCF carries the track; once it reappears, the detector takes over."""
+    covers the whole box, KCF carries the ROI but those frames have no measurement (n: without
+    ``roi_check`` KCF's box would be one, see test_redetection_every_k_frames); once the box
+    reappears, the detector takes over."""
     track = tracker(camera)
     sources = []
     for k in range(30):
         sc = scene((-0.36, -0.75 + 0.05 * k), math.pi / 2, t=k / 30.0)
         frame = render(renderer, sc)
         obs = track.update(frame.image, sc.p_I, sc.R_I_B)
-        assert isinstance(obs, TargetObservation), (k, obs)
+        if isinstance(obs, NotFound):
+            assert "the tracker keeps the ROI" in obs.reason, (k, obs)
+            sources.append("n")
+            continue
         sources.append(obs.source[0])
         if obs.source == "detector":
             assert error_px(obs, frame) <= 3.0, k
     carried = "".join(sources).strip("d")
-    assert carried and set(carried) == {"t"}, "".join(sources)  # one stretch carried by KCF
+    assert carried and set(carried) == {"n"}, "".join(sources)  # one stretch carried by KCF
     assert sources[-1] == "d"
+    assert track.stats.failures == 0, "KCF itself never lost the box"
 
 
 def test_redetection_every_k_frames(camera: CameraModel, renderer: Renderer) -> None:

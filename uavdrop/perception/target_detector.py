@@ -10,8 +10,13 @@ Pipeline (:class:`TargetTracker`), one call per frame with the vehicle pose at c
 3. with ``roi_check`` the detector also looks inside the tracked ROI on every frame (cheap for
    the classical model, ~0.3 ms): KCF alone drifts onto the load, which hangs over the box and
    moves with the camera, not with the target. A ROI detection is the frame's measurement; when
-   it disagrees with KCF by more than ``drift_px`` it re-seeds KCF. When the load hides too much
-   of the box for the detector, KCF's box carries the track (partial occlusion).
+   it disagrees with KCF by more than ``drift_px`` it re-seeds KCF. When the detector finds no
+   box inside the ROI (the load hides it, or it has left the view), the frame has no
+   measurement: KCF carries the ROI to the next frame, but its box is not reported. In the
+   50-run campaign such KCF-only positions were 12-17 cm off (median; p90 0.3-0.9 m), against
+   about 1 cm for detections, and once, with the box gone out of the view, KCF held on to the
+   ground for a dozen frames and put the target 1.5 m off. Without ``roi_check`` KCF's box is
+   the measurement between checks, as in the paper.
 
 The box-top centre pixel (u_T, v_T) meets the plane z = h (``ground_point_from_pixel``) in p_T_I.
 
@@ -357,11 +362,15 @@ class TargetTracker:
             if det is not None:
                 return self._accept(image, det, tracked)
             self._since_check = 0  # the box is hidden; check again after another period
+        self._confidence *= 0.5 ** (1.0 / (2.0 * self.cfg.redetect_every_frames))
         if self.cfg.roi_check:
             det = self.detector.detect(image, size, tracked)
             if det is not None:
                 return self._accept(image, det, tracked)
-        self._confidence *= 0.5 ** (1.0 / (2.0 * self.cfg.redetect_every_frames))
+            return NotFound(
+                "the detector finds no box inside the tracker's (hidden or gone): the tracker "
+                "keeps the ROI, no measurement"
+            )
         return self._tracked_centre(tracked), tracked, "tracker"
 
     def _search(
