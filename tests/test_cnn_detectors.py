@@ -306,3 +306,30 @@ def test_segmented_top_fit_finds_the_hidden_centre(
 def test_segmented_top_fit_needs_a_top() -> None:
     seg = segmented_logits((331.3, 207.8), (84.0, 56.0), 25.0, 5.0)
     assert cnn.fit_segmented_top(seg, (100.0, 400.0), 84.0, 56.0) is None
+
+
+class _FixedNet:
+    """Stands in for CnnNet: the same outputs for any frame (a heat-map peak, no segmented
+    top, so the detector reports the heat-map's centre)."""
+
+    def __init__(self, det: np.ndarray) -> None:
+        h, w = cnn.NET_INPUT[1], cnn.NET_INPUT[0]
+        blank = np.zeros((h, w), dtype=np.uint8)
+        seg = np.zeros((cnn.SEG_CLASSES, h, w), dtype=np.float32)
+        seg[0] = 5.0  # background everywhere
+        self.outputs = cnn.NetOutputs(cable=blank, load=blank, seg=seg, det=det)
+
+    def run(self, image: np.ndarray) -> cnn.NetOutputs:
+        return self.outputs
+
+
+def test_a_weaker_peak_counts_inside_a_tracked_roi() -> None:
+    # p = sigmoid(-1) = 0.27: under the whole-frame threshold, over the ROI's
+    net = _FixedNet(heat_output([(10, 20, -1.0)]))
+    detector = cnn.CnnTargetDetector(net)  # type: ignore[arg-type]
+    frame = np.zeros((480, 640, 3), dtype=np.uint8)
+    assert cnn.DET_THRESHOLD_ROI < 1.0 / (1.0 + math.e) < cnn.DET_THRESHOLD
+    assert detector.detect(frame, BOX_PX) is None
+    found = detector.detect(frame, BOX_PX, (150, 70, 30, 30))
+    assert found is not None and found.centre_px == pytest.approx((163.5, 83.5))
+    assert detector.detect(frame, BOX_PX, (500, 350, 30, 30)) is None  # the peak is not near

@@ -82,6 +82,10 @@ NET_MEAN_DN = 100.0
 """mean brightness the net's input is scaled to [DN]"""
 DET_THRESHOLD = 0.35
 """a heat-map peak at least this high is a detection [probability]"""
+DET_THRESHOLD_ROI = 0.2
+"""inside a tracked ROI a weaker peak still counts, as the classical detector's weaker fit
+does there: the box is where KCF has it, but the load or the image's edge hides part of it
+(a top half out of the image peaks at ~0.3) [probability]"""
 _SAMPLE = (slice(None, None, 53), slice(None, None, 61))  # pixels compared to spot a new frame
 _LOAD_GROW = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
 """the load's score grown by a net-input pixel (2 frame px) all round: the net leaves the
@@ -252,10 +256,17 @@ def _score_map(score: ScoreMap) -> ScoreMap:
 class CnnTargetDetector:
     """The box top from the net's CenterNet-style head; see the module doc."""
 
-    def __init__(self, net: CnnNet | None = None, threshold: float = DET_THRESHOLD) -> None:
-        """``net`` defaults to the shipped one."""
+    def __init__(
+        self,
+        net: CnnNet | None = None,
+        threshold: float = DET_THRESHOLD,
+        roi_threshold: float = DET_THRESHOLD_ROI,
+    ) -> None:
+        """``net`` defaults to the shipped one; ``threshold`` is the heat-map's detection
+        threshold on the whole frame, ``roi_threshold`` inside a tracked ROI."""
         self.net = net or CnnNet()
         self.threshold = threshold
+        self.roi_threshold = roi_threshold
 
     def detect(
         self, image: Image, expected_size_px: tuple[float, float], roi: Rect | None = None
@@ -265,15 +276,16 @@ class CnnTargetDetector:
         A ``roi`` (the tracker's box) is searched with a margin of 3/4 of the box top's
         diagonal + 4 px all round, as the classical detector's rectangle fit does: KCF's box
         lags a fast-moving target by more than half its size, and the re-check must still find
-        the box to re-seed it. The box's size is the net's, kept between what
-        ``expected_size_px`` (the box top's length and width in pixels) allows at any heading.
+        the box to re-seed it; there a peak of ``roi_threshold`` suffices. The box's size is
+        the net's, kept between what ``expected_size_px`` (the box top's length and width in
+        pixels) allows at any heading.
         """
         length, width = expected_size_px
         if roi is not None:
             pad = math.ceil(0.75 * math.hypot(length, width)) + 4
             roi = (roi[0] - pad, roi[1] - pad, roi[2] + 2 * pad, roi[3] + 2 * pad)
         out = self.net.run(image)
-        found = decode_centre(out.det, roi, self.threshold)
+        found = decode_centre(out.det, roi, self.threshold if roi is None else self.roi_threshold)
         if found is None:
             return None
         (u, v), (bw, bh), confidence = found
