@@ -13,13 +13,13 @@ value, and the three worst runs.
 
 from __future__ import annotations
 
-import argparse
 import math
 from pathlib import Path
 
 import numpy as np
 
 from uavdrop.log.reader import read_log
+from uavdrop.sim.campaign import flight_logs_from_command_line
 
 ENDS = ("release", "search", "return", "land", "failsafe")
 """phases that end a run's tracking"""
@@ -41,15 +41,10 @@ def mean_step_deg(log_path: Path) -> float | None:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("campaigns", nargs="+", type=Path, help="campaign folders (--out)")
-    args = parser.parse_args()
-    logs = sorted(p for d in args.campaigns for p in d.glob("runs/*/flight.mcap"))
-    if not logs:
-        parser.error("no runs/*/flight.mcap below the folders given: fly the campaign with --logs")
+    logs = flight_logs_from_command_line(__doc__.splitlines()[0])
     runs = [(step, path.parent.name) for path in logs if (step := mean_step_deg(path)) is not None]
     if not runs:
-        parser.error("no run tracked for long enough")
+        raise SystemExit("no run tracked for long enough (10 control steps)")
     values = np.array([step for step, _ in runs])
     print(
         f"{len(runs)} runs: mean setpoint change per step median {np.median(values):.2f} deg, "

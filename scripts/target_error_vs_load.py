@@ -13,7 +13,6 @@ median and p90 of the horizontal error [m], median vehicle height [m].
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import math
 from pathlib import Path
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from uavdrop.log.reader import read_log
+from uavdrop.sim.campaign import flight_logs_from_command_line
 
 BINS_PX = (0, 20, 40, 60, 90, 150, 1000)
 """edges of the load-to-target image distance bins [px]"""
@@ -43,12 +43,7 @@ def frame_errors(log_path: Path) -> list[tuple[float, float, float]]:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("campaigns", nargs="+", type=Path, help="campaign folders (--out)")
-    args = parser.parse_args()
-    logs = sorted(p for d in args.campaigns for p in d.glob("runs/*/flight.mcap"))
-    if not logs:
-        parser.error("no runs/*/flight.mcap below the folders given: fly the campaign with --logs")
+    logs = flight_logs_from_command_line(__doc__.splitlines()[0])
     rows = np.array([row for path in logs for row in frame_errors(path)])
     print(f"{len(logs)} flight logs, {len(rows)} frames with the load and the target")
     for lo, hi in itertools.pairwise(BINS_PX):

@@ -9,7 +9,7 @@ from campaign_rig import write_quick
 
 from uavdrop.log import topics
 from uavdrop.log.reader import read_log
-from uavdrop.sim.campaign import RUN_LOG, CampaignSpec, run_campaign
+from uavdrop.sim.campaign import RUN_LOG, CampaignSpec, flight_logs_from_command_line, run_campaign
 from uavdrop.sim.campaign_report import refly_command, write_report
 
 
@@ -50,3 +50,22 @@ def test_without_logs_the_refly_command_records_none() -> None:
     assert refly_command(record, "c.toml") == (
         "uavdrop fly mission --sim --fast --seed 3 --scenario s/3.toml --config c.toml --no-log"
     )
+
+
+def test_scripts_find_the_flight_logs_of_campaign_folders(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for seed in ("12", "3"):
+        (tmp_path / "c" / "runs" / seed).mkdir(parents=True)
+        (tmp_path / "c" / "runs" / seed / "flight.mcap").write_bytes(b"")
+    (tmp_path / "c" / "runs" / "12" / "summary.json").write_text("{}")
+    monkeypatch.setattr("sys.argv", ["script", str(tmp_path / "c")])
+    logs = flight_logs_from_command_line("test")
+    assert [p.parent.name for p in logs] == ["12", "3"] and all(
+        p.name == "flight.mcap" for p in logs
+    )
+    monkeypatch.setattr("sys.argv", ["script", str(tmp_path / "empty")])
+    with pytest.raises(SystemExit) as exit_info:
+        flight_logs_from_command_line("test")
+    assert exit_info.value.code == 2
+    assert "fly the campaign with --logs" in capsys.readouterr().err

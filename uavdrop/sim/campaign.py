@@ -147,6 +147,19 @@ class RunParams:
         }
 
 
+def flight_logs_from_command_line(description: str) -> list[Path]:
+    """For scripts that read campaigns flown with ``--logs``: the command line's campaign
+    folders (``--out``) and their runs' flight logs, ``DIR/runs/<seed>/flight.mcap``, sorted;
+    exits with a usage error (status 2) when the folders hold none."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("campaigns", nargs="+", type=Path, help="campaign folders (--out)")
+    args = parser.parse_args()
+    logs = sorted(p for d in args.campaigns for p in Path(d).glob(f"runs/*/{RUN_LOG}"))
+    if not logs:
+        parser.error(f"no runs/*/{RUN_LOG} below the folders given: fly the campaign with --logs")
+    return logs
+
+
 def check_ranges(cfg: CampaignConfig) -> None:
     """Refuse a ``[campaign]`` range whose low end exceeds its high end (naming the key)."""
     bad = [
