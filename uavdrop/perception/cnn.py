@@ -331,21 +331,9 @@ def fit_segmented_top(
     score = cv2.resize(
         score_net, ((cx1 - cx0) * s, (cy1 - cy0) * s), interpolation=cv2.INTER_LINEAR
     )
-    # beyond the image the top may go on: unknown, as in the classical fit
-    score = cast(
-        NDArray[np.float32],
-        cv2.copyMakeBorder(
-            score,
-            (cy0 - ny0) * s,
-            (ny1 - cy1) * s,
-            (cx0 - nx0) * s,
-            (nx1 - cx1) * s,
-            cv2.BORDER_CONSTANT,
-            value=0.0,
-        ),
-    )
+    window = (nx0 * s, ny0 * s, nx1 * s, ny1 * s)
     return fit_box_top(
-        score, (nx0 * s, ny0 * s), length, width, min_confidence=MIN_CONFIDENCE_ROI, image_wh=FRAME
+        score, window, length, width, min_confidence=MIN_CONFIDENCE_ROI, image_wh=FRAME
     )
 
 

@@ -141,22 +141,21 @@ class ClassicalTargetDetector:
         occluder = (cv2.inRange(hsv, self._load_lo, self._load_hi) > 0) | (
             value <= self.cfg.cable_max_value_dn
         )
-        # +1 box top, 0 unknown (occluded or beyond the image), -1 anything else
+        # +1 box top, 0 unknown (occluded), -1 anything else
         score = np.where(top, 1.0, np.where(occluder, 0.0, -1.0)).astype(np.float32)
-        score = cast(
-            NDArray[np.float32],
-            cv2.copyMakeBorder(
-                score, cy0 - y0, y1 - cy1, cx0 - x0, x1 - cx1, cv2.BORDER_CONSTANT, value=0.0
-            ),
-        )
         return fit_box_top(
-            score, (x0, y0), length, width, min_confidence=min_confidence, image_wh=(w_img, h_img)
+            score,
+            (x0, y0, x1, y1),
+            length,
+            width,
+            min_confidence=min_confidence,
+            image_wh=(w_img, h_img),
         )
 
 
 def fit_box_top(
     score: NDArray[np.float32],
-    origin_px: tuple[int, int],
+    window_px: tuple[int, int, int, int],
     length: float,
     width: float,
     *,
@@ -164,10 +163,25 @@ def fit_box_top(
     image_wh: tuple[int, int],
 ) -> TargetDetection | None:
     """The ``length`` x ``width`` [px] rectangle, at any heading, that best covers the box top
-    in ``score``: a window of the image whose pixel (0, 0) is image pixel ``origin_px``,
-    positive on the box top, about 0 where the top may be hidden (occluders, beyond the image)
-    and negative elsewhere. Its confidence is the score covered per pixel of the rectangle;
-    None below ``min_confidence`` or when the window shows no box top."""
+    in the image window ``window_px`` = (x0, y0, x1, y1), which may reach beyond the image.
+    ``score`` covers the window's part inside the image: positive on the box top, about 0 where
+    the top may be hidden (occluders) and negative elsewhere; beyond the image counts 0 too.
+    The confidence is the score covered per pixel of the rectangle; None below
+    ``min_confidence`` or when the window shows no box top."""
+    w_img, h_img = image_wh
+    x0, y0, x1, y1 = window_px
+    score = cast(
+        NDArray[np.float32],
+        cv2.copyMakeBorder(
+            score,
+            max(0, -y0),
+            max(0, y1 - h_img),
+            max(0, -x0),
+            max(0, x1 - w_img),
+            cv2.BORDER_CONSTANT,
+            value=0.0,
+        ),
+    )
     ys, xs = np.nonzero(score > 0.0)
     if len(xs) < 3:
         return None
@@ -183,8 +197,7 @@ def fit_box_top(
     confidence = max(0.0, min(1.0, value_best / (length * width)))
     if confidence < min_confidence:
         return None
-    w_img, h_img = image_wh
-    centre = (cu + origin_px[0], cv + origin_px[1])
+    centre = (cu + x0, cv + y0)
     corners = cv2.boxPoints((centre, (length, width), theta))
     bx0 = max(0, math.floor(float(corners[:, 0].min())))
     by0 = max(0, math.floor(float(corners[:, 1].min())))
