@@ -125,8 +125,11 @@ class ApproachReference:
     ) -> tuple[float, float]:
         """e_ddot of the module doc for the offset (ex, ey), its rate (vx, vy) and a_T."""
         w = self.omega_rps
-        cx, cy = _clip(-0.5 * w * ex, -0.5 * w * ey, self.speed_mps)
-        excess = max(0.0, math.hypot(vx, vy) - math.hypot(cx, cy))
+        wanted = 0.5 * w * math.hypot(ex, ey)  # closing speed before its cap
+        closing = min(wanted, self.speed_mps)
+        k = -0.5 * w if wanted <= self.speed_mps else -closing / math.hypot(ex, ey)
+        cx, cy = k * ex, k * ey
+        excess = max(0.0, math.hypot(vx, vy) - closing)
         limit = min(self.brake_mps2, self.accel_mps2 + self._brake_gain * excess)
         ax, ay = _clip(a_T[0] + 2.0 * w * (cx - vx), a_T[1] + 2.0 * w * (cy - vy), limit)
         return ax - a_T[0], ay - a_T[1]
