@@ -312,11 +312,12 @@ class _FixedNet:
     """Stands in for CnnNet: the same outputs for any frame (a heat-map peak, no segmented
     top, so the detector reports the heat-map's centre)."""
 
-    def __init__(self, det: np.ndarray) -> None:
+    def __init__(self, det: np.ndarray, seg: np.ndarray | None = None) -> None:
         h, w = cnn.NET_INPUT[1], cnn.NET_INPUT[0]
         blank = np.zeros((h, w), dtype=np.uint8)
-        seg = np.zeros((cnn.SEG_CLASSES, h, w), dtype=np.float32)
-        seg[0] = 5.0  # background everywhere
+        if seg is None:
+            seg = np.zeros((cnn.SEG_CLASSES, h, w), dtype=np.float32)
+            seg[0] = 5.0  # background everywhere
         self.outputs = cnn.NetOutputs(cable=blank, load=blank, seg=seg, det=det)
 
     def run(self, image: np.ndarray) -> cnn.NetOutputs:
@@ -333,3 +334,14 @@ def test_a_weaker_peak_counts_inside_a_tracked_roi() -> None:
     found = detector.detect(frame, BOX_PX, (150, 70, 30, 30))
     assert found is not None and found.centre_px == pytest.approx((163.5, 83.5))
     assert detector.detect(frame, BOX_PX, (500, 350, 30, 30)) is None  # the peak is not near
+
+
+def test_the_detector_reports_the_fitted_top_with_the_heat_maps_confidence() -> None:
+    # the heat-map peaks at (163.5, 83.5), 10 px off a top the load half hides at (170.2, 90.6)
+    centre = (170.2, 90.6)
+    seg = segmented_logits(centre, (84.0, 56.0), 25.0, 0.6)
+    detector = cnn.CnnTargetDetector(_FixedNet(heat_output([(10, 20, 3.0)]), seg))  # type: ignore[arg-type]
+    found = detector.detect(np.zeros((480, 640, 3), dtype=np.uint8), (84.0, 56.0))
+    assert found is not None
+    assert math.dist(found.centre_px, centre) <= 1.5
+    assert found.confidence == pytest.approx(1.0 / (1.0 + math.exp(-3.0)))
