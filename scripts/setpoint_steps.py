@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uavdrop.log import topics
 from uavdrop.log.reader import read_log
 from uavdrop.sim.campaign import flight_logs_from_command_line
 
@@ -28,13 +29,13 @@ ENDS = ("release", "search", "return", "land", "failsafe")
 def mean_step_deg(log_path: Path) -> float | None:
     """Mean |roll and pitch setpoint change| per control step while tracking [deg]."""
     log = read_log(log_path)
-    phases = [(m["t"], m["phase"]) for m in log["/phase"].messages]
+    phases = [(m["t"], m["phase"]) for m in log[topics.PHASE].messages]
     starts = [t for t, phase in phases if phase == "track"]
     if not starts:
         return None
     t0 = starts[0]
     t1 = min((t for t, phase in phases if phase in ENDS and t > t0), default=math.inf)
-    steps = [(m["roll"], m["pitch"]) for m in log["/setpoint"].messages if t0 < m["t"] < t1]
+    steps = [(m["roll"], m["pitch"]) for m in log[topics.SETPOINT].messages if t0 < m["t"] < t1]
     if len(steps) < 10:
         return None
     return float(np.degrees(np.abs(np.diff(np.array(steps), axis=0)).mean()))

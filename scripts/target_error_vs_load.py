@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uavdrop.log import topics
 from uavdrop.log.reader import read_log
 from uavdrop.sim.campaign import flight_logs_from_command_line
 
@@ -29,10 +30,10 @@ BINS_PX = (0, 20, 40, 60, 90, 150, 1000)
 def frame_errors(log_path: Path) -> list[tuple[float, float, float]]:
     """(load-target distance [px], horizontal target error [m], vehicle height [m]) per frame."""
     log = read_log(log_path)
-    truth = log["/truth/target"].messages
+    truth = log[topics.TRUTH_TARGET].messages
     t_truth = np.array([m["t"] for m in truth])
     rows = []
-    for m in log["/perception"].messages:
+    for m in log[topics.PERCEPTION].messages:
         if m["p_T_I"] is None or m["load_px"] is None:
             continue
         j = min(int(np.searchsorted(t_truth, m["t"])), len(truth) - 1)
