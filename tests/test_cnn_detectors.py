@@ -314,11 +314,10 @@ class _FixedNet:
 
     def __init__(self, det: np.ndarray, seg: np.ndarray | None = None) -> None:
         h, w = cnn.NET_INPUT[1], cnn.NET_INPUT[0]
-        blank = np.zeros((h, w), dtype=np.uint8)
         if seg is None:
             seg = np.zeros((cnn.SEG_CLASSES, h, w), dtype=np.float32)
             seg[0] = 5.0  # background everywhere
-        self.outputs = cnn.NetOutputs(cable=blank, load=blank, seg=seg, det=det)
+        self.outputs = cnn.NetOutputs(seg=seg, det=det)
 
     def run(self, image: np.ndarray) -> cnn.NetOutputs:
         return self.outputs

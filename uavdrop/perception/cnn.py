@@ -6,7 +6,7 @@ records how). It sees the frame shrunk to 320x240 with its brightness normalised
 auto-exposure) and gives, from one shared encoder:
 
 - background, cable, load and box-top logits per pixel of its input (``seg``), whose cable and
-  load probabilities :class:`CnnCableSegmenter` (a
+  load masks (where each is the most likely class) :class:`CnnCableSegmenter` (a
   :class:`~uavdrop.perception.detection.CableSegmenter`) enlarges to the frame; the load
   detector then fits the cable and finds the load on them;
 - a CenterNet-style head (``det``) on an 80x60 grid (one cell is ``DET_STRIDE_PX`` frame
@@ -182,10 +182,6 @@ def load_net(path: Path) -> cv2.dnn.Net:
 class NetOutputs:
     """The net's outputs for one frame."""
 
-    cable: ScoreMap
-    """(240, 320) cable probability x 255 per pixel of the net's input"""
-    load: ScoreMap
-    """(240, 320) load probability x 255"""
     seg: NDArray[np.float32]
     """(4, 240, 320) the class logits: background, cable, load, box top"""
     det: NDArray[np.float32]
@@ -213,44 +209,45 @@ class CnnNet:
             return last[2]
         self._net.setInput(blob(net_input(image)))
         seg, det = (np.asarray(o, dtype=np.float32)[0] for o in self._net.forward(list(OUTPUTS)))
-        cable, load = _class_scores(seg)
-        out = NetOutputs(cable=cable, load=load, seg=seg, det=det)
+        out = NetOutputs(seg=seg, det=det)
         self._last = (image, image[_SAMPLE].copy(), out)
         return out
 
 
 class CnnCableSegmenter:
-    """Cable and load scores from the net; see the module doc."""
+    """Cable and load masks from the net; see the module doc."""
 
     def __init__(self, net: CnnNet | None = None) -> None:
         """``net`` defaults to the shipped one."""
         self.net = net or CnnNet()
 
     def segment(self, image: Image) -> CableSegmentation:
-        """Cable and load scores (probability x 255) of a 640x480 BGR frame, at its size."""
-        out = self.net.run(image)
-        load = cast(ScoreMap, cv2.dilate(out.load, _LOAD_GROW))
-        return CableSegmentation(cable=_score_map(out.cable), load=_score_map(load))
+        """Cable and load masks (0 or 255) of a 640x480 BGR frame, at its size."""
+        cable, load = _class_masks(self.net.run(image).seg)
+        load = cast(ScoreMap, cv2.dilate(load, _LOAD_GROW))
+        return CableSegmentation(cable=_to_frame(cable), load=_to_frame(load))
 
 
-def _class_scores(logits: NDArray[np.float32]) -> tuple[ScoreMap, ScoreMap]:
-    """Cable and load scores of (4, H, W) background, cable, load and box-top logits: each
-    class's probability against the strongest of the others, x 255 (at least
-    ``SCORE_THRESHOLD`` exactly where it is the most likely class; the training's class weights
-    leave a thin cable the most likely class at softmax probabilities below one half)."""
+def _class_masks(logits: NDArray[np.float32]) -> tuple[ScoreMap, ScoreMap]:
+    """Cable and load masks (255 where the class is the most likely, else 0) of (4, H, W)
+    background, cable, load and box-top logits.
+
+    A class's probability against the strongest of the others reaches one half exactly where
+    it is the most likely class; the training's class weights leave a thin cable the most
+    likely class at softmax probabilities below one half. The load detector only asks
+    whether a score reaches ``SCORE_THRESHOLD`` (one half): these masks answer it without
+    the probabilities."""
     background, cable, load, top = logits
-    ground = np.maximum(background, top)
-    return _against(cable, np.maximum(ground, load)), _against(load, np.maximum(ground, cable))
+    ground = cv2.max(background, top)
+    return (
+        cast(ScoreMap, cv2.compare(cable, cv2.max(ground, load), cv2.CMP_GE)),
+        cast(ScoreMap, cv2.compare(load, cv2.max(ground, cable), cv2.CMP_GE)),
+    )
 
 
-def _against(logit: NDArray[np.float32], rival: NDArray[np.float32]) -> ScoreMap:
-    """255 / (1 + exp(rival - logit)) as uint8 (the difference clipped at 80: no overflow)."""
-    e = cv2.exp(np.minimum(rival - logit, 80.0))
-    return cast(ScoreMap, cv2.convertScaleAbs(255.0 / (1.0 + e)))
-
-
-def _score_map(score: ScoreMap) -> ScoreMap:
-    return cast(ScoreMap, cv2.resize(score, FRAME, interpolation=cv2.INTER_NEAREST))
+def _to_frame(mask: ScoreMap) -> ScoreMap:
+    """A (240, 320) map of the net's input at the frame's size, each pixel 2x2 frame pixels."""
+    return cast(ScoreMap, cv2.resize(mask, FRAME, interpolation=cv2.INTER_NEAREST))
 
 
 class CnnTargetDetector:
