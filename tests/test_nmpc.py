@@ -19,7 +19,7 @@ from uavdrop.control.nmpc import (
     sample_prediction,
     shift_plan,
 )
-from uavdrop.control.nmpc_problem import OcpSpec
+from uavdrop.control.nmpc_problem import OcpSpec, stage_linearisation, stage_parameters
 from uavdrop.control.nmpc_reference import PlanScorer, ReferenceSolver
 from uavdrop.control.nmpc_rti import RtiStep
 from uavdrop.model import dynamics as dyn
@@ -346,3 +346,48 @@ def test_yaw_far_from_psi_des_turns_the_short_way(interpreted: NmpcController) -
 def test_spec_refuses_a_horizon_too_short(cfg: Config) -> None:
     with pytest.raises(ValueError, match="stages"):
         OcpSpec.from_config(cfg, stages=1)
+
+
+def with_rate_weight(cfg: Config, weight: float) -> Config:
+    """``cfg`` with R_rate = weight on roll and pitch, none on yaw and climb."""
+    return dataclasses.replace(
+        cfg, nmpc=dataclasses.replace(cfg.nmpc, r_rate=(weight, weight, 0.0, 0.0))
+    )
+
+
+@pytest.mark.parametrize("rate_on", [True, False], ids=["input-in-force", "none-in-force"])
+def test_stage_cost_adds_the_weighted_change_of_the_first_input(cfg: Config, rate_on: bool) -> None:
+    """Load on its reference, level, at rest: the stage cost is R d^2 + R_rate (d - d_prev)^2."""
+    spec = OcpSpec.from_config(with_rate_weight(cfg, 7.0))
+    x = hover_at(TARGET_Z + spec.z_des_m + spec.model.cable_length_m)
+    p_t = np.array([[0.0, 0.0, TARGET_Z]])
+    u_prev = spec.u_level + np.array([-0.05, 0.02, 0.0, 0.0])
+    par = stage_parameters(spec, p_t, np.zeros((1, 3)), u_prev if rate_on else None)
+    d = np.array([0.1, -0.2, 0.0, 0.0])
+    cost = float(stage_linearisation(spec)(x, spec.u_level + d, par[0])[8])
+    r_roll, r_pitch = spec.r[0], spec.r[1]
+    expected = r_roll * 0.1**2 + r_pitch * 0.2**2
+    if rate_on:
+        expected += 7.0 * ((0.1 + 0.05) ** 2 + (-0.2 - 0.02) ** 2)
+    assert cost == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["compiled", "interpreted"])
+def test_rate_weight_holds_the_first_input_to_the_one_in_force(
+    cfg: Config, cold_cache: Path, backend: str
+) -> None:
+    """A 3 m offset asks for a large tilt; R_rate pulls u_0 to u_prev, by ~1/R_rate when large."""
+    if backend == "compiled" and not nmpc_codegen.compiler_available():
+        pytest.skip("no C compiler")
+    gaps = {}
+    for weight in (0.0, 1e4, 1e5):
+        ctl = NmpcController(single_iteration(with_rate_weight(cfg, weight)), backend=backend)
+        x0 = hover_at(TARGET_Z + ctl.spec.z_des_m + 1.5)
+        p_t, v_t = targets(ctl, 0.0, (3.0, 0.0), (0, 0))
+        u_prev = ctl.spec.u_level.copy()
+        res = ctl.solve(x0, p_t, v_t, u_prev=u_prev)
+        assert res.status == NmpcStatus.OK
+        gaps[weight] = float(np.abs(res.u[:2] - u_prev[:2]).max())
+    assert gaps[0.0] > 0.1  # rad: the offset alone tilts hard
+    assert gaps[1e4] < 0.1 * gaps[0.0]
+    assert gaps[1e4] / gaps[1e5] == pytest.approx(10.0, rel=0.1)

@@ -180,6 +180,11 @@ class NmpcConfig:
     r: tuple[float, float, float, float] = spec(
         "weights R on roll_ref, pitch_ref, yaw_ref [1/rad^2] and climb_ref [s^2/m^2]", ge=0
     )
+    r_rate: tuple[float, float, float, float] = spec(
+        "weights on the first input's change from the one in force, roll, pitch, yaw [1/rad^2] "
+        "and climb [s^2/m^2]",
+        ge=0,
+    )
     terminal_scale: float = spec("terminal cost J_t(t_p) as a multiple of the stage cost [-]", ge=0)
     max_iterations: int = spec(
         "SQP iterations per control step (1 = real-time iteration) [-]", ge=1, le=100

@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from uavdrop.config import Config
 from uavdrop.control.nmpc_codegen import CodegenError, compiler_available
-from uavdrop.control.nmpc_problem import OcpSpec
+from uavdrop.control.nmpc_problem import OcpSpec, stage_parameters
 from uavdrop.control.nmpc_rti import CompiledRti, InterpretedRti, RtiBackend
 from uavdrop.model import dynamics
 from uavdrop.model.dynamics import IYAW, NX
@@ -108,6 +108,7 @@ class SolveRecord:
     x0: Vec
     p_T: Vec
     v_T: Vec
+    u_prev: Vec | None
     result: NmpcResult
 
 
@@ -220,27 +221,46 @@ class NmpcController:
         self._warm = False
         self._failures = 0
 
-    def solve(self, x0: Vec, p_T: Vec, v_T: Vec, *, shift_s: float | None = None) -> NmpcResult:
+    def solve(
+        self,
+        x0: Vec,
+        p_T: Vec,
+        v_T: Vec,
+        *,
+        shift_s: float | None = None,
+        u_prev: Vec | None = None,
+    ) -> NmpcResult:
         """One control step from state x0 (13,) with target samples p_T, v_T ((N+1, 3), I).
 
         ``shift_s`` is the time since the previous call [s] (default dt): the previous plan is
-        moved by that much to warm-start this one.
+        moved by that much to warm-start this one. ``u_prev`` (4,) is the input in force, from
+        which ``[nmpc] r_rate`` weighs the first input's change (None: no such cost).
         """
-        result = self._solve(x0, p_T, v_T, shift_s)
+        u_prev = None if u_prev is None else _checked(u_prev, (4,), "u_prev").copy()
+        result = self._solve(x0, p_T, v_T, shift_s, u_prev)
         records = _RECORDS.get()
         if records is not None:
             records.append(
                 SolveRecord(
-                    self.spec.stages, np.array(x0, float), np.array(p_T), np.array(v_T), result
+                    self.spec.stages,
+                    np.array(x0, float),
+                    np.array(p_T),
+                    np.array(v_T),
+                    u_prev,
+                    result,
                 )
             )
         return result
 
-    def _solve(self, x0: Vec, p_T: Vec, v_T: Vec, shift_s: float | None) -> NmpcResult:
+    def _solve(
+        self, x0: Vec, p_T: Vec, v_T: Vec, shift_s: float | None, u_prev: Vec | None
+    ) -> NmpcResult:
         start = time.perf_counter()
         n = self.spec.stages
         x0 = _checked(x0, (NX,), "x0")
-        par = np.hstack([_checked(p_T, (n + 1, 3), "p_T"), _checked(v_T, (n + 1, 3), "v_T")])
+        par = stage_parameters(
+            self.spec, _checked(p_T, (n + 1, 3), "p_T"), _checked(v_T, (n + 1, 3), "v_T"), u_prev
+        )
         shift = 1.0 if shift_s is None else shift_s / self.spec.dt_s
         if not math.isfinite(shift) or shift < 0.0:
             raise ValueError(f"shift_s = {shift_s!r}: must be a finite time >= 0 [s]")

@@ -43,8 +43,8 @@ SETTLE_SOLVES = 1
 FLIGHT_STAGES = (20, 40)
 """horizons the flight benchmark flies, one flight each"""
 
-Sample = tuple[Vec, Vec, Vec, Vec, Vec]
-"""(x0, p_T, v_T, x_plan, u_plan) of one real-time step"""
+Sample = tuple[Vec, Vec, Vec, Vec | None, Vec, Vec]
+"""(x0, p_T, v_T, u_prev, x_plan, u_plan) of one real-time step"""
 
 
 def step_times(times_ms: Sequence[float]) -> dict[str, float]:
@@ -69,11 +69,11 @@ def cost_gap(spec: OcpSpec, samples: Sequence[Sample]) -> tuple[float, float]:
     ref, scorer = ReferenceSolver(spec), PlanScorer(spec)
     rti_total = ref_total = 0.0
     worst = 0.0
-    for x0, p_t, v_t, x_plan, u_plan in samples:
-        best = ref.solve(x0, p_t, v_t, x_plan, u_plan)
+    for x0, p_t, v_t, u_prev, x_plan, u_plan in samples:
+        best = ref.solve(x0, p_t, v_t, x_plan, u_plan, u_prev=u_prev)
         if not best.success:
             continue
-        rti = scorer.rollout_cost(x0, u_plan, p_t, v_t)
+        rti = scorer.rollout_cost(x0, u_plan, p_t, v_t, u_prev)
         rti_total += rti
         ref_total += best.cost
         worst = max(worst, 100.0 * (rti - best.cost) / max(best.cost, 1e-12))
@@ -139,7 +139,7 @@ def bench_nmpc_flight(
     picked = _spread(mine, gap_samples)
     gap, worst = cost_gap(
         OcpSpec.from_config(scenario.config),
-        [(r.x0, r.p_T, r.v_T, r.result.x_plan, r.result.u_plan) for r in picked],
+        [(r.x0, r.p_T, r.v_T, r.u_prev, r.result.x_plan, r.result.u_plan) for r in picked],
     )
     return {
         **step_times([r.result.solve_ms for r in mine]),
@@ -220,16 +220,18 @@ def bench_nmpc_steps(
     times_ms, samples = [], []
     limit_hits = fallbacks = bounded = 0
     every = max(1, n_steps // GAP_SAMPLES)
+    u_prev: Vec | None = None
     for k in range(n_steps):
         p_t, v_t = _circle(ctl.stage_times(k * dt), height)
-        res = ctl.solve(x, p_t, v_t)
+        res = ctl.solve(x, p_t, v_t, u_prev=u_prev)
         times_ms.append(res.solve_ms)
         limit_hits += res.limit_hit
         fallbacks += res.fallback
         bounded += res.qp_iterations > 0
         if k % every == 0 and not res.fallback:
-            samples.append((x.copy(), p_t, v_t, res.x_plan, res.u_plan))
+            samples.append((x.copy(), p_t, v_t, u_prev, res.x_plan, res.u_plan))
         x = dynamics.predict_state(x, res.u, dt, spec.model)
+        u_prev = res.u
     gap, worst = cost_gap(spec, samples)
     return {
         **step_times(times_ms),

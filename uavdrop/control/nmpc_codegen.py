@@ -28,6 +28,7 @@ import casadi as ca
 
 from uavdrop.control.nmpc_problem import (
     BOUNDED_INPUTS,
+    NP,
     OcpSpec,
     stage_linearisation,
     terminal_linearisation,
@@ -54,7 +55,7 @@ DRIVER_SOURCE = r"""
 
 #define NX 13
 #define NU 4
-#define NP 6
+#define NP @NP@
 #define NB @NB@
 #define BOUND_TOL 1e-6
 static int IDXBU[NB] = {@IDXBU@};
@@ -297,8 +298,10 @@ def generate_sources(spec: OcpSpec) -> dict[str, str]:
         gen.generate(tmp + os.sep)
         model_c = (Path(tmp) / f"{MODEL_BASENAME}.c").read_text()
         model_h = (Path(tmp) / f"{MODEL_BASENAME}.h").read_text()
-    driver = DRIVER_SOURCE.replace("@NB@", str(len(BOUNDED_INPUTS))).replace(
-        "@IDXBU@", ", ".join(map(str, BOUNDED_INPUTS))
+    driver = (
+        DRIVER_SOURCE.replace("@NB@", str(len(BOUNDED_INPUTS)))
+        .replace("@IDXBU@", ", ".join(map(str, BOUNDED_INPUTS)))
+        .replace("@NP@", str(NP))
     )
     return {f"{MODEL_BASENAME}.c": model_c, f"{MODEL_BASENAME}.h": model_h, "rti.c": driver}
 

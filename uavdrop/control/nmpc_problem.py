@@ -2,14 +2,18 @@
 
 Decision variables per stage k = 0..N-1: the state x_k (13) and input u_k (4) of
 :mod:`uavdrop.model.dynamics`, plus x_N; x_{k+1} = F(x_k, u_k) is one RK4 step of Eq. 7 over
-dt. Stage parameters ``ptv_k = [p_T(t_k) (3) m, v_T(t_k) (3) m/s]`` in I carry the predicted
-target at ``t_k = t_0 + k dt``.
+dt. Stage parameters ``ptv_k = [p_T(t_k) (3) m, v_T(t_k) (3) m/s, u_prev (4), rate_on (1)]``
+carry the predicted target in I at ``t_k = t_0 + k dt`` and the input in force with a 0/1 flag
+that switches the input-rate cost on (:func:`stage_parameters` builds them).
 
 The cost is a sum of squares, which gives the Gauss-Newton Hessian for free:
 
 * stage k: ``J_p + J_v + J_o + J_L + ||u_k - u_level||_R^2`` (Eq. 15), with the load position
   ``p + l n`` and velocity ``v + l J eta_dot_L``, the height offset z_des above the target's
   box top and ``J_o`` on ``(phi, theta, psi - psi_des)``;
+* stage 0 only: ``||u_0 - u_prev||_{R_rate}^2``, the change of the setpoint from the one in
+  force (not in the paper). Eq. 15's R weighs the input, not its change, and the real-time
+  iteration's first input can then jump between control steps;
 * terminal: ``terminal_scale * (J_p + J_v + J_o + J_L)(x_N)``.
 
 ``u_level = (0, 0, psi_des, 0)``: R penalises the input's departure from a level hold at
@@ -27,14 +31,18 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from numpy.typing import NDArray
 
 from uavdrop.config import Config
 from uavdrop.model.dynamics import NU, NX, ModelParams, load_state_casadi, rhs_casadi, rk4
+from uavdrop.model.frames import wrap_pi
 
-NP = 6
-"""stage parameters: p_T (3), v_T (3)"""
-NR_STAGE = 17
-"""residuals per stage: e_p, e_v, e_o (3 each), eta_L, eta_dot_L (2 each), inputs (4)"""
+Vec = NDArray[np.float64]
+
+NP = 11
+"""stage parameters: p_T (3), v_T (3), u_prev (4), rate_on (1)"""
+NR_STAGE = 21
+"""residuals per stage: e_p, e_v, e_o (3 each), eta_L, eta_dot_L (2 each), inputs, rates (4 each)"""
 BOUNDED_INPUTS = (0, 1, 3)
 """inputs with bounds (the set U): roll, pitch, climb rate; the yaw reference is free"""
 
@@ -53,6 +61,7 @@ class OcpSpec:
     q_o: tuple[float, float, float]
     q_l: tuple[float, float, float, float]
     r: tuple[float, float, float, float]
+    r_rate: tuple[float, float, float, float]
     terminal_scale: float
     max_tilt_rad: float
     max_climb_mps: float
@@ -75,6 +84,7 @@ class OcpSpec:
             q_o=n.q_o,
             q_l=n.q_l,
             r=n.r,
+            r_rate=n.r_rate,
             terminal_scale=n.terminal_scale,
             max_tilt_rad=cfg.vehicle.max_tilt_rad,
             max_climb_mps=cfg.vehicle.max_climb_mps,
@@ -97,6 +107,22 @@ class OcpSpec:
         return np.array([0.0, 0.0, self.psi_des_rad, 0.0])
 
 
+def stage_parameters(spec: OcpSpec, p_T: Vec, v_T: Vec, u_prev: Vec | None) -> Vec:
+    """The stage parameters (N+1, NP) for target samples p_T, v_T ((N+1, 3), I) [m, m/s].
+
+    ``u_prev`` (4,) is the input in force [rad, m/s]: stage 0 pays R_rate for departing from
+    it (its yaw is taken within pi of psi_des, as the problem does not wrap angles). ``None``
+    (nothing in force yet) leaves the rate cost off.
+    """
+    par = np.zeros((p_T.shape[0], NP))
+    par[:, 0:3], par[:, 3:6] = p_T, v_T
+    if u_prev is not None:
+        u = np.array(u_prev, dtype=float)
+        u[2] = spec.psi_des_rad + wrap_pi(float(u[2]) - spec.psi_des_rad)
+        par[0, 6:10], par[0, 10] = u, 1.0
+    return par
+
+
 def _state_residual(spec: OcpSpec, x: ca.SX, ptv: ca.SX) -> ca.SX:
     """Weighted residuals of J_p, J_v, J_o, J_L (13 x 1): their squares sum to the costs."""
     p_l, v_l = (typing.cast(ca.SX, e) for e in load_state_casadi(x, spec.model))
@@ -109,9 +135,10 @@ def _state_residual(spec: OcpSpec, x: ca.SX, ptv: ca.SX) -> ca.SX:
 
 
 def stage_residual(spec: OcpSpec, x: ca.SX, u: ca.SX, ptv: ca.SX) -> ca.SX:
-    """Weighted stage residuals (17 x 1) of Eq. 15 plus the input cost."""
+    """Weighted stage residuals (21 x 1) of Eq. 15, the input cost and the input-rate cost."""
     e_u = np.sqrt(np.asarray(spec.r)) * (u - spec.u_level)
-    out: ca.SX = ca.vertcat(_state_residual(spec, x, ptv), e_u)
+    e_rate = ptv[10] * np.sqrt(np.asarray(spec.r_rate)) * (u - ptv[6:10])
+    out: ca.SX = ca.vertcat(_state_residual(spec, x, ptv), e_u, e_rate)
     return out
 
 

@@ -15,7 +15,13 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from uavdrop.control.nmpc_problem import NP, OcpSpec, discrete_dynamics, trajectory_cost
+from uavdrop.control.nmpc_problem import (
+    NP,
+    OcpSpec,
+    discrete_dynamics,
+    stage_parameters,
+    trajectory_cost,
+)
 from uavdrop.model.dynamics import IYAW, NU, NX
 from uavdrop.model.frames import wrap_pi
 
@@ -68,15 +74,25 @@ class ReferenceSolver:
         self._ng = NX * (n + 1)
 
     def solve(
-        self, x0: Vec, p_T: Vec, v_T: Vec, x_guess: Vec | None = None, u_guess: Vec | None = None
+        self,
+        x0: Vec,
+        p_T: Vec,
+        v_T: Vec,
+        x_guess: Vec | None = None,
+        u_guess: Vec | None = None,
+        *,
+        u_prev: Vec | None = None,
     ) -> ReferenceResult:
-        """Converge from x0 (13,) for targets (N+1, 3); guesses default to holding x0 level."""
+        """Converge from x0 (13,) for targets (N+1, 3); guesses default to holding x0 level.
+
+        ``u_prev`` is the input in force, as for :meth:`NmpcController.solve`.
+        """
         n, spec = self.spec.stages, self.spec
         x0 = np.array(x0, dtype=float)
         x0[IYAW] = spec.psi_des_rad + wrap_pi(float(x0[IYAW]) - spec.psi_des_rad)
         xg = np.tile(x0, (n + 1, 1)) if x_guess is None else np.asarray(x_guess, dtype=float)
         ug = np.tile(spec.u_level, (n, 1)) if u_guess is None else np.asarray(u_guess, dtype=float)
-        par = np.hstack([p_T, v_T])
+        par = stage_parameters(spec, p_T, v_T, u_prev)
         start = time.perf_counter()
         sol = self._solver(
             x0=np.r_[xg.ravel(), ug.ravel()],
@@ -116,11 +132,13 @@ class PlanScorer:
             "uavdrop_rollout_cost", [x0, us, ps], [trajectory_cost(spec)(xs, us, ps)]
         )
 
-    def rollout_cost(self, x0: Vec, u_plan: Vec, p_T: Vec, v_T: Vec) -> float:
+    def rollout_cost(
+        self, x0: Vec, u_plan: Vec, p_T: Vec, v_T: Vec, u_prev: Vec | None = None
+    ) -> float:
         """The objective of ``u_plan`` (N, 4) from x0 (yaw taken within pi of psi_des)."""
         x0 = np.array(x0, dtype=float)
         x0[IYAW] = self.spec.psi_des_rad + wrap_pi(float(x0[IYAW]) - self.spec.psi_des_rad)
         u = np.array(u_plan, dtype=float)
         u[:, 2] = self.spec.psi_des_rad + np.vectorize(wrap_pi)(u[:, 2] - self.spec.psi_des_rad)
-        value = float(self._fn(x0, u.T, np.hstack([p_T, v_T]).T))
+        value = float(self._fn(x0, u.T, stage_parameters(self.spec, p_T, v_T, u_prev).T))
         return value if math.isfinite(value) else math.inf

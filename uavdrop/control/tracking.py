@@ -107,7 +107,7 @@ class NmpcTracker:
             )
             p_T[:, :2] -= self.integral.update(t_effect, p_L, p_T[0], self.approach.offset_m)
         shift = None if self._t_prev is None else t - self._t_prev
-        result = self.nmpc.solve(x0, p_T, v_T, shift_s=shift)
+        result = self.nmpc.solve(x0, p_T, v_T, shift_s=shift, u_prev=self._u_applied)
         self.last, self._t_prev, self._u_applied = result, t, result.u
         health = state.health
         health.nmpc_solve_ms = result.solve_ms
