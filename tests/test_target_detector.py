@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -18,6 +19,7 @@ from uavdrop.perception.target_detector import (
     ClassicalTargetDetector,
     TargetObservation,
     TargetTracker,
+    _row_ends,
 )
 from uavdrop.sim.renderer import RenderedFrame, Renderer, SceneSnapshot, Segment
 
@@ -260,3 +262,31 @@ def test_detector_alone_ignores_blobs_of_the_wrong_size(
 def test_wrong_image_size_is_refused(camera: CameraModel) -> None:
     with pytest.raises(ValueError, match="width_px/height_px"):
         tracker(camera).update(np.zeros((10, 10, 3), dtype=np.uint8), np.zeros(3), np.eye(3))
+
+
+@pytest.mark.parametrize(
+    ("shape", "seed"),
+    [("rotated-rectangle", 1), ("bitten-rectangle", 2), ("scattered", 3), ("one-row", 4)],
+    ids=["rotated-rectangle", "bitten-rectangle", "scattered", "one-row"],
+)
+def test_row_ends_give_the_minimum_area_rectangle_of_all_pixels(shape: str, seed: int) -> None:
+    # the rectangle fit's heading comes from the minimum-area rectangle of the box-top pixels;
+    # the rows' first and last pixels must give the same one as all of them
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((120, 150), dtype=np.uint8)
+    if shape == "scattered":
+        mask[rng.random(mask.shape) < 0.02] = 1
+    elif shape == "one-row":
+        mask[40, 30:90] = 1
+    else:
+        corners = cv2.boxPoints(((75.3, 58.1), (84.0, 56.0), 23.0 + 40.0 * seed))
+        cv2.fillConvexPoly(mask, np.round(corners).astype(np.int32), 1)
+        if shape == "bitten-rectangle":
+            cv2.circle(mask, (60, 45), 22, 0, -1)  # the load hides a corner
+    top = mask > 0
+    ys, xs = np.nonzero(top)
+    every = cv2.minAreaRect(np.column_stack([xs, ys]).astype(np.float32))
+    ends = _row_ends(top)
+    assert len(ends) < len(xs) or shape == "scattered"
+    (cu, cv), (w, h), angle = cv2.minAreaRect(ends)
+    assert (cu, cv, w, h, angle) == pytest.approx((*every[0], *every[1], every[2]))

@@ -182,11 +182,10 @@ def fit_box_top(
             value=0.0,
         ),
     )
-    ys, xs = np.nonzero(score > 0.0)
-    if len(xs) < 3:
+    top = score > 0.0
+    if np.count_nonzero(top) < 3:
         return None
-    pts = np.column_stack([xs, ys]).astype(np.float32)
-    angle = float(cv2.minAreaRect(pts)[2])
+    angle = float(cv2.minAreaRect(_row_ends(top))[2])
     best: tuple[float, float, float, float] | None = None
     for theta in (angle, angle + 90.0):
         fit = _best_rectangle(score, theta, length, width)
@@ -208,6 +207,18 @@ def fit_box_top(
     return TargetDetection(
         centre_px=centre, box=(bx0, by0, bx1 - bx0, by1 - by0), confidence=confidence
     )
+
+
+def _row_ends(mask: NDArray[np.bool_]) -> NDArray[np.float32]:
+    """(x, y) of the first and the last set pixel of each row of ``mask`` that has one: they
+    span the same convex hull as all its set pixels (so the same minimum-area rectangle), with
+    a few hundred points instead of thousands."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    hit = mask[rows]
+    first = np.argmax(hit, axis=1)
+    last = mask.shape[1] - 1 - np.argmax(hit[:, ::-1], axis=1)
+    ys = np.concatenate([rows, rows])
+    return np.column_stack([np.concatenate([first, last]), ys]).astype(np.float32)
 
 
 def _best_rectangle(
