@@ -303,14 +303,11 @@ class LoadDetector:
         x1 = min(w, round(end_px[0]) + LOAD_SEARCH_PX + 1)
         y1 = min(h, round(end_px[1]) + LOAD_SEARCH_PX + 1)
         window = cast(ScoreMap, cv2.threshold(load[y0:y1, x0:x1], SCORE_THRESHOLD - 1, 255, 0)[1])
-        n, labels, stats, centroids = cv2.connectedComponentsWithStats(window, connectivity=8)
-        if n <= 1:
-            return None
         # the blob with a pixel nearest to the end, within TOUCH_PX of it
         eu, ev = end_px[0] - x0, end_px[1] - y0
         t = math.ceil(TOUCH_PX)
         px0, py0 = max(0, round(eu) - t), max(0, round(ev) - t)
-        near = labels[py0 : round(ev) + t + 1, px0 : round(eu) + t + 1]
+        near = window[py0 : round(ev) + t + 1, px0 : round(eu) + t + 1]
         ys, xs = np.nonzero(near)
         if len(ys) == 0:
             return None
@@ -318,10 +315,14 @@ class LoadDetector:
         nearest = int(np.argmin(d))
         if d[nearest] > TOUCH_PX:
             return None
-        label = int(near[ys[nearest], xs[nearest]])
-        if stats[label, cv2.CC_STAT_AREA] < MIN_LOAD_PX:
+        # that pixel's 8-connected blob, filled from it (labelling the whole window cost more)
+        filled = np.zeros((window.shape[0] + 2, window.shape[1] + 2), dtype=np.uint8)
+        seed = (int(xs[nearest]) + px0, int(ys[nearest]) + py0)
+        flags = 8 | cv2.FLOODFILL_MASK_ONLY | (1 << 8)
+        area, _, _, (bx, by, bw, bh) = cv2.floodFill(window, filled, seed, 255, 0, 0, flags)
+        if area < MIN_LOAD_PX:
             return None
-        bx, by, bw, bh = (int(stats[label, k]) for k in range(4))
+        blob = filled[1:-1, 1:-1]
         cut = (
             bx + x0 <= BORDER_PX
             or by + y0 <= BORDER_PX
@@ -329,9 +330,9 @@ class LoadDetector:
             or by + y0 + bh >= h - BORDER_PX
         )
         if not cut:
-            cx, cy = centroids[label]
-            return (float(cx) + x0, float(cy) + y0)
-        return _circle_centre_from_free_rim(labels == label, (x0, y0), (w, h))
+            m = cv2.moments(blob[by : by + bh, bx : bx + bw], binaryImage=True)
+            return (m["m10"] / m["m00"] + bx + x0, m["m01"] / m["m00"] + by + y0)
+        return _circle_centre_from_free_rim(blob > 0, (x0, y0), (w, h))
 
 
 def _plane_normal_fit(rays: Vec, basis: Vec) -> Vec:
