@@ -398,27 +398,27 @@ def held_out_scores(net: DetectorNet, data: dict[str, np.ndarray]) -> dict[str, 
 
 
 def export(net: DetectorNet, path: Path, images: np.ndarray) -> float:
-    """Write ``net`` as ONNX; the largest difference between OpenCV
-    dnn's outputs of the file and PyTorch's on ``images`` (N, 240, 320, 3) uint8."""
+    """Write ``net`` as ONNX; the largest difference between onnxruntime's
+    outputs of the file (as :class:`cnn.CnnNet` runs it) and PyTorch's on ``images``
+    (N, 240, 320, 3) uint8."""
     net.eval()
     w, h = cnn.NET_INPUT
     torch.onnx.export(
         net,
         (torch.zeros(1, 3, h, w),),
         str(path),
-        input_names=["image"],
+        input_names=[cnn.INPUT],
         output_names=list(cnn.OUTPUTS),
         opset_version=13,
         dynamo=False,
     )
-    loaded = cnn.load_net(path)
+    session = cnn.load_net(path)
     worst = 0.0
     with torch.no_grad():
         for image in images:
             x = torch.from_numpy(image).float().permute(2, 0, 1)[None]
             refs = net(normalise(x))
-            loaded.setInput(cnn.blob(image))
-            gots = loaded.forward(list(cnn.OUTPUTS))
+            gots = session.run(list(cnn.OUTPUTS), {cnn.INPUT: cnn.blob(image)})
             for got, ref in zip(gots, refs, strict=True):
                 worst = max(worst, float(np.abs(np.asarray(got) - ref.numpy()).max()))
     return worst
@@ -491,7 +491,7 @@ def main() -> int:
     print("held-out:", scores, flush=True)
     MODELS.mkdir(parents=True, exist_ok=True)
     diff = export(net, MODELS / cnn.MODEL, held["seg_in"][:8])
-    print(f"OpenCV dnn vs PyTorch, largest output difference: {diff:.2e}")
+    print(f"onnxruntime vs PyTorch, largest output difference: {diff:.2e}")
     record = {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "torch": torch.__version__,
@@ -530,7 +530,7 @@ def main() -> int:
             "CenterNet focal heat-map loss + L1 offset + 0.5 L1 size",
             "losses": [round(v, 5) for v in history],
             "held_out": scores,
-            "opencv_dnn_max_abs_diff": diff,
+            "onnxruntime_max_abs_diff": diff,
             "train_s": round(t_train, 1),
         },
         "render_s": round(t_data, 1),

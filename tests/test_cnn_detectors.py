@@ -28,6 +28,8 @@ BOX_PX = (
     CONFIG.camera.fx_px * CONFIG.target.box_size_m[0] / 5.0,
     CONFIG.camera.fx_px * CONFIG.target.box_size_m[1] / 5.0,
 )
+SHIPPED = (cnn.MODEL_DIR / cnn.MODEL).read_bytes()
+"""the shipped model file's bytes"""
 
 
 def cnn_config(model_dir: Path | str = "") -> Config:
@@ -204,19 +206,19 @@ def _varint(n: int) -> bytes:
             return bytes(out)
 
 
-def identity_onnx() -> bytes:
+def identity_onnx(input_name: str = cnn.INPUT) -> bytes:
     """A valid ONNX model (no onnx package needed) whose outputs ``seg`` and ``det`` are both
-    its (1, 3, 240, 320) input: readable, but not the network the code expects."""
+    its (1, 3, 240, 320) input ``input_name``: readable, but not the network the code expects."""
 
     def value_info(name: str) -> bytes:
         dims = b"".join(_field(1, _field(1, d)) for d in (1, 3, 240, 320))
         return _field(1, name) + _field(2, _field(1, _field(1, 1) + _field(2, dims)))
 
     nodes = b"".join(
-        _field(1, _field(1, "image") + _field(2, name) + _field(4, "Identity"))
+        _field(1, _field(1, input_name) + _field(2, name) + _field(4, "Identity"))
         for name in cnn.OUTPUTS
     )
-    graph = nodes + _field(2, "identity") + _field(11, value_info("image"))
+    graph = nodes + _field(2, "identity") + _field(11, value_info(input_name))
     graph += b"".join(_field(12, value_info(name)) for name in cnn.OUTPUTS)
     return _field(1, 7) + _field(7, graph) + _field(8, _field(1, "") + _field(2, 13))
 
@@ -224,11 +226,13 @@ def identity_onnx() -> bytes:
 @pytest.mark.parametrize(
     ("content", "match"),
     [
-        (b"not an onnx file\x00\x01", "cannot be read by OpenCV's dnn"),
-        (b"", "cannot be read by OpenCV's dnn"),
+        (b"not an onnx file\x00\x01", "cannot be read by onnxruntime"),
+        (b"", "cannot be read by onnxruntime"),
+        (SHIPPED[: len(SHIPPED) // 2], "cannot be read by onnxruntime"),
         (identity_onnx(), r"gives outputs \('seg', 'det'\) of shapes \[\(1, 3, 240, 320\)"),
+        (identity_onnx("pixels"), r"takes inputs \['pixels'\], expected \['image'\]"),
     ],
-    ids=["garbage", "empty", "wrong-network"],
+    ids=["garbage", "empty", "truncated", "wrong-network", "wrong-input"],
 )
 def test_corrupt_model_is_a_clear_error_and_falls_back(
     tmp_path: Path, content: bytes, match: str
