@@ -28,8 +28,8 @@ tracker asking about the same frame share one forward pass (``make_detectors`` b
 
 onnxruntime's CPU provider runs the net (checked against PyTorch by the training script's
 export and by the tests) on the calling thread alone: the companion computer's other core is
-the rest of the application's. It takes about two thirds of the time OpenCV's dnn took (4.2
-against 6.2 ms CPU per forward pass on the held-out frames, one core, a loaded machine).
+the rest of the application's. It is about 1 ms faster than OpenCV's dnn was (per forward pass
+of the held-out frames, paired in one process: 4.7 against 6.1 ms CPU on a loaded machine).
 A missing or unreadable model file raises :class:`ModelLoadError`; :func:`make_detectors` then
 warns and falls back to the classical detectors.
 """
