@@ -292,6 +292,15 @@ def test_record_splits_the_miss_into_load_and_target_errors() -> None:
     assert r["target_error_m"] == pytest.approx(0.13)
     unreleased = make_record(task, draw_params(42, load_config()), _outcome({}), 0.25, 0.15)
     assert unreleased["load_error_m"] is None and unreleased["target_error_m"] is None
+    # beside the box the load falls on to the ground: the errors are taken at the box-top plane
+    beside = {
+        **summary,
+        "top_crossing_xy_I": [1.0, 2.3],
+        "box_centre_at_top_crossing_xy_I": [1.0, 1.85],
+    }
+    r = make_record(task, draw_params(42, load_config()), _outcome(beside), 0.25, 0.15)
+    assert r["load_error_m"] == pytest.approx(0.3)
+    assert r["target_error_m"] == pytest.approx(0.25)
     s = summarize(
         [
             _record(load_error_m=0.1, target_error_m=0.3),

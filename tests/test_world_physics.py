@@ -344,6 +344,11 @@ def test_ballistic_fall_without_drag_matches_the_parabola() -> None:
     assert landing.t == pytest.approx(t_land, abs=1e-5)
     assert landing.p_I == pytest.approx([p0[0] + v0[0] * t_land, 0.0, 0.0], abs=1e-4)
     assert world.mode is LoadMode.LANDED
+    t_top = (v0[2] + math.sqrt(v0[2] ** 2 + 2 * G * (p0[2] - H_BOX))) / G
+    crossing = world.top_crossing  # beside the box: the plane z = h, crossed before the ground
+    assert crossing is not None and not crossing.in_box
+    assert crossing.t == pytest.approx(t_top, abs=1e-5)
+    assert crossing.p_I == pytest.approx([p0[0] + v0[0] * t_top, 0.0, H_BOX], abs=1e-4)
     assert world.p_L_I == pytest.approx(landing.p_I)
 
 
@@ -378,6 +383,10 @@ def test_landing_in_the_box_or_on_the_ground(target_east: float, in_box: bool) -
     assert landing.p_I == pytest.approx([0.0, 0.0, H_BOX if in_box else 0.0], abs=1e-9)
     assert landing.box_centre_I == pytest.approx([target_east, 0.0, H_BOX])
     assert landing.miss_distance_m == pytest.approx(abs(target_east))
+    crossing = world.top_crossing  # the box top's plane, in the box or beside it
+    assert crossing is not None and crossing.in_box is in_box
+    assert crossing.t == pytest.approx(math.sqrt(2 * (10.0 - L - H_BOX) / G), abs=1e-5)
+    assert crossing.p_I == pytest.approx([0.0, 0.0, H_BOX], abs=1e-9)
 
 
 def test_landing_on_a_moving_box_uses_its_position_at_that_instant() -> None:

@@ -350,9 +350,12 @@ def make_record(
     the summary, None where the summary lacks it) with the release radius ``d_m``; ``log`` is the
     run's flight log, None when it wrote none.
 
-    A miss splits into two errors of the release's prediction (horizontal, [m]):
-    ``load_error_m`` between the predicted and the measured touch-down, and
-    ``target_error_m`` between the box centre predicted for the touch-down and where it was.
+    A miss splits into two errors of the release's prediction (horizontal, [m]), both taken
+    where the load crossed the box top's plane z = h (the plane the release predicts for; a load
+    beside the box falls on to the ground and lands further on):
+    ``load_error_m`` between the predicted and the measured crossing, and
+    ``target_error_m`` between the box centre predicted for it and where it was. Summaries
+    without the crossing (older flights) fall back on the touch-down.
     """
     s = outcome.summary or {}
     miss = _number(s.get("miss_distance_m"))
@@ -377,9 +380,13 @@ def make_record(
         "success": miss is not None and miss <= success_radius_m,
         "predicted_miss_m": predicted,
         "false_release": None if not released or predicted is None else predicted > d_m,
-        "load_error_m": _distance(s.get("release_predicted_landing_xy_I"), s.get("landing_xy_I")),
+        "load_error_m": _distance(
+            s.get("release_predicted_landing_xy_I"),
+            s.get("top_crossing_xy_I", s.get("landing_xy_I")),
+        ),
         "target_error_m": _distance(
-            s.get("release_predicted_target_xy_I"), s.get("box_centre_at_landing_xy_I")
+            s.get("release_predicted_target_xy_I"),
+            s.get("box_centre_at_top_crossing_xy_I", s.get("box_centre_at_landing_xy_I")),
         ),
         "max_swing_deg": _number(s.get("max_load_angle_deg")),
         "tracking_rms_m": _number(s.get("tracking_rms_m")),

@@ -319,7 +319,7 @@ class SimSession:
         """The world's figures for ``summary.json`` (issue 3's keys)."""
         assert self.world is not None
         world, m = self.world, self.metrics
-        landing = world.landing
+        landing, crossing = world.landing, world.top_crossing
         return {
             "released": world.released,
             "miss_distance_m": None if landing is None else round(landing.miss_distance_m, 4),
@@ -328,6 +328,10 @@ class SimSession:
             "box_centre_at_landing_xy_I": None
             if landing is None
             else summary_xy(landing.box_centre_I),
+            "top_crossing_xy_I": None if crossing is None else summary_xy(crossing.p_I),
+            "box_centre_at_top_crossing_xy_I": None
+            if crossing is None
+            else summary_xy(crossing.box_centre_I),
             "max_load_angle_deg": round(math.degrees(m.max_load_angle_rad), 3),
             "tracking_rms_m": (
                 round(math.sqrt(m.tracking_sq_sum_m2 / m.tracking_samples), 4)

@@ -171,6 +171,7 @@ class World:
         self._mode = LoadMode.TAUT
         self._slack_events = 0
         self._landing: Landing | None = None
+        self._top_crossing: Landing | None = None
         self._landed_offset = (0.0, 0.0, 0.0)  # in the box: load relative to the box, box axes
         self._thrust = (0.0, 0.0, 0.0)  # last F R e3 [m/s^2]
         self._R_I_B: Vec = np.eye(3)
@@ -225,6 +226,7 @@ class World:
         if self._mode is LoadMode.TAUT:
             self._project(self._vehicle_held(), remove_radial=True)
         self._landing = None
+        self._top_crossing = None
         self._airborne = p[2] > 0
 
     # --- the Airframe protocol ---------------------------------------------------------------
@@ -379,6 +381,12 @@ class World:
     def landing(self) -> Landing | None:
         """Where and when the released load came down; None until it has."""
         return self._landing
+
+    @property
+    def top_crossing(self) -> Landing | None:
+        """Where and when the falling load crossed the box top's plane z = h, in the box or
+        beside it (then it lands on the ground later, further on); None until it has."""
+        return self._top_crossing
 
     @property
     def wind_I(self) -> Vec:
@@ -547,14 +555,15 @@ class World:
             cx = tx0 + f * (self.target.x - tx0)
             cy = ty0 + f * (self.target.y - ty0)
             in_box = plane == top and self.target.box_contains(p[0], p[1], (cx, cy))
-            if plane == top and not in_box:
-                continue
             p[2] = plane
-            self._land(
-                Landing(
-                    self._t - (1 - f) * h, np.array(p), np.array(v), np.array([cx, cy, top]), in_box
-                )
+            event = Landing(
+                self._t - (1 - f) * h, np.array(p), np.array(v), np.array([cx, cy, top]), in_box
             )
+            if plane == top:
+                self._top_crossing = event
+                if not in_box:
+                    continue
+            self._land(event)
             return
 
     def _land(self, landing: Landing) -> None:
