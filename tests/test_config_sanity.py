@@ -23,18 +23,19 @@ def test_the_shipped_config_is_consistent(cfg: Config) -> None:
 @pytest.mark.parametrize(
     ("section", "changes", "message"),
     [
-        # the fall from z_des = 1 m takes sqrt(2 / g) + 0.05 = 0.50 s
+        # the fall from z_des = 0.6 m takes sqrt(1.2 / g) + 0.05 = 0.40 s; the vehicle tracks
+        # at h + z_des + l = 0.4 + 0.6 + 1.5 = 2.5 m
         (
             "release",
-            {"max_fall_s": 0.45},
-            r"max_fall_s = 0.45 s is shorter than the fall .*0\.50 s",
+            {"max_fall_s": 0.35},
+            r"max_fall_s = 0.35 s is shorter than the fall .*0\.40 s",
         ),
         (
             "release",
             {"min_height_m": 3.0},
-            r"min_height_m = 3.0 m is above the tracking height 2\.9",
+            r"min_height_m = 3.0 m is above the tracking height 2\.5",
         ),
-        ("bezier", {"horizon_s": 0.4}, r"horizon_s = 0.4 s is shorter than the fall .*0\.50 s"),
+        ("bezier", {"horizon_s": 0.3}, r"horizon_s = 0.3 s is shorter than the fall .*0\.40 s"),
         ("nmpc", {"approach_brake_mps2": 0.5}, r"approach_brake_mps2 = 0.5 m/s\^2 is below"),
     ],
     ids=[

@@ -136,9 +136,8 @@ def test_cli_identify_writes_a_valid_fragment(
         )
     merged.write_text(text)
     cfg = load_config(merged)
-    assert cfg.vehicle.tau_roll_s == pytest.approx(
-        TRUE_TILT["tau_tilt_s"] + DEAD_TIME_TILT, rel=0.05
-    )
+    assert cfg.vehicle.tau_roll_s == pytest.approx(TRUE_TILT["tau_tilt_s"], rel=0.05)
+    assert cfg.vehicle.tilt_delay_s == pytest.approx(DEAD_TIME_TILT, abs=0.01)
 
 
 def test_cli_identify_without_setpoints_is_a_clear_error(

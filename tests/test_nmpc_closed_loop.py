@@ -262,17 +262,18 @@ def test_bench_nmpc_json_keys(capsys: pytest.CaptureFixture[str]) -> None:
 
 @pytest.mark.parametrize(
     ("offset_m", "rise_m"),
-    [(0.5, 0.0), (0.9, 0.0), (1.5, 1.0), (2.0, 1.875), (5.0, 3.6)],
+    [(0.5, 0.0), (0.7, 0.0), (1.5, 1.4), (2.0, 2.275), (5.0, 4.0)],
     ids=["close", "just-in-view", "1.5m-off", "2m-off", "capped-at-takeoff-height"],
 )
 def test_reference_rises_to_keep_the_target_in_view(
     cfg: Config, offset_m: float, rise_m: float
 ) -> None:
-    """The camera 2.5 m above the box top sees 2.5 x 240 / 420 = 1.43 m to the side (narrow
-    half of the view); with the 0.5 m margin a target 1.5 m off needs (1.5 + 0.5) x 420 / 240
-    = 3.5 m, a rise of 1.0 m; never above the 6.5 m take-off height (a rise of 3.6 m)."""
+    """The camera 0.6 + 1.5 = 2.1 m above the box top sees 2.1 x 240 / 420 = 1.2 m to the side
+    (narrow half of the view); with the 0.5 m margin a target 1.5 m off needs (1.5 + 0.5) x
+    420 / 240 = 3.5 m, a rise of 1.4 m; never above the 6.5 m take-off height (the vehicle
+    tracks at 0.4 + 2.1 = 2.5 m: a rise of 4.0 m)."""
     assert (cfg.nmpc.z_des_m, cfg.mission.takeoff_alt_m, cfg.nmpc.approach_view_margin_m) == (
-        1.0,
+        0.6,
         6.5,
         0.5,
     )

@@ -47,9 +47,17 @@ class VehicleConfig:
 
     mass_kg: float = spec("UAV mass m without the load [kg]", gt=0, le=100)
     k_roll: float = spec("roll loop gain K_phi [-]", gt=0, le=2)
-    tau_roll_s: float = spec("roll loop time constant tau_phi [s]", gt=0, le=2)
+    tau_roll_s: float = spec("roll loop time constant tau_phi, after tilt_delay_s [s]", gt=0, le=2)
     k_pitch: float = spec("pitch loop gain K_theta [-]", gt=0, le=2)
-    tau_pitch_s: float = spec("pitch loop time constant tau_theta [s]", gt=0, le=2)
+    tau_pitch_s: float = spec(
+        "pitch loop time constant tau_theta, after tilt_delay_s [s]", gt=0, le=2
+    )
+    tilt_delay_s: float = spec(
+        "dead time of the roll and pitch loops before their lags act; the NMPC's horizon starts "
+        "after it [s]",
+        ge=0,
+        le=0.5,
+    )
     k_yaw: float = spec("yaw loop gain K_psi [-]", gt=0, le=2)
     tau_yaw_s: float = spec("yaw loop time constant tau_psi [s]", gt=0, le=5)
     k_climb: float = spec("climb-rate loop gain K_z [-]", gt=0, le=2)

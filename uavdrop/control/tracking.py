@@ -43,7 +43,8 @@ class NmpcTracker:
 
     Each step builds the 13-state x from the vehicle and load estimates, predicts it forward to
     the moment the setpoint takes effect (the measurements' age plus ``[nmpc]
-    setpoint_latency_s``) under the setpoint already in force, samples the target prediction at
+    setpoint_latency_s`` and the tilt loops' dead time ``[vehicle] tilt_delay_s``) under the
+    setpoint already in force, samples the target prediction at
     the stage times from that moment, offsets it by the approach reference
     (:mod:`uavdrop.control.nmpc_approach`) and by the integral action's bias
     (:mod:`uavdrop.control.nmpc_integral`) and sends the first input of the plan. After a pause
@@ -63,6 +64,7 @@ class NmpcTracker:
         """the newest solve, for the flight log and the supervisor"""
         self.max_failures = cfg.nmpc.max_consecutive_failures
         self._max_gap_s = _MAX_GAP_PERIODS / cfg.control.rate_hz
+        self._horizon_delay_s = cfg.nmpc.setpoint_latency_s + cfg.vehicle.tilt_delay_s
         self._u_applied: Vec | None = None
         self._t_prev: float | None = None
         self._shift_seen: Vec | None = None
@@ -92,7 +94,7 @@ class NmpcTracker:
         x[0:3], x[3:6], x[6:9] = v.p_I, v.v_I, v.rpy
         if state.load is not None:
             x[9:11], x[11:13] = state.load.eta_L, state.load.etadot_L
-        t_effect = t + self.cfg.nmpc.setpoint_latency_s
+        t_effect = t + self._horizon_delay_s
         u_now = self._u_applied
         if u_now is None:
             u_now = np.array([0.0, 0.0, v.rpy[2], 0.0])

@@ -31,8 +31,8 @@ STEP_S = 0.005
 DRIVE_S = 40.0
 WARMUP_S = 5.0
 EVERY_FRAMES = 7
-FALL_TIMES_S = (0.5, 0.65, 0.85)
-"""falls from z_des = 1, 1.7 and 3 m with the 0.05 s gripper latency [s]"""
+FALL_TIMES_S = (0.4, 0.5, 0.65, 0.85)
+"""falls from z_des = 0.6, 1, 1.7 and 3 m with the 0.05 s gripper latency [s]"""
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,8 @@ CONFIG_KEYS = {
     "climb": ("k_climb", "tau_climb_s"),
 }
 """[vehicle] keys of each axis' gain and time constant"""
+TILT_AXES = ("roll", "pitch")
+"""axes whose dead time the NMPC compensates (``[vehicle] tilt_delay_s``); the others' is lumped"""
 SEGMENT_GAP_S = 0.25
 """a pause between setpoints longer than this splits the log into segments [s]"""
 MIN_SEGMENT_S = 3.0
@@ -99,7 +101,8 @@ class AxisFit:
     @property
     def tau_lumped_s(self) -> float:
         """Dead time folded into the lag (e^-sL / (tau s + 1) ~ 1 / ((tau + L) s + 1)) [s]:
-        the time constant of the delay-free Eq. 7-8 the controller uses."""
+        the time constant the controller's Eq. 7-8 uses for yaw and climb (for roll and pitch
+        it uses ``tau_s`` and starts its horizon after the dead time)."""
         return self.tau_s + self.delay_s
 
     def as_dict(self) -> dict[str, float | int | str]:
@@ -285,19 +288,27 @@ def identify(log: FlightLog, *, max_delay_s: float = MAX_DELAY_S) -> dict[str, A
 
 
 def config_fragment(fits: dict[str, AxisFit], source: str) -> str:
-    """A ``[vehicle]`` fragment of config.toml with the fitted gains and lumped time constants."""
+    """A ``[vehicle]`` fragment of config.toml with the fitted gains and time constants.
+
+    Roll and pitch get their lags and, as ``tilt_delay_s``, their mean dead time (the NMPC's
+    horizon starts after it); yaw and climb get lumped time constants (dead time folded in).
+    """
     lines = [f"# identified by `uavdrop identify {source}`", "[vehicle]"]
     for axis in AXES:
         fit = fits.get(axis)
         if fit is None:
             continue
         k_key, tau_key = CONFIG_KEYS[axis]
+        tau = fit.tau_s if axis in TILT_AXES else fit.tau_lumped_s
         lines.append(f"{k_key} = {fit.k:.3f}".ljust(32) + f"# +- {fit.k_ci:.3f} (95 %)")
         lines.append(
-            f"{tau_key} = {fit.tau_lumped_s:.3f}".ljust(32)
+            f"{tau_key} = {tau:.3f}".ljust(32)
             + f"# lag {fit.tau_s:.3f} +- {fit.tau_ci_s:.3f} s + dead time "
             f"{fit.delay_s:.3f} +- {fit.delay_ci_s:.3f} s, fit {fit.fit_percent:.0f} %"
         )
+    tilt = [fits[axis].delay_s for axis in TILT_AXES if axis in fits]
+    if tilt:
+        lines.append(f"tilt_delay_s = {sum(tilt) / len(tilt):.3f}".ljust(32) + "# roll/pitch mean")
     return "\n".join(lines) + "\n"
 
 
