@@ -27,7 +27,7 @@ again afterwards. While the target accelerates less, an offset that has decayed 
 the reference is the target's prediction itself.
 
 Vertically, the reference rises above z_des while the load is far from the target, so that the
-downward camera, at the tracking height (h + z_des + l above the ground, ~2.5 m above the box
+downward camera, at the tracking height (h + z_des + l above the ground, ~2.1 m above the box
 top), keeps the target in its view: a target d off the load stays ``approach_view_margin_m``
 inside the narrow half of the view, of half-angle atan(min(cx / fx, cy / fy)), when the camera is
 (d + margin) / tan(half-angle) above the box top. The rise is that height less the tracking one,
