@@ -44,7 +44,7 @@ from uavdrop.control.nmpc_codegen import CodegenError, compiler_available
 from uavdrop.control.nmpc_problem import OcpSpec, stage_parameters
 from uavdrop.control.nmpc_rti import CompiledRti, InterpretedRti, RtiBackend
 from uavdrop.model import dynamics
-from uavdrop.model.dynamics import IYAW, NX
+from uavdrop.model.dynamics import IYAW, NU, NX
 from uavdrop.model.frames import wrap_pi
 from uavdrop.state import TargetPrediction
 
@@ -236,7 +236,7 @@ class NmpcController:
         moved by that much to warm-start this one. ``u_prev`` (4,) is the input in force, from
         which ``[nmpc] r_rate`` weighs the first input's change (None: no such cost).
         """
-        u_prev = None if u_prev is None else _checked(u_prev, (4,), "u_prev").copy()
+        u_prev = None if u_prev is None else _checked(u_prev, (NU,), "u_prev").copy()
         result = self._solve(x0, p_T, v_T, shift_s, u_prev)
         records = _RECORDS.get()
         if records is not None:
@@ -269,7 +269,7 @@ class NmpcController:
                 x0, shift, "non_finite_input", start=start, iterations=0, qp_iter=0
             )
         x0 = x0.copy()
-        x0[IYAW] = self.spec.psi_des_rad + wrap_pi(float(x0[IYAW]) - self.spec.psi_des_rad)
+        x0[IYAW] = self.spec.yaw_near_des(float(x0[IYAW]))
         cap = self.max_iterations if self._warm else self.cold_start_iterations
         alpha = 1.0 if self._warm else COLD_START_STEP
         xbar, ubar = self._initial_guess(x0, shift)

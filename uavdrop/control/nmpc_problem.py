@@ -101,6 +101,11 @@ class OcpSpec:
         """Upper input bounds (4,); the yaw entry is unbounded (+inf)."""
         return np.array([self.max_tilt_rad, self.max_tilt_rad, np.inf, self.max_climb_mps])
 
+    def yaw_near_des(self, yaw_rad: float) -> float:
+        """``yaw_rad`` moved by whole turns to within pi of psi_des [rad]: the problem does not
+        wrap angles, so every yaw it sees (state, input in force, plan) takes that branch."""
+        return self.psi_des_rad + wrap_pi(yaw_rad - self.psi_des_rad)
+
     @property
     def u_level(self) -> np.ndarray:
         """The level hold at psi_des with zero climb (4,), the input R penalises from."""
@@ -118,7 +123,7 @@ def stage_parameters(spec: OcpSpec, p_T: Vec, v_T: Vec, u_prev: Vec | None) -> V
     par[:, 0:3], par[:, 3:6] = p_T, v_T
     if u_prev is not None:
         u = np.array(u_prev, dtype=float)
-        u[2] = spec.psi_des_rad + wrap_pi(float(u[2]) - spec.psi_des_rad)
+        u[2] = spec.yaw_near_des(float(u[2]))
         par[0, 6:10], par[0, 10] = u, 1.0
     return par
 

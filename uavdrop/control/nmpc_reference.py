@@ -23,7 +23,6 @@ from uavdrop.control.nmpc_problem import (
     trajectory_cost,
 )
 from uavdrop.model.dynamics import IYAW, NU, NX
-from uavdrop.model.frames import wrap_pi
 
 Vec = NDArray[np.float64]
 
@@ -89,7 +88,7 @@ class ReferenceSolver:
         """
         n, spec = self.spec.stages, self.spec
         x0 = np.array(x0, dtype=float)
-        x0[IYAW] = spec.psi_des_rad + wrap_pi(float(x0[IYAW]) - spec.psi_des_rad)
+        x0[IYAW] = spec.yaw_near_des(float(x0[IYAW]))
         xg = np.tile(x0, (n + 1, 1)) if x_guess is None else np.asarray(x_guess, dtype=float)
         ug = np.tile(spec.u_level, (n, 1)) if u_guess is None else np.asarray(u_guess, dtype=float)
         par = stage_parameters(spec, p_T, v_T, u_prev)
@@ -137,8 +136,8 @@ class PlanScorer:
     ) -> float:
         """The objective of ``u_plan`` (N, 4) from x0 (yaw taken within pi of psi_des)."""
         x0 = np.array(x0, dtype=float)
-        x0[IYAW] = self.spec.psi_des_rad + wrap_pi(float(x0[IYAW]) - self.spec.psi_des_rad)
+        x0[IYAW] = self.spec.yaw_near_des(float(x0[IYAW]))
         u = np.array(u_plan, dtype=float)
-        u[:, 2] = self.spec.psi_des_rad + np.vectorize(wrap_pi)(u[:, 2] - self.spec.psi_des_rad)
+        u[:, 2] = np.vectorize(self.spec.yaw_near_des)(u[:, 2])
         value = float(self._fn(x0, u.T, stage_parameters(self.spec, p_T, v_T, u_prev).T))
         return value if math.isfinite(value) else math.inf
