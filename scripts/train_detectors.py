@@ -11,7 +11,8 @@ One MobileNet-style net (depthwise-separable convolutions, batch norm folded at 
 brightness-normalised BGR in (``cnn.blob``), one encoder and two heads:
 
 - ``seg``: background, cable, load and box-top logits at 320x240 (a U-Net-like decoder from 1/8
-  to 1/2, the last factor 2 by depth-to-space);
+  to 1/2, the last factor 2 by depth-to-space, which the exported file leaves to
+  ``cnn.SegLogits``: it gives the (16, 120, 160) blocks);
 - ``det``: a CenterNet-style head at 80x60: box-top centre heat-map (logit), the centre's
   sub-cell offset (logits of 0-1 in x, y) and the box's bounding size / 64 [px of the 640x480
   frame].
@@ -89,16 +90,32 @@ class DetectorNet(nn.Module):
         self.up = nn.Upsample(scale_factor=2, mode="nearest")
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        blocks, det = self.heads(x)
+        return functional.pixel_shuffle(blocks, 2), det
+
+    def heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The outputs before the depth-to-space: (N, 16, 120, 160) ``cnn.SegLogits``
+        blocks and the target head. The exported file gives these."""
         x1 = self.e1(x)
         x2 = self.e2(x1)
         x3 = self.e4(self.e3(x2))
         x5 = self.e6(self.e5(x3))
         y = self.d3(torch.cat([self.up(x3), x2], 1))
         y = self.d2(self.up(y) + x1)
-        seg = functional.pixel_shuffle(self.seg_head(y), 2)
         t = self.t4(torch.cat([self.up(x5), x3], 1))
         t = self.t3(torch.cat([self.up(t), x2], 1))
-        return seg, self.det_head(t)
+        return self.seg_head(y), self.det_head(t)
+
+
+class Heads(nn.Module):
+    """What is exported: :meth:`DetectorNet.heads`."""
+
+    def __init__(self, net: DetectorNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.net.heads(x)
 
 
 # --- data --------------------------------------------------------------------------------------
@@ -398,13 +415,13 @@ def held_out_scores(net: DetectorNet, data: dict[str, np.ndarray]) -> dict[str, 
 
 
 def export(net: DetectorNet, path: Path, images: np.ndarray) -> float:
-    """Write ``net`` as ONNX; the largest difference between onnxruntime's
-    outputs of the file (as :class:`cnn.CnnNet` runs it) and PyTorch's on ``images``
-    (N, 240, 320, 3) uint8."""
+    """Write ``net``'s :class:`Heads` as ONNX; the largest difference between PyTorch's
+    outputs on ``images`` (N, 240, 320, 3) uint8 and those of the file as :class:`cnn.CnnNet`
+    runs and :class:`cnn.SegLogits` reads it."""
     net.eval()
     w, h = cnn.NET_INPUT
     torch.onnx.export(
-        net,
+        Heads(net).eval(),
         (torch.zeros(1, 3, h, w),),
         str(path),
         input_names=[cnn.INPUT],
@@ -418,7 +435,8 @@ def export(net: DetectorNet, path: Path, images: np.ndarray) -> float:
         for image in images:
             x = torch.from_numpy(image).float().permute(2, 0, 1)[None]
             refs = net(normalise(x))
-            gots = session.run(list(cnn.OUTPUTS), {cnn.INPUT: cnn.blob(image)})
+            blocks, det = session.run(list(cnn.OUTPUTS), {cnn.INPUT: cnn.blob(image)})
+            gots = (cnn.SegLogits(blocks[0]).window(0, 0, w, h)[None], det)
             for got, ref in zip(gots, refs, strict=True):
                 worst = max(worst, float(np.abs(np.asarray(got) - ref.numpy()).max()))
     return worst
@@ -516,7 +534,7 @@ def main() -> int:
             "input_wh": cnn.NET_INPUT,
             "input_normalisation": "frame brightness scaled to a mean of cnn.NET_MEAN_DN",
             "outputs": {
-                "seg": "background, cable, load, box-top logits",
+                "seg": "background, cable, load, box-top logits in 2x2 blocks (cnn.SegLogits)",
                 "det": "target heat logit, offset logits, size / cnn.DET_SIZE_SCALE_PX",
             },
             "parameters": sum(p.numel() for p in net.parameters()),

@@ -299,7 +299,7 @@ def test_segmented_top_fit_finds_the_hidden_centre(
     size = (84.0, 56.0)
     seg = segmented_logits(centre, size, theta_deg, load_at)
     guess = (centre[0] + 5.0, centre[1] - 4.0)  # the heat-map's centre is a few px off
-    found = cnn.fit_segmented_top(seg, guess, *size)
+    found = cnn.fit_segmented_top(cnn.SegLogits.from_logits(seg), guess, *size)
     assert found is not None
     # the net's pixels are 2 frame px: the rectangle's edges are known to about a pixel
     assert math.dist(found.centre_px, centre) <= 1.5
@@ -309,7 +309,33 @@ def test_segmented_top_fit_finds_the_hidden_centre(
 
 def test_segmented_top_fit_needs_a_top() -> None:
     seg = segmented_logits((331.3, 207.8), (84.0, 56.0), 25.0, 5.0)
-    assert cnn.fit_segmented_top(seg, (100.0, 400.0), 84.0, 56.0) is None
+    found = cnn.fit_segmented_top(cnn.SegLogits.from_logits(seg), (100.0, 400.0), 84.0, 56.0)
+    assert found is None
+
+
+def test_seg_blocks_hold_each_pixel_where_the_layout_says() -> None:
+    # each logit encodes its own class, row and column: read back from where the net puts it
+    rows, cols = cnn.SEG_GRID
+    blocks = np.empty((cnn.SEG_CLASSES * 4, rows, cols), dtype=np.float32)
+    r, q = np.mgrid[0:rows, 0:cols]
+    for c in range(cnn.SEG_CLASSES):
+        for i in range(2):
+            for j in range(2):
+                blocks[4 * c + 2 * i + j] = 1e6 * c + 1e3 * (2 * r + i) + (2 * q + j)
+    seg = cnn.SegLogits(blocks)
+    window = seg.window(37, 51, 140, 133)
+    assert window.shape == (cnn.SEG_CLASSES, 133 - 51, 140 - 37)
+    c, y, x = np.mgrid[0 : cnn.SEG_CLASSES, 51:133, 37:140]
+    assert np.array_equal(window, 1e6 * c + 1e3 * y + x)
+    assert np.array_equal(cnn.SegLogits.from_logits(seg.window(0, 0, 320, 240)).blocks, blocks)
+
+
+def test_class_masks_mark_the_most_likely_class() -> None:
+    logits = np.random.default_rng(3).normal(size=(cnn.SEG_CLASSES, 240, 320)).astype(np.float32)
+    cable, load = cnn.SegLogits.from_logits(logits).class_masks()
+    best = np.argmax(logits, axis=0)
+    assert np.array_equal(cable == 255, best == 1) and np.array_equal(load == 255, best == 2)
+    assert set(np.unique(cable)) == {0, 255}
 
 
 class _FixedNet:
@@ -321,7 +347,7 @@ class _FixedNet:
         if seg is None:
             seg = np.zeros((cnn.SEG_CLASSES, h, w), dtype=np.float32)
             seg[0] = 5.0  # background everywhere
-        self.outputs = cnn.NetOutputs(seg=seg, det=det)
+        self.outputs = cnn.NetOutputs(seg=cnn.SegLogits.from_logits(seg), det=det)
 
     def run(self, image: np.ndarray) -> cnn.NetOutputs:
         return self.outputs

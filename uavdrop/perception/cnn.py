@@ -5,10 +5,10 @@ The net is trained on rendered frames by ``scripts/train_detectors.py`` (``model
 records how). It sees the frame shrunk to 320x240 with its brightness normalised (an
 auto-exposure) and gives, from one shared encoder:
 
-- background, cable, load and box-top logits per pixel of its input (``seg``), whose cable and
-  load masks (where each is the most likely class) :class:`CnnCableSegmenter` (a
-  :class:`~uavdrop.perception.detection.CableSegmenter`) enlarges to the frame; the load
-  detector then fits the cable and finds the load on them;
+- background, cable, load and box-top logits per pixel of its input (``seg``, as
+  :class:`SegLogits`), whose cable and load masks (where each is the most likely class)
+  :class:`CnnCableSegmenter` (a :class:`~uavdrop.perception.detection.CableSegmenter`)
+  enlarges to the frame; the load detector then fits the cable and finds the load on them;
 - a CenterNet-style head (``det``) on an 80x60 grid (one cell is ``DET_STRIDE_PX`` frame
   pixels): a heat-map of the box-top centre, its sub-cell offset and the box's bounding size at
   the peak, which :class:`CnnTargetDetector` (a
@@ -77,7 +77,11 @@ SEG_CLASSES = 4
 INPUT = "image"
 """the net's input: the (1, 3, 240, 320) :func:`blob`"""
 OUTPUTS = ("seg", "det")
-"""the net's outputs: (4, 240, 320) class logits (``SEG_CLASSES``); (5, 60, 80) target head"""
+"""the net's outputs: the (16, 120, 160) blocks of :class:`SegLogits`; (5, 60, 80) target head"""
+SEG_BLOCK = 2
+"""each cell of the net's ``seg`` output holds a block of this many net pixels a side"""
+SEG_GRID = (NET_INPUT[1] // SEG_BLOCK, NET_INPUT[0] // SEG_BLOCK)
+"""(rows, cols) of the net's ``seg`` output"""
 DET_STRIDE_PX = 8
 """one target heat-map cell is this many frame pixels"""
 DET_GRID = (FRAME[1] // DET_STRIDE_PX, FRAME[0] // DET_STRIDE_PX)
@@ -183,7 +187,7 @@ def load_net(path: Path) -> ort.InferenceSession:
             'detector = "classical"'
         )
     w, h = NET_INPUT
-    expected = [(1, SEG_CLASSES, h, w), (1, 5, *DET_GRID)]
+    expected = [(1, SEG_CLASSES * SEG_BLOCK**2, *SEG_GRID), (1, 5, *DET_GRID)]
     options = ort.SessionOptions()
     options.intra_op_num_threads = 1
     options.inter_op_num_threads = 1
@@ -214,11 +218,74 @@ def load_net(path: Path) -> ort.InferenceSession:
 
 
 @dataclass(frozen=True)
+class SegLogits:
+    """The class logits (background, cable, load, box top) of the net's 320x240 input pixels,
+    as the net gives them: (16, 120, 160) ``blocks``, channel ``4 c + 2 i + j`` holding class
+    c of net pixel (row 2 r + i, column 2 q + j) at (r, q).
+
+    That is the (4, 240, 320) image before its depth-to-space (pixel shuffle). The net leaves
+    it undone: onnxruntime took 1.1 ms of the 4.4 ms forward pass for it; the class masks are
+    computed on the blocks and :meth:`window` shuffles the few pixels a fit needs.
+    """
+
+    blocks: NDArray[np.float32]
+    """(SEG_CLASSES * 4, 120, 160) logits, laid out as the class doc says"""
+
+    @classmethod
+    def from_logits(cls, logits: NDArray[np.float32]) -> SegLogits:
+        """The blocks of a (4, 240, 320) logit image (space-to-depth)."""
+        rows, cols = SEG_GRID
+        b = SEG_BLOCK
+        shaped = logits.reshape(SEG_CLASSES, rows, b, cols, b).transpose(0, 2, 4, 1, 3)
+        return cls(np.ascontiguousarray(shaped.reshape(SEG_CLASSES * b * b, rows, cols)))
+
+    def window(self, x0: int, y0: int, x1: int, y1: int) -> NDArray[np.float32]:
+        """(4, y1 - y0, x1 - x0) logits of net pixels x0 <= x < x1, y0 <= y < y1 (within
+        the net's input)."""
+        b = SEG_BLOCK
+        q0, r0 = x0 // b, y0 // b
+        q1, r1 = -(-x1 // b), -(-y1 // b)
+        cells = self.blocks[:, r0:r1, q0:q1].reshape(SEG_CLASSES, b, b, r1 - r0, q1 - q0)
+        image = cells.transpose(0, 3, 1, 4, 2).reshape(SEG_CLASSES, b * (r1 - r0), b * (q1 - q0))
+        return image[:, y0 - b * r0 : y1 - b * r0, x0 - b * q0 : x1 - b * q0]
+
+    def class_masks(self) -> tuple[ScoreMap, ScoreMap]:
+        """(240, 320) cable and load masks: 255 where the class is the most likely, else 0.
+
+        A class's probability against the strongest of the others reaches one half exactly
+        where it is the most likely class; the training's class weights leave a thin cable
+        the most likely class at softmax probabilities below one half. The load detector only
+        asks whether a score reaches ``SCORE_THRESHOLD`` (one half): these masks answer it
+        without the probabilities."""
+        rows, cols = SEG_GRID
+        b = SEG_BLOCK
+        # each class's b*b sub-pixel planes stacked: one 2-D image per class for OpenCV
+        background, cable, load, top = self.blocks.reshape(SEG_CLASSES, b * b * rows, cols)
+        ground = cv2.max(background, top)
+        masks = (
+            cast(ScoreMap, cv2.compare(cable, cv2.max(ground, load), cv2.CMP_GE)),
+            cast(ScoreMap, cv2.compare(load, cv2.max(ground, cable), cv2.CMP_GE)),
+        )
+        return _unblock(masks[0]), _unblock(masks[1])
+
+
+def _unblock(mask: ScoreMap) -> ScoreMap:
+    """A (4 * 120, 160) mask of :meth:`SegLogits.class_masks`'s sub-pixel planes as the
+    (240, 320) image: OpenCV's merge interleaves the columns (6x faster than numpy's
+    transposed copy), numpy stacks the rows."""
+    rows, cols = SEG_GRID
+    b = SEG_BLOCK
+    planes = mask.reshape(b, b, rows, cols)
+    lines = [cv2.merge(list(planes[i])).reshape(rows, b * cols) for i in range(b)]
+    return cast(ScoreMap, np.stack(lines, axis=1).reshape(b * rows, b * cols))
+
+
+@dataclass(frozen=True)
 class NetOutputs:
     """The net's outputs for one frame."""
 
-    seg: NDArray[np.float32]
-    """(4, 240, 320) the class logits: background, cable, load, box top"""
+    seg: SegLogits
+    """the class logits: background, cable, load, box top"""
     det: NDArray[np.float32]
     """(5, 60, 80) target head: heat logit, offset logits (x, y), size / ``DET_SIZE_SCALE_PX``"""
 
@@ -244,7 +311,7 @@ class CnnNet:
         if last is not None and last[0] is image and np.array_equal(last[1], image[_SAMPLE]):
             return last[2]
         seg, det = (o[0] for o in self._session.run(self._outputs, {INPUT: blob(net_input(image))}))
-        out = NetOutputs(seg=seg, det=det)
+        out = NetOutputs(seg=SegLogits(seg), det=det)
         self._last = (image, image[_SAMPLE].copy(), out)
         return out
 
@@ -258,26 +325,9 @@ class CnnCableSegmenter:
 
     def segment(self, image: Image) -> CableSegmentation:
         """Cable and load masks (0 or 255) of a 640x480 BGR frame, at its size."""
-        cable, load = _class_masks(self.net.run(image).seg)
+        cable, load = self.net.run(image).seg.class_masks()
         load = cast(ScoreMap, cv2.dilate(load, _LOAD_GROW))
         return CableSegmentation(cable=_to_frame(cable), load=_to_frame(load))
-
-
-def _class_masks(logits: NDArray[np.float32]) -> tuple[ScoreMap, ScoreMap]:
-    """Cable and load masks (255 where the class is the most likely, else 0) of (4, H, W)
-    background, cable, load and box-top logits.
-
-    A class's probability against the strongest of the others reaches one half exactly where
-    it is the most likely class; the training's class weights leave a thin cable the most
-    likely class at softmax probabilities below one half. The load detector only asks
-    whether a score reaches ``SCORE_THRESHOLD`` (one half): these masks answer it without
-    the probabilities."""
-    background, cable, load, top = logits
-    ground = cv2.max(background, top)
-    return (
-        cast(ScoreMap, cv2.compare(cable, cv2.max(ground, load), cv2.CMP_GE)),
-        cast(ScoreMap, cv2.compare(load, cv2.max(ground, cable), cv2.CMP_GE)),
-    )
 
 
 def _to_frame(mask: ScoreMap) -> ScoreMap:
@@ -339,11 +389,11 @@ class CnnTargetDetector:
 
 
 def fit_segmented_top(
-    seg: NDArray[np.float32], guess_px: tuple[float, float], length: float, width: float
+    seg: SegLogits, guess_px: tuple[float, float], length: float, width: float
 ) -> TargetDetection | None:
     """The box top of ``length`` x ``width`` [frame px] near ``guess_px`` (frame px), fitted
     by :func:`~uavdrop.perception.target_detector.fit_box_top` to the net's class logits
-    ``seg`` (4, 240, 320): the score is P(box top) - P(background). Cable and load pixels
+    ``seg``: the score is P(box top) - P(background). Cable and load pixels
     score about 0 (neither), so the fit is blind to what hides the top, as the classical fit
     is; the heat-map's centre is not (it follows the visible part). None when the window
     shows too little of the top for a fit.
@@ -360,7 +410,7 @@ def fit_segmented_top(
     cx0, cy0, cx1, cy1 = max(0, nx0), max(0, ny0), min(w_net, nx1), min(h_net, ny1)
     if cx1 - cx0 < 2 or cy1 - cy0 < 2:
         return None
-    logits = seg[:, cy0:cy1, cx0:cx1]
+    logits = seg.window(cx0, cy0, cx1, cy1)
     e = np.exp(logits - logits.max(axis=0))
     p_bg, p_top = e[0], e[3]
     score_net = ((p_top - p_bg) / e.sum(axis=0)).astype(np.float32)
