@@ -19,6 +19,8 @@ from uavdrop.perception.target_detector import (
     ClassicalTargetDetector,
     TargetObservation,
     TargetTracker,
+    _doubled,
+    _halved,
     _row_ends,
 )
 from uavdrop.sim.renderer import RenderedFrame, Renderer, SceneSnapshot, Segment
@@ -39,9 +41,19 @@ def renderer(camera: CameraModel) -> Renderer:
     return Renderer(camera, CONFIG.sim.camera, seed=4)  # noise, exposure drift, blur
 
 
-def tracker(camera: CameraModel, **changes: object) -> TargetTracker:
+def tracker(camera: CameraModel, half: bool = False, **changes: object) -> TargetTracker:
+    """``half``: KCF tracks on the frame at half resolution, as with the CNN."""
     cfg: PerceptionConfig = dataclasses.replace(CONFIG.perception, **changes)  # type: ignore[arg-type]
-    return TargetTracker(camera, CONFIG.target, cfg)
+    return TargetTracker(camera, CONFIG.target, cfg, half_frame=half_frame if half else None)
+
+
+def half_frame(image: np.ndarray) -> np.ndarray:
+    return cv2.resize(
+        image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA
+    )
+
+
+KCF_ON = pytest.mark.parametrize("half", [False, True], ids=["kcf-on-frame", "kcf-on-half-frame"])
 
 
 def scene(
@@ -125,12 +137,13 @@ def test_box_partly_hidden_by_the_load(
     assert error_px(obs, frame) <= 3.0
 
 
+@KCF_ON
 def test_moving_target_is_tracked_through_occlusion(
-    camera: CameraModel, renderer: Renderer
+    camera: CameraModel, renderer: Renderer, half: bool
 ) -> None:
     """A target driving at 1.5 m/s, the vehicle following with a lag and its load swinging
     across the box: the centre stays within 3 px of the truth on every frame."""
-    track = tracker(camera)
+    track = tracker(camera, half)
     occluded = 0
     for k in range(45):
         t = k / 30.0
@@ -150,15 +163,16 @@ def test_moving_target_is_tracked_through_occlusion(
     assert track.stats.lost == 0
 
 
+@KCF_ON
 def test_hidden_box_is_carried_by_the_tracker_and_redetected(
-    camera: CameraModel, renderer: Renderer
+    camera: CameraModel, renderer: Renderer, half: bool
 ) -> None:
     """The target drives north right behind the load's image (x = -0.36 m: on the ray from the
     camera, 0.15 m ahead of the anchor, through the load hanging 1.5 m below it). While the load
     covers the whole box, KCF carries the ROI but those frames have no measurement (n: without
     ``roi_check`` KCF's box would be one, see test_redetection_every_k_frames); once the box
     reappears, the detector takes over."""
-    track = tracker(camera)
+    track = tracker(camera, half)
     sources = []
     for k in range(30):
         sc = scene((-0.36, -0.75 + 0.05 * k), math.pi / 2, t=k / 30.0)
@@ -174,11 +188,14 @@ def test_hidden_box_is_carried_by_the_tracker_and_redetected(
     carried = "".join(sources).strip("d")
     assert carried and set(carried) == {"n"}, "".join(sources)  # one stretch carried by KCF
     assert sources[-1] == "d"
-    assert track.stats.failures == 0, "KCF itself never lost the box"
+    # at half resolution KCF loses the half-hidden box once (frame 8), and the whole-frame
+    # search that follows finds it in that frame: the measurements are those of full resolution
+    assert track.stats.failures == (1 if half else 0), "KCF itself never lost the box"
 
 
-def test_redetection_every_k_frames(camera: CameraModel, renderer: Renderer) -> None:
-    track = tracker(camera, redetect_every_frames=4, roi_check=False)
+@KCF_ON
+def test_redetection_every_k_frames(camera: CameraModel, renderer: Renderer, half: bool) -> None:
+    track = tracker(camera, half, redetect_every_frames=4, roi_check=False)
     sc = scene((0.5, 0.8), load_en=(-0.3, -0.3))
     sources = []
     for k in range(13):
@@ -209,6 +226,21 @@ def test_tracker_failure_triggers_redetection(camera: CameraModel, renderer: Ren
     obs = track.update(frame.image, sc.p_I, sc.R_I_B)
     assert isinstance(obs, TargetObservation) and obs.source == "detector"
     assert error_px(obs, frame) <= 1.5
+
+
+@pytest.mark.parametrize(
+    "rect",
+    [(10, 20, 30, 40), (11, 21, 31, 41), (0, 0, 1, 1), (639, 479, 1, 1)],
+    ids=["even", "odd", "corner-pixel", "last-pixel"],
+)
+def test_a_halved_box_covers_the_box_by_at_most_a_pixel_more(
+    rect: tuple[int, int, int, int],
+) -> None:
+    x, y, w, h = rect
+    hx, hy, hw, hh = _doubled(_halved(rect))
+    assert hx <= x and hy <= y and hx + hw >= x + w and hy + hh >= y + h
+    assert x - hx <= 1 and y - hy <= 1 and hx + hw - (x + w) <= 1 and hy + hh - (y + h) <= 1
+    assert hx % 2 == hy % 2 == hw % 2 == hh % 2 == 0
 
 
 def test_drifting_tracker_is_reseeded(camera: CameraModel, renderer: Renderer) -> None:

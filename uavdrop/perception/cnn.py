@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
@@ -296,11 +297,21 @@ class CnnNet:
     def __init__(self, model_dir: Path = MODEL_DIR) -> None:
         self._session = load_net(model_dir / MODEL)
         self._outputs = list(OUTPUTS)
-        self._last: tuple[Image, Image, NetOutputs] | None = None
+        self._last: tuple[Image, Image, Image, NetOutputs] | None = None
 
     def run(self, image: Image) -> NetOutputs:
         """The outputs for a 640x480 BGR frame; those of the last call when it is the same
         frame (the same array with the same content)."""
+        return self._seen(image)[3]
+
+    def half_frame(self, image: Image) -> Image:
+        """The 320x240 :func:`net_input` of a 640x480 BGR frame, as :meth:`run` made it (the
+        tracker's KCF tracks on it)."""
+        return self._seen(image)[2]
+
+    def _seen(self, image: Image) -> tuple[Image, Image, Image, NetOutputs]:
+        """The frame, a sample of its pixels, its net input and the outputs, from the last
+        call when it was the same frame."""
         h_img, w_img = image.shape[:2]
         if (w_img, h_img) != FRAME:
             raise ValueError(
@@ -309,11 +320,11 @@ class CnnNet:
             )
         last = self._last
         if last is not None and last[0] is image and np.array_equal(last[1], image[_SAMPLE]):
-            return last[2]
-        seg, det = (o[0] for o in self._session.run(self._outputs, {INPUT: blob(net_input(image))}))
-        out = NetOutputs(seg=SegLogits(seg), det=det)
-        self._last = (image, image[_SAMPLE].copy(), out)
-        return out
+            return last
+        small = net_input(image)
+        seg, det = (o[0] for o in self._session.run(self._outputs, {INPUT: blob(small)}))
+        self._last = (image, image[_SAMPLE].copy(), small, NetOutputs(seg=SegLogits(seg), det=det))
+        return self._last
 
 
 class CnnCableSegmenter:
@@ -435,12 +446,14 @@ def fit_segmented_top(
 def make_detectors(cfg: Config, camera: CameraModel) -> tuple[LoadDetector, TargetTracker]:
     """The load detector and target tracker that ``[perception] detector`` asks for.
 
-    With ``"cnn"`` both share one :class:`CnnNet`; a model that cannot be loaded is reported (a
+    With ``"cnn"`` both share one :class:`CnnNet`, and KCF tracks on the net's half-resolution
+    input (:meth:`CnnNet.half_frame`); a model that cannot be loaded is reported (a
     warning naming the file and the fix) and the classical detectors take its place.
     """
     p = cfg.perception
     segmenter: CnnCableSegmenter | None = None
     detector: CnnTargetDetector | None = None
+    half_frame: Callable[[Image], Image] | None = None
     if p.detector == "cnn":
         model_dir = Path(p.cnn_model_dir) if p.cnn_model_dir else MODEL_DIR
         try:
@@ -451,6 +464,7 @@ def make_detectors(cfg: Config, camera: CameraModel) -> tuple[LoadDetector, Targ
             log.warning("cnn_detectors_unavailable", error=message)
         else:
             segmenter, detector = CnnCableSegmenter(net), CnnTargetDetector(net)
+            half_frame = net.half_frame
     loads = LoadDetector(camera, cfg.load.cable_length_m, p, segmenter=segmenter)
-    tracker = TargetTracker(camera, cfg.target, p, detector=detector)
+    tracker = TargetTracker(camera, cfg.target, p, detector=detector, half_frame=half_frame)
     return loads, tracker
