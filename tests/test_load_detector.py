@@ -179,6 +179,51 @@ def test_any_segmentation_model_plugs_in(camera: CameraModel, renderer: Renderer
     assert math.dist(found.load_px, frame.labels.load_px) <= 1.0
 
 
+class BlockTruthSegmenter(TruthSegmenter):
+    """The labels' cable in 2x2 blocks (a block is cable when any of its pixels is), as the
+    CNN gives it; the load at full resolution."""
+
+    def __init__(self, frame: RenderedFrame, cable_shape: tuple[int, int] | None = None) -> None:
+        super().__init__(frame)
+        self.cable_shape = cable_shape
+
+    def segment(self, image: Image) -> CableSegmentation:
+        full = super().segment(image)
+        h, w = full.cable.shape
+        blocks = full.cable.reshape(h // 2, 2, w // 2, 2).max(axis=(1, 3))
+        if self.cable_shape is not None:
+            blocks = np.zeros(self.cable_shape, dtype=np.uint8)
+        return CableSegmentation(cable=blocks, load=full.load, cable_block_px=2)
+
+
+def test_a_cable_map_in_blocks_is_read_as_its_image_pixels(
+    camera: CameraModel, renderer: Renderer
+) -> None:
+    sc = scene(swing(0.2, -0.3), v_I=(1.0, 0.0, 0.0))
+    frame = render(renderer, sc)
+    assert frame.labels is not None and frame.labels.load_px is not None
+    segmenter = BlockTruthSegmenter(frame)
+    detector = LoadDetector(camera, LENGTH, CONFIG.perception, segmenter=segmenter)
+    found = detector.detect(frame.image, sc.R_I_B)
+    assert isinstance(found, LoadDetection), found
+    assert math.dist(found.load_px, frame.labels.load_px) <= 1.0
+    # the cable's pixels (those near its fitted line) lie in the map's cable blocks, and
+    # most of the blocks' image pixels are the cable's
+    blocks = segmenter.segment(frame.image).cable
+    enlarged = np.repeat(np.repeat(blocks, 2, axis=0), 2, axis=1) == 255
+    assert found.cable_mask.shape == enlarged.shape
+    assert np.all(enlarged[found.cable_mask])
+    assert found.cable_pixels >= 0.8 * np.count_nonzero(enlarged)
+
+
+def test_a_cable_map_of_the_wrong_size_is_refused(camera: CameraModel, renderer: Renderer) -> None:
+    frame = render(renderer, scene(swing(0.2, -0.3)))
+    segmenter = BlockTruthSegmenter(frame, cable_shape=(480, 640))
+    detector = LoadDetector(camera, LENGTH, CONFIG.perception, segmenter=segmenter)
+    with pytest.raises(ValueError, match=r"cable map is 640x480 in blocks of 2 px"):
+        detector.detect(frame.image, np.eye(3))
+
+
 def test_wrong_image_size_is_refused(detector: LoadDetector) -> None:
     with pytest.raises(ValueError, match="width_px/height_px"):
         detector.detect(np.zeros((240, 320, 3), dtype=np.uint8), np.eye(3))

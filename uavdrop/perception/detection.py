@@ -45,19 +45,23 @@ class NotFound:
 
 @dataclass(frozen=True)
 class CableSegmentation:
-    """Per-pixel scores of the cable and of the load, both at the image's full resolution."""
+    """Per-pixel scores of the cable and of the load; the load's at the image's full
+    resolution, the cable's there or in square blocks of image pixels."""
 
     cable: ScoreMap
-    """(H, W) cable score [0-255]"""
+    """(H / b, W / b) cable score [0-255], each pixel the score of a b x b block of image pixels
+    (b = ``cable_block_px``)"""
     load: ScoreMap
     """(H, W) load score [0-255]"""
+    cable_block_px: int = 1
+    """b: the side of the image's pixel blocks that ``cable`` scores (1: image pixels) [px]"""
 
 
 class CableSegmenter(Protocol):
     """Any model that segments the cable and the load in a camera image (classical or a CNN)."""
 
     def segment(self, image: Image) -> CableSegmentation:
-        """Cable and load scores of ``image``, each (H, W) at the image's resolution."""
+        """Cable and load scores of ``image`` (:class:`CableSegmentation`'s resolutions)."""
         ...
 
 

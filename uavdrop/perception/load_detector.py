@@ -74,6 +74,25 @@ _HOUGH_THETA_BINS = 360  # directions of the free line search (0.5 deg apart)
 _BLACKHAT_KERNEL = cv2.getStructuringElement(cv2.MORPH_RECT, (7, 7))  # wider than the cable
 
 
+def _cable_pixels(seg: CableSegmentation, width_px: int, height_px: int) -> NDArray[np.intp]:
+    """Flat indices into the image (``width_px`` x ``height_px``), ascending, of the pixels
+    ``seg`` scores as cable: a cable map in blocks gives each block's pixels (sorting a few
+    thousand indices costs less than enlarging the map and scanning it)."""
+    b = seg.cable_block_px
+    if seg.cable.shape != (height_px // b, width_px // b):
+        raise ValueError(
+            f"the segmenter's cable map is {seg.cable.shape[1]}x{seg.cable.shape[0]} in blocks "
+            f"of {b} px, but the image is {width_px}x{height_px}"
+        )
+    idx = np.flatnonzero(seg.cable.ravel() >= SCORE_THRESHOLD)
+    if b == 1:
+        return idx
+    rows, cols = np.divmod(idx, seg.cable.shape[1])
+    corners = b * (rows * width_px + cols)
+    offsets = (np.arange(b)[:, None] * width_px + np.arange(b)).ravel()
+    return np.sort((corners[:, None] + offsets).ravel())
+
+
 class ClassicalCableSegmenter:
     """Colour and contrast rules: a dark thin cable, a load of a known colour.
 
@@ -184,7 +203,7 @@ class LoadDetector:
                 f"{cam.width_px}x{cam.height_px}; set width_px/height_px to the camera's"
             )
         seg = self.segmenter.segment(image)
-        runs = self._cable_runs(seg.cable)
+        runs = self._cable_runs(seg)
         if isinstance(runs, NotFound):
             return runs
         w, h = cam.width_px, cam.height_px
@@ -221,10 +240,10 @@ class LoadDetector:
 
     # --- the cable -------------------------------------------------------------------------
 
-    def _cable_runs(self, cable: ScoreMap) -> list[NDArray[np.intp]] | NotFound:
+    def _cable_runs(self, seg: CableSegmentation) -> list[NDArray[np.intp]] | NotFound:
         """Unbroken runs of pixels on the cable's line (flat indices, anchor side first), the
         longest first."""
-        idx = np.flatnonzero(cable.ravel() >= SCORE_THRESHOLD)
+        idx = _cable_pixels(seg, self.camera.width_px, self.camera.height_px)
         if len(idx) < MIN_CABLE_PX:
             return NotFound(f"no cable in view ({len(idx)} cable pixels, need {MIN_CABLE_PX})")
         rays = self._rays[idx]
