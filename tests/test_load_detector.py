@@ -13,7 +13,7 @@ from uavdrop.config import load_config
 from uavdrop.model.frames import euler_to_matrix
 from uavdrop.perception.detection import CableSegmentation, Image, NotFound
 from uavdrop.perception.geometry import CameraModel
-from uavdrop.perception.load_detector import LoadDetection, LoadDetector
+from uavdrop.perception.load_detector import LoadDetection, LoadDetector, _image_window
 from uavdrop.sim.renderer import RenderedFrame, Renderer, SceneSnapshot, Segment
 
 CONFIG = load_config()
@@ -180,8 +180,8 @@ def test_any_segmentation_model_plugs_in(camera: CameraModel, renderer: Renderer
 
 
 class BlockTruthSegmenter(TruthSegmenter):
-    """The labels' cable in 2x2 blocks (a block is cable when any of its pixels is), as the
-    CNN gives it; the load at full resolution."""
+    """The labels' cable and load in 2x2 blocks (a block is of the class when any of its
+    pixels is), as the CNN gives them."""
 
     def __init__(self, frame: RenderedFrame, cable_shape: tuple[int, int] | None = None) -> None:
         super().__init__(frame)
@@ -193,10 +193,11 @@ class BlockTruthSegmenter(TruthSegmenter):
         blocks = full.cable.reshape(h // 2, 2, w // 2, 2).max(axis=(1, 3))
         if self.cable_shape is not None:
             blocks = np.zeros(self.cable_shape, dtype=np.uint8)
-        return CableSegmentation(cable=blocks, load=full.load, cable_block_px=2)
+        load = full.load.reshape(h // 2, 2, w // 2, 2).max(axis=(1, 3))
+        return CableSegmentation(cable=blocks, load=load, block_px=2)
 
 
-def test_a_cable_map_in_blocks_is_read_as_its_image_pixels(
+def test_maps_in_blocks_are_read_as_their_image_pixels(
     camera: CameraModel, renderer: Renderer
 ) -> None:
     sc = scene(swing(0.2, -0.3), v_I=(1.0, 0.0, 0.0))
@@ -214,6 +215,21 @@ def test_a_cable_map_in_blocks_is_read_as_its_image_pixels(
     assert found.cable_mask.shape == enlarged.shape
     assert np.all(enlarged[found.cable_mask])
     assert found.cable_pixels >= 0.8 * np.count_nonzero(enlarged)
+
+
+@pytest.mark.parametrize(
+    "corners",
+    [(10, 20, 130, 90), (11, 21, 131, 91), (0, 0, 640, 480), (529, 369, 640, 480)],
+    ids=["even", "odd", "whole", "bottom-right"],
+)
+def test_a_window_of_a_map_in_blocks_is_that_of_its_image(
+    corners: tuple[int, int, int, int],
+) -> None:
+    blocks = np.random.default_rng(5).integers(0, 256, (240, 320), dtype=np.uint8)
+    image = np.repeat(np.repeat(blocks, 2, axis=0), 2, axis=1)
+    x0, y0, x1, y1 = corners
+    assert np.array_equal(_image_window(blocks, 2, corners), image[y0:y1, x0:x1])
+    assert np.array_equal(_image_window(image, 1, corners), image[y0:y1, x0:x1])
 
 
 def test_a_cable_map_of_the_wrong_size_is_refused(camera: CameraModel, renderer: Renderer) -> None:

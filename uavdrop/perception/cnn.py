@@ -335,17 +335,11 @@ class CnnCableSegmenter:
         self.net = net or CnnNet()
 
     def segment(self, image: Image) -> CableSegmentation:
-        """Cable and load masks (0 or 255) of a 640x480 BGR frame: the load's at its size, the
-        cable's at the net's (each pixel a 2x2 block of the frame's)."""
+        """Cable and load masks (0 or 255) of a 640x480 BGR frame at the net's 320x240, each
+        pixel a 2x2 block of the frame's."""
         cable, load = self.net.run(image).seg.class_masks()
         load = cast(ScoreMap, cv2.dilate(load, _LOAD_GROW))
-        block = FRAME[0] // NET_INPUT[0]
-        return CableSegmentation(cable=cable, load=_to_frame(load), cable_block_px=block)
-
-
-def _to_frame(mask: ScoreMap) -> ScoreMap:
-    """A (240, 320) map of the net's input at the frame's size, each pixel 2x2 frame pixels."""
-    return cast(ScoreMap, cv2.resize(mask, FRAME, interpolation=cv2.INTER_NEAREST))
+        return CableSegmentation(cable=cable, load=load, block_px=FRAME[0] // NET_INPUT[0])
 
 
 class CnnTargetDetector:

@@ -45,16 +45,15 @@ class NotFound:
 
 @dataclass(frozen=True)
 class CableSegmentation:
-    """Per-pixel scores of the cable and of the load; the load's at the image's full
-    resolution, the cable's there or in square blocks of image pixels."""
+    """Per-pixel scores of the cable and of the load, at the image's resolution or in square
+    blocks of its pixels (each map pixel the score of b x b image pixels, b = ``block_px``)."""
 
     cable: ScoreMap
-    """(H / b, W / b) cable score [0-255], each pixel the score of a b x b block of image pixels
-    (b = ``cable_block_px``)"""
+    """(H / b, W / b) cable score [0-255]"""
     load: ScoreMap
-    """(H, W) load score [0-255]"""
-    cable_block_px: int = 1
-    """b: the side of the image's pixel blocks that ``cable`` scores (1: image pixels) [px]"""
+    """(H / b, W / b) load score [0-255]"""
+    block_px: int = 1
+    """b: the side of the blocks of image pixels the maps score (1: image pixels) [px]"""
 
 
 class CableSegmenter(Protocol):

@@ -74,16 +74,22 @@ _HOUGH_THETA_BINS = 360  # directions of the free line search (0.5 deg apart)
 _BLACKHAT_KERNEL = cv2.getStructuringElement(cv2.MORPH_RECT, (7, 7))  # wider than the cable
 
 
-def _cable_pixels(seg: CableSegmentation, width_px: int, height_px: int) -> NDArray[np.intp]:
-    """Flat indices into the image (``width_px`` x ``height_px``), ascending, of the pixels
-    ``seg`` scores as cable: a cable map in blocks gives each block's pixels (sorting a few
-    thousand indices costs less than enlarging the map and scanning it)."""
-    b = seg.cable_block_px
-    if seg.cable.shape != (height_px // b, width_px // b):
-        raise ValueError(
-            f"the segmenter's cable map is {seg.cable.shape[1]}x{seg.cable.shape[0]} in blocks "
-            f"of {b} px, but the image is {width_px}x{height_px}"
-        )
+def _check_maps(seg: CableSegmentation, width_px: int, height_px: int) -> None:
+    """ValueError unless both maps of ``seg`` cover a ``width_px`` x ``height_px`` image."""
+    b = seg.block_px
+    for name, score in (("cable", seg.cable), ("load", seg.load)):
+        if score.shape != (height_px // b, width_px // b):
+            raise ValueError(
+                f"the segmenter's {name} map is {score.shape[1]}x{score.shape[0]} in blocks "
+                f"of {b} px, but the image is {width_px}x{height_px}"
+            )
+
+
+def _cable_pixels(seg: CableSegmentation, width_px: int) -> NDArray[np.intp]:
+    """Flat indices into the image (``width_px`` wide), ascending, of the pixels ``seg`` scores
+    as cable: a map in blocks gives each block's pixels (sorting a few thousand indices costs
+    less than enlarging the map and scanning it)."""
+    b = seg.block_px
     idx = np.flatnonzero(seg.cable.ravel() >= SCORE_THRESHOLD)
     if b == 1:
         return idx
@@ -91,6 +97,21 @@ def _cable_pixels(seg: CableSegmentation, width_px: int, height_px: int) -> NDAr
     corners = b * (rows * width_px + cols)
     offsets = (np.arange(b)[:, None] * width_px + np.arange(b)).ravel()
     return np.sort((corners[:, None] + offsets).ravel())
+
+
+def _image_window(score: ScoreMap, block_px: int, corners: tuple[int, int, int, int]) -> ScoreMap:
+    """Image pixels x0 <= x < x1, y0 <= y < y1 (``corners``) of a map in blocks of
+    ``block_px``."""
+    x0, y0, x1, y1 = corners
+    if block_px == 1:
+        return score[y0:y1, x0:x1]
+    b = block_px
+    q0, r0, q1, r1 = x0 // b, y0 // b, -(-x1 // b), -(-y1 // b)
+    cells = score[r0:r1, q0:q1]
+    enlarged = cv2.resize(
+        cells, (b * cells.shape[1], b * cells.shape[0]), interpolation=cv2.INTER_NEAREST
+    )
+    return cast(ScoreMap, enlarged[y0 - b * r0 : y1 - b * r0, x0 - b * q0 : x1 - b * q0])
 
 
 class ClassicalCableSegmenter:
@@ -203,12 +224,13 @@ class LoadDetector:
                 f"{cam.width_px}x{cam.height_px}; set width_px/height_px to the camera's"
             )
         seg = self.segmenter.segment(image)
+        _check_maps(seg, cam.width_px, cam.height_px)
         runs = self._cable_runs(seg)
         if isinstance(runs, NotFound):
             return runs
         w, h = cam.width_px, cam.height_px
         ends = [_far_end(run, w) for run in runs]
-        found = ((i, self._load_blob(seg.load, end)) for i, end in enumerate(ends))
+        found = ((i, self._load_blob(seg, end)) for i, end in enumerate(ends))
         best, load_px = next(((i, px) for i, px in found if px is not None), (-1, None))
         if load_px is None:
             where = (
@@ -243,7 +265,7 @@ class LoadDetector:
     def _cable_runs(self, seg: CableSegmentation) -> list[NDArray[np.intp]] | NotFound:
         """Unbroken runs of pixels on the cable's line (flat indices, anchor side first), the
         longest first."""
-        idx = _cable_pixels(seg, self.camera.width_px, self.camera.height_px)
+        idx = _cable_pixels(seg, self.camera.width_px)
         if len(idx) < MIN_CABLE_PX:
             return NotFound(f"no cable in view ({len(idx)} cable pixels, need {MIN_CABLE_PX})")
         rays = self._rays[idx]
@@ -314,14 +336,15 @@ class LoadDetector:
 
     # --- the load --------------------------------------------------------------------------
 
-    def _load_blob(self, load: ScoreMap, end_px: Pixel) -> Pixel | None:
+    def _load_blob(self, seg: CableSegmentation, end_px: Pixel) -> Pixel | None:
         """Centre [px] of the load blob that touches the cable's far end, or None."""
         w, h = self.camera.width_px, self.camera.height_px
         x0 = max(0, round(end_px[0]) - LOAD_SEARCH_PX)
         y0 = max(0, round(end_px[1]) - LOAD_SEARCH_PX)
         x1 = min(w, round(end_px[0]) + LOAD_SEARCH_PX + 1)
         y1 = min(h, round(end_px[1]) + LOAD_SEARCH_PX + 1)
-        window = cast(ScoreMap, cv2.threshold(load[y0:y1, x0:x1], SCORE_THRESHOLD - 1, 255, 0)[1])
+        load = _image_window(seg.load, seg.block_px, (x0, y0, x1, y1))
+        window = cast(ScoreMap, cv2.threshold(load, SCORE_THRESHOLD - 1, 255, 0)[1])
         # the blob with a pixel nearest to the end, within TOUCH_PX of it
         eu, ev = end_px[0] - x0, end_px[1] - y0
         t = math.ceil(TOUCH_PX)
