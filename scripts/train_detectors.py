@@ -10,9 +10,9 @@ one spins on a busy machine). ``--cache FILE.npz`` keeps the rendered sets.
 One MobileNet-style net (depthwise-separable convolutions, batch norm folded at export), 320x240
 brightness-normalised BGR in (``cnn.blob``), one encoder and two heads:
 
-- ``seg``: background, cable, load and box-top logits at 320x240 (a U-Net-like decoder from 1/8
-  to 1/2, the last factor 2 by depth-to-space, which the exported file leaves to
-  ``cnn.SegLogits``: it gives the (16, 120, 160) blocks);
+- ``seg``: background, cable, load and box-top logits at 320x240 (a decoder from 1/8 to 1/4,
+  the last factor 4 by depth-to-space, which the exported file leaves to ``cnn.SegLogits``:
+  it gives the (64, 60, 80) blocks);
 - ``det``: a CenterNet-style head at 80x60: box-top centre heat-map (logit), the centre's
   sub-cell offset (logits of 0-1 in x, y) and the box's bounding size / 64 [px of the 640x480
   frame].
@@ -69,8 +69,12 @@ class DetectorNet(nn.Module):
     the target head (N, 5, 60, 80): heat logit, offset logits (2), size (2).
 
     One encoder for both: 1/2 (8 channels), 1/4 (24), 1/8 (32), 1/16 (48, the target's
-    context). The cable decoder goes back to 1/2 and doubles by depth-to-space; the target
-    decoder stops at 1/4 (one cell is ``cnn.DET_STRIDE_PX`` frame pixels).
+    context). The cable decoder goes back to 1/4 (24 channels) and gives each cell's 4x4
+    pixels by depth-to-space (``cnn.SEG_BLOCK``). The net before it (2026-12-14) had an
+    8-channel stage at 1/4 and another at 1/2 (2x2 blocks): that one cost 0.9 ms of its 3.1 ms
+    forward pass (onnxruntime, one thread, the 2-core machine), and this net scores a higher
+    held-out cable IoU (0.59 -> 0.75 at 320x240). The target decoder stops at 1/4 (one cell
+    is ``cnn.DET_STRIDE_PX`` frame pixels).
     """
 
     def __init__(self) -> None:
@@ -81,9 +85,8 @@ class DetectorNet(nn.Module):
         self.e4 = dws(32, 32)
         self.e5 = dws(32, 48, 2)  # 1/16
         self.e6 = dws(48, 48)
-        self.d3 = dws(32 + 24, 8)  # 1/4
-        self.d2 = dws(8, 8)  # 1/2
-        self.seg_head = nn.Conv2d(8, cnn.SEG_CLASSES * 4, 1)
+        self.d3 = dws(32 + 24, 24)  # 1/4
+        self.seg_head = nn.Conv2d(24, cnn.SEG_CLASSES * cnn.SEG_BLOCK**2, 1)
         self.t4 = dws(48 + 32, 24)  # 1/8
         self.t3 = dws(24 + 24, 16)  # 1/4
         self.det_head = nn.Conv2d(16, 5, 1)
@@ -91,17 +94,16 @@ class DetectorNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         blocks, det = self.heads(x)
-        return functional.pixel_shuffle(blocks, 2), det
+        return functional.pixel_shuffle(blocks, cnn.SEG_BLOCK), det
 
     def heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The outputs before the depth-to-space: (N, 16, 120, 160) ``cnn.SegLogits``
+        """The outputs before the depth-to-space: (N, 64, 60, 80) ``cnn.SegLogits``
         blocks and the target head. The exported file gives these."""
         x1 = self.e1(x)
         x2 = self.e2(x1)
         x3 = self.e4(self.e3(x2))
         x5 = self.e6(self.e5(x3))
         y = self.d3(torch.cat([self.up(x3), x2], 1))
-        y = self.d2(self.up(y) + x1)
         t = self.t4(torch.cat([self.up(x5), x3], 1))
         t = self.t3(torch.cat([self.up(t), x2], 1))
         return self.seg_head(y), self.det_head(t)
@@ -534,7 +536,8 @@ def main() -> int:
             "input_wh": cnn.NET_INPUT,
             "input_normalisation": "frame brightness scaled to a mean of cnn.NET_MEAN_DN",
             "outputs": {
-                "seg": "background, cable, load, box-top logits in 2x2 blocks (cnn.SegLogits)",
+                "seg": f"background, cable, load, box-top logits in {cnn.SEG_BLOCK}x"
+                f"{cnn.SEG_BLOCK} blocks (cnn.SegLogits)",
                 "det": "target heat logit, offset logits, size / cnn.DET_SIZE_SCALE_PX",
             },
             "parameters": sum(p.numel() for p in net.parameters()),

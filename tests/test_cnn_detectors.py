@@ -316,12 +316,13 @@ def test_segmented_top_fit_needs_a_top() -> None:
 def test_seg_blocks_hold_each_pixel_where_the_layout_says() -> None:
     # each logit encodes its own class, row and column: read back from where the net puts it
     rows, cols = cnn.SEG_GRID
-    blocks = np.empty((cnn.SEG_CLASSES * 4, rows, cols), dtype=np.float32)
+    b = cnn.SEG_BLOCK
+    blocks = np.empty((cnn.SEG_CLASSES * b * b, rows, cols), dtype=np.float32)
     r, q = np.mgrid[0:rows, 0:cols]
     for c in range(cnn.SEG_CLASSES):
-        for i in range(2):
-            for j in range(2):
-                blocks[4 * c + 2 * i + j] = 1e6 * c + 1e3 * (2 * r + i) + (2 * q + j)
+        for i in range(b):
+            for j in range(b):
+                blocks[b * b * c + b * i + j] = 1e6 * c + 1e3 * (b * r + i) + (b * q + j)
     seg = cnn.SegLogits(blocks)
     window = seg.window(37, 51, 140, 133)
     assert window.shape == (cnn.SEG_CLASSES, 133 - 51, 140 - 37)

@@ -78,8 +78,8 @@ SEG_CLASSES = 4
 INPUT = "image"
 """the net's input: the (1, 3, 240, 320) :func:`blob`"""
 OUTPUTS = ("seg", "det")
-"""the net's outputs: the (16, 120, 160) blocks of :class:`SegLogits`; (5, 60, 80) target head"""
-SEG_BLOCK = 2
+"""the net's outputs: the (64, 60, 80) blocks of :class:`SegLogits`; (5, 60, 80) target head"""
+SEG_BLOCK = 4
 """each cell of the net's ``seg`` output holds a block of this many net pixels a side"""
 SEG_GRID = (NET_INPUT[1] // SEG_BLOCK, NET_INPUT[0] // SEG_BLOCK)
 """(rows, cols) of the net's ``seg`` output"""
@@ -221,16 +221,17 @@ def load_net(path: Path) -> ort.InferenceSession:
 @dataclass(frozen=True)
 class SegLogits:
     """The class logits (background, cable, load, box top) of the net's 320x240 input pixels,
-    as the net gives them: (16, 120, 160) ``blocks``, channel ``4 c + 2 i + j`` holding class
-    c of net pixel (row 2 r + i, column 2 q + j) at (r, q).
+    as the net gives them: (64, 60, 80) ``blocks``, channel ``16 c + 4 i + j`` holding class
+    c of net pixel (row 4 r + i, column 4 q + j) at (r, q) (b = ``SEG_BLOCK`` = 4).
 
     That is the (4, 240, 320) image before its depth-to-space (pixel shuffle). The net leaves
-    it undone: onnxruntime took 1.1 ms of the 4.4 ms forward pass for it; the class masks are
-    computed on the blocks and :meth:`window` shuffles the few pixels a fit needs.
+    it undone: onnxruntime took 1.1 ms of a 4.4 ms forward pass for it (the net of 2x2 blocks
+    before this one); the class masks are computed on the blocks and :meth:`window` shuffles
+    the few pixels a fit needs.
     """
 
     blocks: NDArray[np.float32]
-    """(SEG_CLASSES * 4, 120, 160) logits, laid out as the class doc says"""
+    """(SEG_CLASSES * SEG_BLOCK**2, 60, 80) logits, laid out as the class doc says"""
 
     @classmethod
     def from_logits(cls, logits: NDArray[np.float32]) -> SegLogits:
@@ -271,7 +272,7 @@ class SegLogits:
 
 
 def _unblock(mask: ScoreMap) -> ScoreMap:
-    """A (4 * 120, 160) mask of :meth:`SegLogits.class_masks`'s sub-pixel planes as the
+    """A (16 * 60, 80) mask of :meth:`SegLogits.class_masks`'s sub-pixel planes as the
     (240, 320) image: OpenCV's merge interleaves the columns (6x faster than numpy's
     transposed copy), numpy stacks the rows."""
     rows, cols = SEG_GRID
