@@ -70,11 +70,11 @@ class DetectorNet(nn.Module):
 
     One encoder for both: 1/2 (8 channels), 1/4 (24), 1/8 (32), 1/16 (48, the target's
     context). The cable decoder goes back to 1/4 (24 channels) and gives each cell's 4x4
-    pixels by depth-to-space (``cnn.SEG_BLOCK``). The net before it (2026-12-14) had an
-    8-channel stage at 1/4 and another at 1/2 (2x2 blocks): that one cost 0.9 ms of its 3.1 ms
-    forward pass (onnxruntime, one thread, the 2-core machine), and this net scores a higher
-    held-out cable IoU (0.59 -> 0.75 at 320x240). The target decoder stops at 1/4 (one cell
-    is ``cnn.DET_STRIDE_PX`` frame pixels).
+    pixels by depth-to-space (``cnn.SEG_BLOCK``). The net before it (until 2026-12-14) had an
+    8-channel decoder stage at 1/4 and another at 1/2 (2x2 blocks); its forward pass took
+    3.1 ms, this one's 2.2 ms (onnxruntime, one thread, the 2-core machine, paired), and this
+    net scores a higher held-out cable IoU (0.59 -> 0.75 at 320x240). The target decoder
+    stops at 1/4 (one cell is ``cnn.DET_STRIDE_PX`` frame pixels).
     """
 
     def __init__(self) -> None:

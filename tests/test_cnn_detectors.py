@@ -244,6 +244,7 @@ def test_corrupt_model_is_a_clear_error_and_falls_back(
         loads, tracker = cnn.make_detectors(cnn_config(tmp_path), CAMERA)
     assert isinstance(loads.segmenter, ClassicalCableSegmenter)
     assert isinstance(tracker.detector, ClassicalTargetDetector)
+    assert tracker.half_frame is None  # KCF on the frame, as the classical detectors have it
 
 
 def test_cnn_detectors_are_built_from_config() -> None:
@@ -251,6 +252,20 @@ def test_cnn_detectors_are_built_from_config() -> None:
     assert isinstance(loads.segmenter, cnn.CnnCableSegmenter)
     assert isinstance(tracker.detector, cnn.CnnTargetDetector)
     assert loads.segmenter.net is tracker.detector.net  # one forward pass per frame
+    assert tracker.half_frame == loads.segmenter.net.half_frame  # KCF on the net's input
+
+
+def test_the_half_frame_is_the_nets_input_of_that_frame(
+    frames: list[tuple[SceneSnapshot, RenderedFrame]],
+) -> None:
+    net = cnn.CnnNet()
+    (_, first), (_, second) = frames[:2]
+    net.run(first.image)
+    half = net.half_frame(first.image)
+    assert half is net.half_frame(first.image)  # made once, with the forward pass
+    assert half.shape == (240, 320, 3)
+    assert np.array_equal(half, cnn.net_input(first.image))
+    assert np.array_equal(net.half_frame(second.image), cnn.net_input(second.image))
 
 
 def test_unknown_detector_kind_is_refused(tmp_path: Path) -> None:

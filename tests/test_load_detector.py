@@ -181,20 +181,20 @@ def test_any_segmentation_model_plugs_in(camera: CameraModel, renderer: Renderer
 
 class BlockTruthSegmenter(TruthSegmenter):
     """The labels' cable and load in 2x2 blocks (a block is of the class when any of its
-    pixels is), as the CNN gives them."""
+    pixels is), as the CNN gives them; ``wrong`` names a map given at the image's size."""
 
-    def __init__(self, frame: RenderedFrame, cable_shape: tuple[int, int] | None = None) -> None:
+    def __init__(self, frame: RenderedFrame, wrong: str = "") -> None:
         super().__init__(frame)
-        self.cable_shape = cable_shape
+        self.wrong = wrong
 
     def segment(self, image: Image) -> CableSegmentation:
         full = super().segment(image)
         h, w = full.cable.shape
-        blocks = full.cable.reshape(h // 2, 2, w // 2, 2).max(axis=(1, 3))
-        if self.cable_shape is not None:
-            blocks = np.zeros(self.cable_shape, dtype=np.uint8)
-        load = full.load.reshape(h // 2, 2, w // 2, 2).max(axis=(1, 3))
-        return CableSegmentation(cable=blocks, load=load, block_px=2)
+        maps = {
+            name: score if name == self.wrong else score.reshape(h // 2, 2, w // 2, 2).max((1, 3))
+            for name, score in (("cable", full.cable), ("load", full.load))
+        }
+        return CableSegmentation(cable=maps["cable"], load=maps["load"], block_px=2)
 
 
 def test_maps_in_blocks_are_read_as_their_image_pixels(
@@ -232,12 +232,22 @@ def test_a_window_of_a_map_in_blocks_is_that_of_its_image(
     assert np.array_equal(_image_window(image, 1, corners), image[y0:y1, x0:x1])
 
 
-def test_a_cable_map_of_the_wrong_size_is_refused(camera: CameraModel, renderer: Renderer) -> None:
+@pytest.mark.parametrize("wrong", ["cable", "load"], ids=["cable-map", "load-map"])
+def test_a_map_of_the_wrong_size_is_refused(
+    camera: CameraModel, renderer: Renderer, wrong: str
+) -> None:
     frame = render(renderer, scene(swing(0.2, -0.3)))
-    segmenter = BlockTruthSegmenter(frame, cable_shape=(480, 640))
+    segmenter = BlockTruthSegmenter(frame, wrong=wrong)
     detector = LoadDetector(camera, LENGTH, CONFIG.perception, segmenter=segmenter)
-    with pytest.raises(ValueError, match=r"cable map is 640x480 in blocks of 2 px"):
+    message = rf"{wrong} map is 640x480 in blocks of 2 px.*must be 320x240"
+    with pytest.raises(ValueError, match=message):
         detector.detect(frame.image, np.eye(3))
+
+
+def test_a_block_under_one_pixel_is_refused() -> None:
+    mask = np.zeros((480, 640), dtype=np.uint8)
+    with pytest.raises(ValueError, match="block_px must be at least 1"):
+        CableSegmentation(cable=mask, load=mask, block_px=0)
 
 
 def test_wrong_image_size_is_refused(detector: LoadDetector) -> None:

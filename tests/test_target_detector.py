@@ -190,7 +190,7 @@ def test_hidden_box_is_carried_by_the_tracker_and_redetected(
     assert sources[-1] == "d"
     # at half resolution KCF loses the half-hidden box once (frame 8), and the whole-frame
     # search that follows finds it in that frame: the measurements are those of full resolution
-    assert track.stats.failures == (1 if half else 0), "KCF itself never lost the box"
+    assert track.stats.failures == (1 if half else 0), track.stats
 
 
 @KCF_ON

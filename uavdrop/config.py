@@ -407,7 +407,8 @@ class PerceptionConfig:
     )
     roi_check: bool = spec("run the target detector inside the tracked ROI on every frame")
     kcf_max_patch_px: int = spec(
-        "KCF works on its patch resized to at most this area (cost grows with it) [px^2]",
+        "a seeded box larger than this area, in the pixels KCF tracks (the frame's; with the "
+        "CNN its half-resolution input's), makes KCF halve that image [px^2]",
         ge=256,
         le=100000,
     )

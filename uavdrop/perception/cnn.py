@@ -7,8 +7,9 @@ auto-exposure) and gives, from one shared encoder:
 
 - background, cable, load and box-top logits per pixel of its input (``seg``, as
   :class:`SegLogits`), whose cable and load masks (where each is the most likely class)
-  :class:`CnnCableSegmenter` (a :class:`~uavdrop.perception.detection.CableSegmenter`)
-  enlarges to the frame; the load detector then fits the cable and finds the load on them;
+  :class:`CnnCableSegmenter` (a :class:`~uavdrop.perception.detection.CableSegmenter`) gives
+  at the net's 320x240, each pixel a 2x2 block of the frame (``block_px``); the load detector
+  then fits the cable and finds the load on them;
 - a CenterNet-style head (``det``) on an 80x60 grid (one cell is ``DET_STRIDE_PX`` frame
   pixels): a heat-map of the box-top centre, its sub-cell offset and the box's bounding size at
   the peak, which :class:`CnnTargetDetector` (a

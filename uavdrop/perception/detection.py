@@ -55,6 +55,10 @@ class CableSegmentation:
     block_px: int = 1
     """b: the side of the blocks of image pixels the maps score (1: image pixels) [px]"""
 
+    def __post_init__(self) -> None:
+        if self.block_px < 1:
+            raise ValueError(f"block_px must be at least 1 image pixel, got {self.block_px}")
+
 
 class CableSegmenter(Protocol):
     """Any model that segments the cable and the load in a camera image (classical or a CNN)."""

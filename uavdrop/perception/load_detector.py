@@ -78,10 +78,11 @@ def _check_maps(seg: CableSegmentation, width_px: int, height_px: int) -> None:
     """ValueError unless both maps of ``seg`` cover a ``width_px`` x ``height_px`` image."""
     b = seg.block_px
     for name, score in (("cable", seg.cable), ("load", seg.load)):
-        if score.shape != (height_px // b, width_px // b):
+        if (b * score.shape[0], b * score.shape[1]) != (height_px, width_px):
             raise ValueError(
                 f"the segmenter's {name} map is {score.shape[1]}x{score.shape[0]} in blocks "
-                f"of {b} px, but the image is {width_px}x{height_px}"
+                f"of {b} px, but the image is {width_px}x{height_px}: the map must be "
+                f"{width_px / b:g}x{height_px / b:g} (image size / block_px)"
             )
 
 

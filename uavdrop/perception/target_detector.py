@@ -23,7 +23,7 @@ The box-top centre pixel (u_T, v_T) meets the plane z = h (``ground_point_from_p
 KCF tracks the frame itself, or, given a source of the frame at half resolution (the CNN's
 input, already made for the net), that image: its cost is mostly its patch (twice the box,
 in double-precision colour-name features and FFTs), which halving shrinks fourfold (on the
-held-out frames 1.8 -> 0.7 ms per update). KCF only carries the ROI between detections.
+held-out frames 1.8 -> 1.05 ms per update). KCF only carries the ROI between detections.
 
 The classical model (:class:`ClassicalTargetDetector`) finds the box top by its colour in HSV,
 then fits a rectangle of the expected size (from the pose, the camera and ``[target]``) to the
@@ -341,7 +341,8 @@ class TargetTracker:
         self.detector: TargetDetectorModel = detector or ClassicalTargetDetector(cfg)
         self.stats = TrackerStats()
         self._kcf: cv2.Tracker | None = None
-        self._half_frame = half_frame
+        self.half_frame = half_frame
+        """what KCF tracks on: the frame at half resolution, or None for the frame itself"""
         self._since_check = 0
         self._confidence = 0.0
         self._offset = (0.0, 0.0)
@@ -433,12 +434,12 @@ class TargetTracker:
 
     def _seed(self, image: Image, det: TargetDetection) -> None:
         self._kcf = _create_kcf(self.cfg.kcf_max_patch_px)
-        if self._half_frame is None:
+        if self.half_frame is None:
             self._kcf.init(image, det.box)
             seeded = det.box
         else:
             half = _halved(det.box)
-            self._kcf.init(self._half_frame(image), half)
+            self._kcf.init(self.half_frame(image), half)
             seeded = _doubled(half)
         # the box is clipped to the image and whole pixels: keep where the centre sits in it
         box_u, box_v = _centre(seeded)
@@ -455,16 +456,16 @@ class TargetTracker:
         """KCF's box, or None when it fails or its centre leaves the image."""
         assert self._kcf is not None
         try:
-            if self._half_frame is None:
+            if self.half_frame is None:
                 ok, box = self._kcf.update(image)
             else:
-                ok, box = self._kcf.update(self._half_frame(image))
+                ok, box = self._kcf.update(self.half_frame(image))
         except cv2.error:  # OpenCV's KCF can raise on degenerate patches after losing a target
             ok = False
         if not ok:
             return None
         rect = cast(Rect, tuple(int(b) for b in box))
-        if self._half_frame is not None:
+        if self.half_frame is not None:
             rect = _doubled(rect)
         u, v = _centre(rect)
         if not (0.0 <= u < self.camera.width_px and 0.0 <= v < self.camera.height_px):
