@@ -363,7 +363,11 @@ class _FixedNet:
         if seg is None:
             seg = np.zeros((cnn.SEG_CLASSES, h, w), dtype=np.float32)
             seg[0] = 5.0  # background everywhere
-        self.outputs = cnn.NetOutputs(seg=cnn.SegLogits.from_logits(seg), det=det)
+        self.outputs = cnn.NetOutputs(
+            net_input=np.zeros((h, w, 3), dtype=np.uint8),
+            seg=cnn.SegLogits.from_logits(seg),
+            det=det,
+        )
 
     def run(self, image: np.ndarray) -> cnn.NetOutputs:
         return self.outputs

@@ -13,15 +13,16 @@ import pytest
 
 from uavdrop.config import PerceptionConfig, load_config
 from uavdrop.model.frames import euler_to_matrix
+from uavdrop.perception.cnn import net_input
 from uavdrop.perception.detection import NotFound
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.perception.target_detector import (
     ClassicalTargetDetector,
     TargetObservation,
     TargetTracker,
-    _doubled,
-    _halved,
+    _from_blocks,
     _row_ends,
+    _to_blocks,
 )
 from uavdrop.sim.renderer import RenderedFrame, Renderer, SceneSnapshot, Segment
 
@@ -42,15 +43,9 @@ def renderer(camera: CameraModel) -> Renderer:
 
 
 def tracker(camera: CameraModel, half: bool = False, **changes: object) -> TargetTracker:
-    """``half``: KCF tracks on the frame at half resolution, as with the CNN."""
+    """``half``: KCF tracks on the frame at half resolution, the CNN's input."""
     cfg: PerceptionConfig = dataclasses.replace(CONFIG.perception, **changes)  # type: ignore[arg-type]
-    return TargetTracker(camera, CONFIG.target, cfg, half_frame=half_frame if half else None)
-
-
-def half_frame(image: np.ndarray) -> np.ndarray:
-    return cv2.resize(
-        image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA
-    )
+    return TargetTracker(camera, CONFIG.target, cfg, half_frame=net_input if half else None)
 
 
 KCF_ON = pytest.mark.parametrize("half", [False, True], ids=["kcf-on-frame", "kcf-on-half-frame"])
@@ -237,10 +232,11 @@ def test_a_halved_box_covers_the_box_by_at_most_a_pixel_more(
     rect: tuple[int, int, int, int],
 ) -> None:
     x, y, w, h = rect
-    hx, hy, hw, hh = _doubled(_halved(rect))
+    hx, hy, hw, hh = _from_blocks(_to_blocks(rect, 2), 2)
     assert hx <= x and hy <= y and hx + hw >= x + w and hy + hh >= y + h
     assert x - hx <= 1 and y - hy <= 1 and hx + hw - (x + w) <= 1 and hy + hh - (y + h) <= 1
     assert hx % 2 == hy % 2 == hw % 2 == hh % 2 == 0
+    assert _to_blocks(rect, 1) == rect == _from_blocks(rect, 1)  # KCF on the frame itself
 
 
 def test_drifting_tracker_is_reseeded(camera: CameraModel, renderer: Renderer) -> None:

@@ -59,6 +59,7 @@ from uavdrop.perception.detection import (
     Rect,
     ScoreMap,
     TargetDetection,
+    covering_blocks,
 )
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.perception.load_detector import LoadDetector
@@ -246,8 +247,7 @@ class SegLogits:
         """(4, y1 - y0, x1 - x0) logits of net pixels x0 <= x < x1, y0 <= y < y1 (within
         the net's input)."""
         b = SEG_BLOCK
-        q0, r0 = x0 // b, y0 // b
-        q1, r1 = -(-x1 // b), -(-y1 // b)
+        q0, r0, q1, r1 = covering_blocks((x0, y0, x1, y1), b)
         cells = self.blocks[:, r0:r1, q0:q1].reshape(SEG_CLASSES, b, b, r1 - r0, q1 - q0)
         image = cells.transpose(0, 3, 1, 4, 2).reshape(SEG_CLASSES, b * (r1 - r0), b * (q1 - q0))
         return image[:, y0 - b * r0 : y1 - b * r0, x0 - b * q0 : x1 - b * q0]
@@ -285,8 +285,11 @@ def _unblock(mask: ScoreMap) -> ScoreMap:
 
 @dataclass(frozen=True)
 class NetOutputs:
-    """The net's outputs for one frame."""
+    """The net's outputs for one frame, and what it saw."""
 
+    net_input: Image
+    """(240, 320, 3) the frame shrunk to the net's input (:func:`net_input`), before its
+    brightness normalisation: the tracker's KCF tracks on it"""
     seg: SegLogits
     """the class logits: background, cable, load, box top"""
     det: NDArray[np.float32]
@@ -299,21 +302,16 @@ class CnnNet:
     def __init__(self, model_dir: Path = MODEL_DIR) -> None:
         self._session = load_net(model_dir / MODEL)
         self._outputs = list(OUTPUTS)
-        self._last: tuple[Image, Image, Image, NetOutputs] | None = None
-
-    def run(self, image: Image) -> NetOutputs:
-        """The outputs for a 640x480 BGR frame; those of the last call when it is the same
-        frame (the same array with the same content)."""
-        return self._seen(image)[3]
+        self._last: tuple[Image, Image, NetOutputs] | None = None
 
     def half_frame(self, image: Image) -> Image:
         """The 320x240 :func:`net_input` of a 640x480 BGR frame, as :meth:`run` made it (the
         tracker's KCF tracks on it)."""
-        return self._seen(image)[2]
+        return self.run(image).net_input
 
-    def _seen(self, image: Image) -> tuple[Image, Image, Image, NetOutputs]:
-        """The frame, a sample of its pixels, its net input and the outputs, from the last
-        call when it was the same frame."""
+    def run(self, image: Image) -> NetOutputs:
+        """The outputs for a 640x480 BGR frame; those of the last call when it is the same
+        frame (the same array with the same content)."""
         h_img, w_img = image.shape[:2]
         if (w_img, h_img) != FRAME:
             raise ValueError(
@@ -322,11 +320,12 @@ class CnnNet:
             )
         last = self._last
         if last is not None and last[0] is image and np.array_equal(last[1], image[_SAMPLE]):
-            return last
+            return last[2]
         small = net_input(image)
         seg, det = (o[0] for o in self._session.run(self._outputs, {INPUT: blob(small)}))
-        self._last = (image, image[_SAMPLE].copy(), small, NetOutputs(seg=SegLogits(seg), det=det))
-        return self._last
+        out = NetOutputs(net_input=small, seg=SegLogits(seg), det=det)
+        self._last = (image, image[_SAMPLE].copy(), out)
+        return out
 
 
 class CnnCableSegmenter:

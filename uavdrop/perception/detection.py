@@ -60,6 +60,15 @@ class CableSegmentation:
             raise ValueError(f"block_px must be at least 1 image pixel, got {self.block_px}")
 
 
+def covering_blocks(corners: tuple[int, int, int, int], block_px: int) -> tuple[int, int, int, int]:
+    """(q0, r0, q1, r1): the blocks q0 <= q < q1, r0 <= r < r1 of ``block_px`` pixels a side
+    (block (q, r) holds pixels b q .. b q + b - 1, b r .. b r + b - 1) that cover the pixels
+    x0 <= x < x1, y0 <= y < y1 of ``corners`` (x0, y0, x1, y1)."""
+    x0, y0, x1, y1 = corners
+    b = block_px
+    return x0 // b, y0 // b, -(-x1 // b), -(-y1 // b)
+
+
 class CableSegmenter(Protocol):
     """Any model that segments the cable and the load in a camera image (classical or a CNN)."""
 

@@ -50,6 +50,7 @@ from uavdrop.perception.detection import (
     NotFound,
     Pixel,
     ScoreMap,
+    covering_blocks,
 )
 from uavdrop.perception.geometry import CameraModel, NoIntersection
 
@@ -107,7 +108,7 @@ def _image_window(score: ScoreMap, block_px: int, corners: tuple[int, int, int, 
     if block_px == 1:
         return score[y0:y1, x0:x1]
     b = block_px
-    q0, r0, q1, r1 = x0 // b, y0 // b, -(-x1 // b), -(-y1 // b)
+    q0, r0, q1, r1 = covering_blocks(corners, b)
     cells = score[r0:r1, q0:q1]
     enlarged = cv2.resize(
         cells, (b * cells.shape[1], b * cells.shape[0]), interpolation=cv2.INTER_NEAREST

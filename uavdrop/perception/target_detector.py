@@ -50,6 +50,7 @@ from uavdrop.perception.detection import (
     Rect,
     TargetDetection,
     TargetDetectorModel,
+    covering_blocks,
 )
 from uavdrop.perception.geometry import CameraModel, NoIntersection
 
@@ -343,6 +344,7 @@ class TargetTracker:
         self._kcf: cv2.Tracker | None = None
         self.half_frame = half_frame
         """what KCF tracks on: the frame at half resolution, or None for the frame itself"""
+        self._kcf_block = 1 if half_frame is None else 2  # frame pixels a side per KCF pixel
         self._since_check = 0
         self._confidence = 0.0
         self._offset = (0.0, 0.0)
@@ -434,15 +436,10 @@ class TargetTracker:
 
     def _seed(self, image: Image, det: TargetDetection) -> None:
         self._kcf = _create_kcf(self.cfg.kcf_max_patch_px)
-        if self.half_frame is None:
-            self._kcf.init(image, det.box)
-            seeded = det.box
-        else:
-            half = _halved(det.box)
-            self._kcf.init(self.half_frame(image), half)
-            seeded = _doubled(half)
+        box = _to_blocks(det.box, self._kcf_block)
+        self._kcf.init(self._kcf_image(image), box)
         # the box is clipped to the image and whole pixels: keep where the centre sits in it
-        box_u, box_v = _centre(seeded)
+        box_u, box_v = _centre(_from_blocks(box, self._kcf_block))
         self._offset = (det.centre_px[0] - box_u, det.centre_px[1] - box_v)
         self.stats.reseeds += 1
         self._since_check = 0
@@ -456,21 +453,20 @@ class TargetTracker:
         """KCF's box, or None when it fails or its centre leaves the image."""
         assert self._kcf is not None
         try:
-            if self.half_frame is None:
-                ok, box = self._kcf.update(image)
-            else:
-                ok, box = self._kcf.update(self.half_frame(image))
+            ok, box = self._kcf.update(self._kcf_image(image))
         except cv2.error:  # OpenCV's KCF can raise on degenerate patches after losing a target
             ok = False
         if not ok:
             return None
-        rect = cast(Rect, tuple(int(b) for b in box))
-        if self.half_frame is not None:
-            rect = _doubled(rect)
+        rect = _from_blocks(cast(Rect, tuple(int(b) for b in box)), self._kcf_block)
         u, v = _centre(rect)
         if not (0.0 <= u < self.camera.width_px and 0.0 <= v < self.camera.height_px):
             return None
         return rect
+
+    def _kcf_image(self, image: Image) -> Image:
+        """The image KCF tracks on (see ``half_frame``)."""
+        return image if self.half_frame is None else self.half_frame(image)
 
     def _expected_size_px(self, p_I: ArrayLike, R_I_B: ArrayLike) -> tuple[float, float] | NotFound:
         """The box top's (length, width) in pixels as seen along the optical axis."""
@@ -498,17 +494,18 @@ def _centre(rect: Rect) -> Pixel:
     return (x + 0.5 * (w - 1), y + 0.5 * (h - 1))
 
 
-def _halved(rect: Rect) -> Rect:
-    """The box of half-resolution pixels that covers ``rect`` (frame px)."""
+def _to_blocks(rect: Rect, block_px: int) -> Rect:
+    """The box of pixels of an image shrunk ``block_px``-fold that covers ``rect`` (frame
+    px)."""
     x, y, w, h = rect
-    x0, y0 = x // 2, y // 2
-    return (x0, y0, -(-(x + w) // 2) - x0, -(-(y + h) // 2) - y0)
+    q0, r0, q1, r1 = covering_blocks((x, y, x + w, y + h), block_px)
+    return (q0, r0, q1 - q0, r1 - r0)
 
 
-def _doubled(rect: Rect) -> Rect:
-    """The frame pixels of a box of half-resolution pixels."""
+def _from_blocks(rect: Rect, block_px: int) -> Rect:
+    """The frame pixels of a box of pixels of an image shrunk ``block_px``-fold."""
     x, y, w, h = rect
-    return (2 * x, 2 * y, 2 * w, 2 * h)
+    return (block_px * x, block_px * y, block_px * w, block_px * h)
 
 
 def _create_kcf(max_patch_px: int) -> cv2.Tracker:
