@@ -20,7 +20,8 @@ from typing import Any
 import cv2
 
 from uavdrop.config import load_config
-from uavdrop.perception import cnn, load_detector, scenes, target_detector
+from uavdrop.lab import scenes
+from uavdrop.perception import cnn, load_detector, target_detector
 from uavdrop.perception.geometry import CameraModel
 
 STAGES: list[tuple[Any, str]] = [

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from uavdrop.lab.campaign import flight_logs_from_command_line
 from uavdrop.log import topics
 from uavdrop.log.reader import read_log
-from uavdrop.sim.campaign import flight_logs_from_command_line
 
 ENDS = ("release", "search", "return", "land", "failsafe")
 """phases that end a run's tracking"""

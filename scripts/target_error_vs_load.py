@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from uavdrop.lab.campaign import flight_logs_from_command_line
 from uavdrop.log import topics
 from uavdrop.log.reader import read_log
-from uavdrop.sim.campaign import flight_logs_from_command_line
 
 BINS_PX = (0, 20, 40, 60, 90, 150, 1000)
 """edges of the load-to-target image distance bins [px]"""

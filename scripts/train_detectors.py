@@ -39,7 +39,8 @@ from torch import nn
 from torch.nn import functional
 
 from uavdrop.config import Config, load_config
-from uavdrop.perception import cnn, scenes
+from uavdrop.lab import scenes
+from uavdrop.perception import cnn
 from uavdrop.sim.renderer import Segment
 
 MODELS = Path(__file__).resolve().parents[1] / "uavdrop" / "perception" / "models"
@@ -519,14 +520,14 @@ def main() -> int:
         "command": " ".join(sys.argv),
         "seed": args.seed,
         "training_set": {
-            "variation": "uavdrop.perception.scenes.TRAINING",
+            "variation": "uavdrop.lab.scenes.TRAINING",
             "sequences": args.train_sequences,
             "frames": len(train_set["seg_in"]),
             "frame_step": FRAME_STEP,
             "seed": args.seed,
         },
         "held_out_set": {
-            "variation": "uavdrop.perception.scenes.HELD_OUT",
+            "variation": "uavdrop.lab.scenes.HELD_OUT",
             "sequences": args.held_out_sequences,
             "frames": len(held["seg_in"]),
             "seed": args.seed + 1,

@@ -15,7 +15,7 @@ import pytest
 from pytest_benchmark.fixture import BenchmarkFixture
 
 from uavdrop.config import load_config
-from uavdrop.prediction.bench import CAMERA_HZ, GRID_S, bench_bezier, manoeuvring_path
+from uavdrop.lab.prediction_bench import CAMERA_HZ, GRID_S, bench_bezier, manoeuvring_path
 from uavdrop.prediction.bezier import BezierPredictor
 from uavdrop.state import TargetPrediction
 

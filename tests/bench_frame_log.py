@@ -18,13 +18,13 @@ import pytest
 from pytest_benchmark.fixture import BenchmarkFixture
 
 from uavdrop.config import load_config
+from uavdrop.estimation.frame_log import FrameLog, decode_frame
+from uavdrop.lab.scenes import HELD_OUT, sequences
 from uavdrop.log import topics
-from uavdrop.log.frames import FrameLog, decode_frame
 from uavdrop.log.reader import read_log
 from uavdrop.log.recorder import FlightRecorder
 from uavdrop.perception.camera import Frame
 from uavdrop.perception.detection import Image
-from uavdrop.perception.scenes import HELD_OUT, sequences
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from scipy.constants import g as G
 
 from uavdrop.config import load_config
 from uavdrop.estimation.load_ukf import LoadUKF
-from uavdrop.estimation.load_ukf_bench import bench_ukf
+from uavdrop.lab.load_ukf_bench import bench_ukf
 from uavdrop.model.frames import cable_unit_vector
 
 CAMERA_HZ = 30.0

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
+from uavdrop.app.recording import RecordedReleaseRule
 from uavdrop.config import Config
 from uavdrop.control.release import make_release_rule
 from uavdrop.estimation.load_ukf import LoadUKF
 from uavdrop.log import topics
-from uavdrop.log.attach import RecordedReleaseRule
 from uavdrop.log.recorder import FlightRecorder
 from uavdrop.log.topics import LoadMeasurement, LoadTruth, PhaseChange, TargetTruth, VehicleTruth
 from uavdrop.model.frames import cable_unit_vector

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from uavdrop import clock
+from uavdrop.app.flight import build_app
+from uavdrop.app.ident_mission import IdentifyMission, PlanSegment
+from uavdrop.app.recording import attach_recorder
 from uavdrop.config import Config, load_config
-from uavdrop.flight import build_app
 from uavdrop.links.px4 import make_autopilot_link
-from uavdrop.log.attach import attach_recorder
 from uavdrop.sim.session import SimSession
 from uavdrop.state import SharedState
-from uavdrop.tools.ident_mission import IdentifyMission, PlanSegment
 from uavdrop.tools.identify import AxisData
 
 TRUE_TILT = {"tau_tilt_s": 0.2, "delay_tilt_s": 0.08}
@@ -71,7 +71,7 @@ def fly_plan(cfg: Config, path: Path, plan: list[PlanSegment]) -> tuple[str, Ide
             app, _ = build_app(cfg, state, mav, arduino, session.camera, fast=True)
             session.attach(app)
             mission = IdentifyMission(plan)
-            recorder = attach_recorder(app, path, session=session, mission=mission)
+            recorder = attach_recorder(app, path, truth=session.truth_log(), mission=mission)
             summary = await app.run(mission)
             return summary.outcome, mission
         finally:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from uavdrop.control.release import ReleaseCheck
+from uavdrop.state import ReleaseCheck
 
 
 def waiting_check(t: float, miss_m: float | None = None) -> ReleaseCheck:

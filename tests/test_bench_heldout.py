@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from uavdrop.perception.bench_heldout import DETECTORS, bench_perception, print_report
+from uavdrop.lab.perception_heldout import DETECTORS, bench_perception, print_report
 
 KEYS = (
     "cable_iou",

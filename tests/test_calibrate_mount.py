@@ -14,11 +14,11 @@ import pytest
 
 from uavdrop.cli import main
 from uavdrop.config import load_config
+from uavdrop.lab.mount_demo import DEMO_ATTITUDES_DEG, HEIGHT_M, render_rest_views, write_demo
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.perception.load_detector import LoadDetection, LoadDetector
 from uavdrop.sim.renderer import Renderer, SceneSnapshot
 from uavdrop.tools.calibrate import CalibrationError, attitude_matrix, calibrate_mount
-from uavdrop.tools.mount_demo import DEMO_ATTITUDES_DEG, HEIGHT_M, render_rest_views, write_demo
 
 CFG = load_config()  # the shipped camera: nominal mount [0, 0, 0], barrel distortion
 LENGTH = CFG.load.cable_length_m

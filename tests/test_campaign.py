@@ -16,8 +16,8 @@ from campaign_rig import write_quick
 
 from uavdrop import cli
 from uavdrop.config import ConfigError, default_config_path, load_config
-from uavdrop.sim import campaign as campaign_mod
-from uavdrop.sim.campaign import (
+from uavdrop.lab import campaign as campaign_mod
+from uavdrop.lab.campaign import (
     CampaignSpec,
     Progress,
     RunOutcome,
@@ -29,7 +29,7 @@ from uavdrop.sim.campaign import (
     run_seeds,
     to_toml,
 )
-from uavdrop.sim.campaign_report import percentiles, summarize, worst_runs
+from uavdrop.lab.campaign_report import percentiles, summarize, worst_runs
 from uavdrop.sim.scenario import Scenario, load_scenario
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 from campaign_rig import write_quick
 
+from uavdrop.lab.campaign import RUN_LOG, CampaignSpec, flight_logs_from_command_line, run_campaign
+from uavdrop.lab.campaign_report import refly_command, write_report
 from uavdrop.log import topics
 from uavdrop.log.reader import read_log
-from uavdrop.sim.campaign import RUN_LOG, CampaignSpec, flight_logs_from_command_line, run_campaign
-from uavdrop.sim.campaign_report import refly_command, write_report
 
 
 @pytest.fixture

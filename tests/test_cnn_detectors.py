@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from uavdrop.config import Config, ConfigError, default_config_path, load_config
+from uavdrop.lab.perception_bench import bench_frames
 from uavdrop.perception import cnn
-from uavdrop.perception.bench import bench_frames
 from uavdrop.perception.detection import NotFound
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.perception.load_detector import ClassicalCableSegmenter, LoadDetector

@@ -7,8 +7,8 @@ import re
 
 import pytest
 
+from uavdrop.app.preflight import config_sanity
 from uavdrop.config import Config, load_config
-from uavdrop.preflight import config_sanity
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import pytest
 
 from uavdrop import cli
 from uavdrop.config import load_config
-from uavdrop.prediction.driver_bench import FALL_TIMES_S, DriverBench, bench_driver
+from uavdrop.lab.driver_bench import FALL_TIMES_S, DriverBench, bench_driver
 
 
 @pytest.fixture(scope="module")

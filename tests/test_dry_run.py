@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from uavdrop.flight import fly_sim
+from uavdrop.sim.flight import fly_sim
 from uavdrop.sim.scenario import load_scenario
 
 

@@ -3,7 +3,7 @@ reads back every time and loses at most 100 ms of flight time."""
 
 from pathlib import Path
 
-from uavdrop.log.durability import LOSS_LIMIT_S, report, run_kills
+from uavdrop.lab.durability import LOSS_LIMIT_S, report, run_kills
 
 
 def test_killed_flights_leave_logs_that_read_back_losing_little(tmp_path: Path) -> None:

@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from uavdrop.flight import fly_sim
+from uavdrop.sim.flight import fly_sim
 from uavdrop.sim.scenario import load_scenario
 
 FAULT_AT_S = 12.0  # tracking has started by then; the default seed releases at ~40 s

@@ -7,8 +7,8 @@ from typing import Any
 import pytest
 
 from uavdrop.config import ConfigError, load_config
-from uavdrop.sim.campaign import RunOutcome, to_toml
-from uavdrop.sim.fault_campaign import (
+from uavdrop.lab.campaign import RunOutcome, to_toml
+from uavdrop.lab.fault_campaign import (
     CATALOGUE,
     FAULT_AT_S,
     FaultCase,

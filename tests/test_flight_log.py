@@ -18,7 +18,6 @@ import pytest
 from mcap.reader import make_reader
 from release_rig import waiting_check
 
-from uavdrop.control.release import ReleaseCheck
 from uavdrop.log import topics
 from uavdrop.log.reader import MAGIC, LogError, read_log
 from uavdrop.log.recorder import ClockMap, FlightRecorder, encode, json_schema, record
@@ -27,6 +26,7 @@ from uavdrop.state import (
     Gripper,
     GripperState,
     LoadEstimate,
+    ReleaseCheck,
     TargetPrediction,
     TensionSample,
     VehicleState,

@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 
 from uavdrop import clock
-from uavdrop.app import Application
+from uavdrop.app.application import Application
+from uavdrop.app.flight import build_app, make_mission
 from uavdrop.cli import main
 from uavdrop.config import Config, load_config
-from uavdrop.flight import build_app, make_mission
 from uavdrop.links.mavlink import MavlinkLink
 from uavdrop.sim.session import SimSession
 from uavdrop.state import Phase, Setpoint, SharedState

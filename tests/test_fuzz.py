@@ -5,7 +5,7 @@ damaged frame is counted."""
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uavdrop.links.fuzz import (
+from uavdrop.lab.fuzz import (
     ARDUINO_CORPUS,
     MAVLINK_CORPUS,
     check_arduino,

@@ -22,16 +22,16 @@ from ident_rig import (
     step_response,
 )
 
-from uavdrop.cli import main
-from uavdrop.config import ConfigError, load_config
-from uavdrop.log.reader import read_log
-from uavdrop.state import SharedState
-from uavdrop.tools.ident_mission import (
+from uavdrop.app.ident_mission import (
     PlanController,
     PlanStep,
     identification_plan,
     plan_duration_s,
 )
+from uavdrop.cli import main
+from uavdrop.config import ConfigError, load_config
+from uavdrop.log.reader import read_log
+from uavdrop.state import SharedState
 from uavdrop.tools.identify import AxisData, IdentifyError, extract_axes, fit_axis, identify
 
 

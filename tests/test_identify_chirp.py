@@ -20,11 +20,7 @@ from ident_rig import (
     step_response,
 )
 
-from uavdrop.config import ConfigError, load_config
-from uavdrop.log import topics
-from uavdrop.log.reader import FlightLog, read_log
-from uavdrop.state import SharedState, VehicleState
-from uavdrop.tools.ident_mission import (
+from uavdrop.app.ident_mission import (
     CLIMB_ACCEL_MAX_MPS2,
     TILT_ACCEL_MAX_DPS2,
     YAW_ACCEL_MAX_DPS2,
@@ -33,6 +29,10 @@ from uavdrop.tools.ident_mission import (
     PlanStep,
     identification_plan,
 )
+from uavdrop.config import ConfigError, load_config
+from uavdrop.log import topics
+from uavdrop.log.reader import FlightLog, read_log
+from uavdrop.state import SharedState, VehicleState
 from uavdrop.tools.identify import AxisData, AxisFit, extract_axes, fit_axis, identify
 
 SETPOINT_HZ = 50.0

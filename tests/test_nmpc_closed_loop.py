@@ -17,10 +17,10 @@ from uavdrop.config import Config, load_config
 from uavdrop.control import nmpc
 from uavdrop.control.failure import ControllerError
 from uavdrop.control.nmpc_approach import ApproachReference
-from uavdrop.control.nmpc_bench import flight_config
 from uavdrop.control.nmpc_rti import RtiBackend, RtiStep
 from uavdrop.control.tracking import NmpcTracker
-from uavdrop.flight import fly_sim
+from uavdrop.lab.nmpc_bench import flight_config
+from uavdrop.sim.flight import fly_sim
 from uavdrop.sim.scenario import Scenario, load_scenario
 from uavdrop.state import SharedState, TargetPrediction, VehicleState
 

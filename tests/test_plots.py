@@ -11,10 +11,10 @@ from flight_rig import write_synthetic_flight
 from uavdrop.cli import main
 from uavdrop.config import load_config
 from uavdrop.log import topics
-from uavdrop.log.plots import plot_flight
 from uavdrop.log.reader import read_log
 from uavdrop.log.recorder import FlightRecorder
 from uavdrop.state import VehicleState
+from uavdrop.tools.plots import plot_flight
 
 PNG = b"\x89PNG\r\n\x1a\n"
 ALL = ["position", "velocity", "load_angles", "release", "map", "nmpc_solve_time"]

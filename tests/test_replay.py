@@ -16,9 +16,9 @@ from uavdrop.control.release import make_release_rule
 from uavdrop.log import topics
 from uavdrop.log.reader import read_log
 from uavdrop.log.recorder import FlightRecorder
-from uavdrop.log.replay import replay
 from uavdrop.log.topics import ReleaseDecision, ReleaseInputs
 from uavdrop.state import LoadEstimate, TargetPrediction, VehicleState
+from uavdrop.tools.replay import replay
 
 QUANTITIES = [
     ("prediction", "p_T_I"),

@@ -20,17 +20,17 @@ import numpy as np
 import pytest
 from flight_rig import write_synthetic_flight
 
-from uavdrop.app import FlightSummary
+from uavdrop.app.application import FlightSummary
 from uavdrop.cli import main
 from uavdrop.config import Config, load_config
-from uavdrop.flight import fly_sim
+from uavdrop.estimation.frame_log import FrameLog, decode_frame
 from uavdrop.log import topics
-from uavdrop.log.frames import FrameLog, decode_frame
 from uavdrop.log.reader import FlightLog, read_log
 from uavdrop.log.recorder import FlightRecorder
-from uavdrop.log.replay import ReplayReport, replay
 from uavdrop.perception.camera import Frame
+from uavdrop.sim.flight import fly_sim
 from uavdrop.sim.scenario import load_scenario
+from uavdrop.tools.replay import ReplayReport, replay
 
 CAMERA_HZ = 15.0
 SCENARIO = f"""\

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from uavdrop.config import load_config
-from uavdrop.perception import scenes
+from uavdrop.lab import scenes
 from uavdrop.sim.renderer import RenderLabels, Segment
 
 CONFIG = load_config()

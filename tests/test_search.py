@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from uavdrop.app.mission import WaypointController, expanding_square, lost_target_guess
 from uavdrop.config import Config, load_config
 from uavdrop.control.pid import CascadedPid
-from uavdrop.mission import WaypointController, expanding_square, lost_target_guess
 from uavdrop.state import LoadEstimate, SharedState, TargetPrediction, TargetTrack, VehicleState
 
 

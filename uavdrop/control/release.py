@@ -34,14 +34,13 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 from scipy import constants
 
 from uavdrop.config import Config
-from uavdrop.state import LoadEstimate, TargetPrediction, Vec, VehicleState
+from uavdrop.state import LoadEstimate, ReleaseCheck, TargetPrediction, Vec, VehicleState
 
 G_MPS2 = constants.g
 """standard gravity [m/s^2]"""
@@ -92,39 +91,6 @@ def load_kinematics(
     p_L = vehicle.p_I + vehicle.v_I * dt_v + cable_length_m * (load.n_I + load.ndot_I * dt_n)
     v_L = vehicle.v_I + cable_length_m * load.ndot_I
     return p_L, v_L
-
-
-@dataclass(frozen=True)
-class ReleaseCheck:
-    """One release check, for the decision and the flight log. Positions in I [m]."""
-
-    t: float
-    """time of the check (the open command would leave now) [s]"""
-    t_h: float | None
-    """absolute time the load would reach the box top, None when it cannot [s]"""
-    p_land_I: Vec | None
-    """predicted landing point on the plane z = h"""
-    p_T_I: Vec | None
-    """predicted target position at ``t_h`` (the Bezier prediction, held at its ends)"""
-    miss_m: float | None
-    """predicted horizontal miss |p_land - p_T(t_h)| (Eq. 18) [m]"""
-    inside_horizon: bool
-    """whether ``t_h`` lies in the prediction's horizon [t_N, t_p]"""
-    fresh: bool
-    """whether load and prediction are no older than max_estimate_age_s and the vehicle's
-    telemetry no older than max_telemetry_age_s"""
-    high_enough: bool
-    """whether the vehicle is above min_height_m"""
-    short_fall: bool
-    """whether the fall, t_h - t (gripper latency included), is no longer than max_fall_s"""
-    calm: bool
-    """whether the load's horizontal drag acceleration, plus 2 std, is within max_drag_mps2"""
-    satisfied: bool
-    """whether this check met the rule, interlocks included"""
-    count: int
-    """consecutive satisfied checks so far"""
-    fire: bool
-    """open the gripper now (true at most once per rule instance)"""
 
 
 class ReleaseRule(Protocol):

@@ -1,1 +1,3 @@
-"""estimation stage."""
+"""The estimation stage of the data flow (docs/architecture.md).
+
+Imports only lower stages, links, log, model, state, config and clock."""

@@ -23,10 +23,10 @@ import numpy as np
 import structlog
 
 from uavdrop.config import Config
+from uavdrop.estimation.frame_log import FrameLog, perceived
 from uavdrop.estimation.load_ukf import LoadUKF
 from uavdrop.estimation.pose_history import PoseHistory
 from uavdrop.estimation.position_jump import position_jump
-from uavdrop.log.frames import FrameLog, perceived
 from uavdrop.log.topics import FramePerception
 from uavdrop.perception.camera import Frame
 from uavdrop.perception.cnn import make_detectors

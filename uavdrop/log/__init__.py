@@ -1,1 +1,1 @@
-"""Logging: console/journal output now; the flight-log recorder and plots join later."""
+"""The flight log: console/journal output, the MCAP recorder, its topics and the reader."""

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from uavdrop.control.release import ReleaseCheck
-from uavdrop.state import LoadEstimate, Vec
+from uavdrop.state import LoadEstimate, ReleaseCheck, Vec
 
 VEHICLE = "/vehicle"
 """VehicleState: the autopilot's view of the vehicle"""

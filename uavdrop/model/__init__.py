@@ -1,1 +1,1 @@
-"""model stage."""
+"""The model: frames and rotations, the dynamics of Eq. 1-8."""

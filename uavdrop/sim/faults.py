@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from uavdrop.app import Controller
+from uavdrop.app.application import Controller
 from uavdrop.links.mavlink import COPTER_MODES
 from uavdrop.links.transport import ByteStream
 from uavdrop.perception.camera import Frame, FrameSource

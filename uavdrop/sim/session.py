@@ -19,10 +19,9 @@ from typing import Any
 
 import numpy as np
 import structlog
-from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from uavdrop.app import Application
+from uavdrop.app.application import Application, summary_xy
 from uavdrop.config import Config
 from uavdrop.links.arduino import ArduinoLink
 from uavdrop.links.net import open_stream
@@ -46,6 +45,7 @@ from uavdrop.sim.renderer import SceneSnapshot
 from uavdrop.sim.scenario import Fault
 from uavdrop.sim.sitl import SitlCoupler, TeeStream
 from uavdrop.sim.truth import provide_truth
+from uavdrop.sim.truth_log import WorldTruthLog
 from uavdrop.sim.world import World
 from uavdrop.state import Phase, SharedState
 
@@ -66,11 +66,6 @@ class Metrics:
     tracking_sq_sum_m2: float = 0.0
     tracking_samples: int = 0
     target_speed_max_mps: float = 0.0
-
-
-def summary_xy(p_I: NDArray[np.float64] | None) -> list[float] | None:
-    """The horizontal part of a position in I [m], rounded to 0.1 mm, for ``summary.json``."""
-    return None if p_I is None else [round(float(p_I[0]), 4), round(float(p_I[1]), 4)]
 
 
 def scene_snapshot(world: World, cfg: Config, *, hide_target: bool = False) -> SceneSnapshot:
@@ -314,6 +309,11 @@ class SimSession:
                 m.tracking_samples += 1
             m.target_speed_max_mps = max(m.target_speed_max_mps, world.target.speed_mps)
             await asyncio.sleep(1.0 / MONITOR_HZ)
+
+    def truth_log(self) -> WorldTruthLog:
+        """The world's truth for the flight log, sampled at the control rate (after ``start``)."""
+        assert self.world is not None
+        return WorldTruthLog(self.world, self.cfg.control.rate_hz)
 
     def summary(self) -> dict[str, Any]:
         """The world's figures for ``summary.json`` (issue 3's keys)."""

@@ -1,1 +1,2 @@
-"""Field tools: identification of the inner loops, camera and load-cell calibration."""
+"""Operator tools off the flight path: inner-loop identification, camera and load-cell calibration,
+flight-log plots and replay."""

@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from uavdrop import clock
-from uavdrop.app import Application
-from uavdrop.flight import build_app, make_mission
+from uavdrop.app.application import Application
+from uavdrop.app.flight import build_app, make_mission
 from uavdrop.links.px4 import make_autopilot_link
 from uavdrop.model.frames import wrap_pi
 from uavdrop.prediction.window import TargetWindow, predict_const_velocity

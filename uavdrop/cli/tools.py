@@ -111,8 +111,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _identify(args: argparse.Namespace) -> int:
+    from uavdrop.app.ident_mission import identification_plan, plan_lines
     from uavdrop.log.reader import LogError, read_log
-    from uavdrop.tools.ident_mission import identification_plan, plan_lines
     from uavdrop.tools.identify import IdentifyError, config_fragment, identify, report_lines
 
     if args.plan:
@@ -203,7 +203,7 @@ def _calibrate_mount(args: argparse.Namespace) -> int:
 
 
 def _mount_demo(args: argparse.Namespace) -> int:
-    from uavdrop.tools.mount_demo import write_demo
+    from uavdrop.lab.mount_demo import write_demo
 
     mount = (float(args.mount_deg[0]), float(args.mount_deg[1]), float(args.mount_deg[2]))
     paths, csv_path = write_demo(args.dir, load_config(args.config), mount)

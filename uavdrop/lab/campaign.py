@@ -10,7 +10,7 @@ worker process, exactly as ``uavdrop fly mission --sim --fast --scenario DIR/sce
 --seed <seed>`` would, so any run can be re-flown alone and a seed's result does not depend on the
 number of jobs. A run that raises is recorded with its error; the campaign goes on.
 
-Results land in ``DIR/campaign.json`` (see :func:`uavdrop.sim.campaign_report.summarize`),
+Results land in ``DIR/campaign.json`` (see :func:`uavdrop.lab.campaign_report.summarize`),
 ``DIR/report.md`` with its histograms, and with ``logs`` each run's ``DIR/runs/<seed>/summary.json``
 and its MCAP flight log ``DIR/runs/<seed>/flight.mcap`` (written by the worker as it flies, so a
 run that raises leaves the log up to the error), which ``uavdrop plot`` and ``uavdrop replay``
@@ -41,8 +41,8 @@ import numpy as np
 import structlog
 
 from uavdrop.config import CampaignConfig, Config, ConfigError, default_config_path, merge
+from uavdrop.lab.campaign_report import format_table, one_line, summarize, write_report
 from uavdrop.log.console import configure_logging
-from uavdrop.sim.campaign_report import format_table, one_line, summarize, write_report
 from uavdrop.sim.scenario import Scenario, load_scenario
 
 Controller = Literal["nmpc", "pid"]
@@ -317,7 +317,7 @@ class RunOutcome:
 def fly_fast(scenario: Scenario, log_path: Path | None = None) -> Mapping[str, Any]:
     """The campaign's flight: ``scenario`` in fast mode, its summary.json object; recorded to
     the MCAP file ``log_path`` when given."""
-    from uavdrop.flight import fly_sim
+    from uavdrop.sim.flight import fly_sim
 
     return fly_sim(scenario, fast=True, log_path=log_path).as_dict()
 

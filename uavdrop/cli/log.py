@@ -65,7 +65,7 @@ def _warn_incomplete(log: FlightLog) -> None:
 
 
 def _plot(args: argparse.Namespace, log: FlightLog) -> int:
-    from uavdrop.log.plots import plot_flight
+    from uavdrop.tools.plots import plot_flight
 
     _warn_incomplete(log)
     out = args.out or args.log.with_suffix("")
@@ -79,7 +79,7 @@ def _plot(args: argparse.Namespace, log: FlightLog) -> int:
 
 
 def _replay(args: argparse.Namespace, log: FlightLog) -> int:
-    from uavdrop.log.replay import replay
+    from uavdrop.tools.replay import replay
 
     _warn_incomplete(log)
     cfg = load_config(args.config) if args.config else None

@@ -1,6 +1,6 @@
 """Cost and accuracy of the load detector and the target tracker on rendered 640x480 frames.
 
-``python -m uavdrop.perception.bench [n_frames] [seed]`` prints the JSON of
+``python -m uavdrop.lab.perception_bench [n_frames] [seed]`` prints the JSON of
 :func:`bench_detectors`. The frames come from the simulator's renderer with the shipped camera
 and image formation (noise, exposure drift, motion blur): a vehicle 5 m above a box that drives
 with a wandering heading at up to about 2 m/s, following it with a lag, the load swinging under

@@ -1,8 +1,9 @@
-"""Putting a flight together: links (real or simulated), estimation, the application, the mission.
+"""Putting a flight together: links, estimation, the application, the mission.
 
-``fly_sim`` and ``fly_real`` are what ``uavdrop fly mission`` runs. With the simulator the world
-sits behind the same links the real vehicle uses (MAVLink, the Arduino line, the camera); the
-real flight opens the links of ``config.toml``. Both record an MCAP flight log when asked.
+``fly_real`` is what ``uavdrop fly mission`` runs on the vehicle: it opens the links of
+``config.toml``. ``build_app``, ``pick_mission`` and ``mission_figures`` are shared with the
+simulated flight (``uavdrop.sim.flight.fly_sim``), which puts the world behind the same links.
+Both record an MCAP flight log when asked.
 """
 
 from __future__ import annotations
@@ -12,10 +13,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import cv2
-
 from uavdrop import clock
-from uavdrop.app import Application, FlightSummary
+from uavdrop.app.application import Application, FlightSummary, summary_xy
+from uavdrop.app.ident_mission import IdentifyMission, identification_plan
+from uavdrop.app.mission import DropMission
+from uavdrop.app.recording import attach_recorder
 from uavdrop.config import Config
 from uavdrop.control.hold import HoldController
 from uavdrop.control.release import make_release_rule
@@ -27,14 +29,9 @@ from uavdrop.links.mavlink import MavlinkLink
 from uavdrop.links.net import open_stream
 from uavdrop.links.px4 import make_autopilot_link
 from uavdrop.links.signing import key_for_links
-from uavdrop.log.attach import attach_recorder
 from uavdrop.log.recorder import ClockMap
-from uavdrop.mission import DropMission
 from uavdrop.perception.camera import FrameSource, VideoCaptureSource
-from uavdrop.sim.scenario import Scenario
-from uavdrop.sim.session import SimSession, summary_xy
 from uavdrop.state import SharedState
-from uavdrop.tools.ident_mission import IdentifyMission, identification_plan
 
 
 def _idle_controller(cfg: Config) -> HoldController:
@@ -73,53 +70,7 @@ def make_mission(cfg: Config, app: Application, duration_s: float, dry_run: bool
     return DropMission(make_release_rule(cfg), app.gripper, duration_s, dry_run=dry_run)
 
 
-async def _fly_sim(
-    scenario: Scenario,
-    fast: bool,
-    dry_run: bool,
-    log_path: Path | None,
-    identify: bool,
-    *,
-    sitl_url: str | None = None,
-) -> FlightSummary:
-    cfg = scenario.config
-    if fast:  # one OpenCV thread: on a 2-core companion two cost more than they give
-        cv2.setNumThreads(1)
-    state = SharedState()
-    session = SimSession(
-        cfg, fast=fast, seed=scenario.seed, faults=scenario.faults, sitl_url=sitl_url
-    )
-    mav_stream, arduino = await session.start(state)
-    recorder = None
-    try:
-        mav = make_autopilot_link(mav_stream, cfg, state)
-        app, pipeline = build_app(cfg, state, mav, arduino, session.camera, fast=fast)
-        session.attach(app)
-        if dry_run:  # a pilot flies the vehicle; the application only watches and computes
-            app.one_shot_tasks.append(
-                ("sim_pilot", lambda: session.pilot_takes_off(cfg.mission.takeoff_alt_m))
-            )
-        mission = _pick_mission(cfg, app, scenario.duration_s, dry_run, identify)
-        if log_path is not None:
-            recorder = attach_recorder(
-                app,
-                log_path,
-                session=session,
-                mission=mission,
-                info={"scenario": scenario.name, "seed": str(scenario.seed)},
-            )
-        summary = await app.run(mission)
-    finally:
-        if recorder is not None:
-            recorder.close()
-        await session.stop()
-    summary.extra.update(session.summary())
-    summary.extra.update({"seed": scenario.seed, "scenario": scenario.name, "fast": fast})
-    _mission_figures(summary, app, mission, pipeline)
-    return summary
-
-
-def _pick_mission(
+def pick_mission(
     cfg: Config, app: Application, duration_s: float, dry_run: bool, identify: bool
 ) -> DropMission | IdentifyMission:
     """The drop mission, or with ``identify`` the identification plan (``uavdrop.tools``)."""
@@ -128,12 +79,13 @@ def _pick_mission(
     return make_mission(cfg, app, duration_s, dry_run)
 
 
-def _mission_figures(
+def mission_figures(
     summary: FlightSummary,
     app: Application,
     mission: DropMission | IdentifyMission,
     pipeline: EstimationPipeline | None,
 ) -> None:
+    """Add the mission's release (or identification) figures and the pipeline's to ``summary``."""
     if isinstance(mission, IdentifyMission):
         summary.extra.update(
             {"identification_flown_s": round(mission.flown_s, 3), "end_reason": mission.end_reason}
@@ -174,7 +126,7 @@ async def _fly_real(
         mav = make_autopilot_link(stream, cfg, state, signing_key=key_for_links(cfg.links))
         arduino = ArduinoLink(cfg.links, state)
         app, pipeline = build_app(cfg, state, mav, arduino, camera, fast=False)
-        mission = _pick_mission(cfg, app, cfg.mission.track_timeout_s, dry_run, identify)
+        mission = pick_mission(cfg, app, cfg.mission.track_timeout_s, dry_run, identify)
         if log_path is not None:
             loop = asyncio.get_running_loop()
             recorder = attach_recorder(
@@ -185,32 +137,13 @@ async def _fly_real(
                 info={"vehicle": "real"},
             )
         summary = await app.run(mission)
-        _mission_figures(summary, app, mission, pipeline)
+        mission_figures(summary, app, mission, pipeline)
         return summary
     finally:
         if recorder is not None:
             recorder.close()
         camera.close()
         stream.close()
-
-
-def fly_sim(
-    scenario: Scenario,
-    *,
-    fast: bool = False,
-    dry_run: bool = False,
-    log_path: Path | None = None,
-    identify: bool = False,
-    sitl_url: str | None = None,
-) -> FlightSummary:
-    """Fly ``scenario`` in the simulated world; ``fast`` runs it on a virtual clock;
-    ``identify`` flies the identification plan instead of the drop mission; ``sitl_url``
-    flies an external SITL's vehicle with the simulated load, target, camera and Arduino."""
-    if sitl_url is not None and fast:
-        raise ValueError("a SITL runs in real time: --sitl cannot be combined with --fast")
-    return clock.run(
-        _fly_sim(scenario, fast, dry_run, log_path, identify, sitl_url=sitl_url), virtual=fast
-    )
 
 
 def fly_real(

@@ -5,7 +5,7 @@ recorded, so that a detector, a filter or a rule can be tuned on real flights wi
 (pass a changed configuration, or another detector). Stages:
 
 - **perception** (when the log holds camera frames): the load detector and the target tracker
-  on each recorded frame (:mod:`uavdrop.log.replay_perception`); compared on the load pixel and
+  on each recorded frame (:mod:`uavdrop.tools.replay_perception`); compared on the load pixel and
   n_I, the target pixel and p_T. Their detections replace the recorded ones of those frames in
   the prediction and load UKF stages.
 - **prediction**: a :class:`~uavdrop.prediction.bezier.BezierPredictor` fed every target sample
@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -41,87 +40,17 @@ from uavdrop.control.release import make_release_rule
 from uavdrop.estimation.load_ukf import LoadUKF
 from uavdrop.log import topics
 from uavdrop.log.reader import FlightLog
-from uavdrop.log.replay_perception import (
+from uavdrop.prediction.bezier import BezierPredictor
+from uavdrop.state import LoadEstimate, TargetPrediction, VehicleState
+from uavdrop.tools.replay_perception import (
     Detector,
     ReplayedPerception,
     replay_perception,
     with_detector,
 )
-from uavdrop.prediction.bezier import BezierPredictor
-from uavdrop.state import LoadEstimate, TargetPrediction, VehicleState
+from uavdrop.tools.replay_report import ReplayReport
 
 Arr = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class Difference:
-    """How far the replayed values of one quantity lie from the recorded ones."""
-
-    stage: str
-    """perception, prediction, release or load_ukf"""
-    quantity: str
-    """what is compared"""
-    unit: str
-    """unit of ``rms`` and ``max``"""
-    samples: int
-    """values compared"""
-    rms: float
-    """root mean square of the differences (vector norms for vectors)"""
-    max: float
-    """largest difference"""
-
-
-@dataclass
-class ReplayReport:
-    """The differences per quantity, and what could not be replayed and why."""
-
-    differences: list[Difference] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)
-    """one line per stage skipped or partly replayed"""
-    facts: dict[str, Any] = field(default_factory=dict)
-    """other figures (firing times, counts)"""
-
-    def add(self, stage: str, quantity: str, unit: str, diffs: list[float]) -> None:
-        """Summarise the differences ``diffs`` of one quantity."""
-        values = np.asarray([d for d in diffs if math.isfinite(d)], dtype=float)
-        if values.size == 0:
-            return
-        self.differences.append(
-            Difference(
-                stage=stage,
-                quantity=quantity,
-                unit=unit,
-                samples=int(values.size),
-                rms=float(np.sqrt(np.mean(values**2))),
-                max=float(np.max(np.abs(values))),
-            )
-        )
-
-    def get(self, stage: str, quantity: str) -> Difference | None:
-        """The difference of ``quantity`` in ``stage``, None when it was not compared."""
-        return next(
-            (d for d in self.differences if d.stage == stage and d.quantity == quantity), None
-        )
-
-    def as_dict(self) -> dict[str, Any]:
-        """The JSON object of ``uavdrop replay --json``."""
-        return {
-            "differences": [asdict(d) for d in self.differences],
-            "notes": list(self.notes),
-            **self.facts,
-        }
-
-    def lines(self) -> list[str]:
-        """The human-readable table."""
-        out = [f"{'stage':<10} {'quantity':<28} {'samples':>7} {'rms':>12} {'max':>12}  unit"]
-        for d in self.differences:
-            out.append(
-                f"{d.stage:<10} {d.quantity:<28} {d.samples:>7} {d.rms:>12.4g} {d.max:>12.4g}"
-                f"  {d.unit}"
-            )
-        out += [f"{k}: {v}" for k, v in self.facts.items()]
-        out += [f"note: {n}" for n in self.notes]
-        return out
 
 
 def _vec(value: Any) -> Arr:

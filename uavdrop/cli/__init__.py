@@ -14,10 +14,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from uavdrop.cli import log as log_commands
+from uavdrop.cli import tools as tool_commands
 from uavdrop.config import Config, ConfigError, describe, load_config
-from uavdrop.log import commands as log_commands
 from uavdrop.log.console import configure_logging
-from uavdrop.tools import commands as tool_commands
 
 EXIT_OK = 0
 EXIT_FLIGHT_FAILED = 1
@@ -179,11 +179,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command in tool_commands.COMMANDS:
             return tool_commands.run(args)
         if args.command == "campaign" and args.faults:
-            from uavdrop.sim.fault_campaign import main as fault_campaign_main
+            from uavdrop.lab.fault_campaign import main as fault_campaign_main
 
             return fault_campaign_main(args)
         if args.command == "campaign":
-            from uavdrop.sim.campaign import main as campaign_main
+            from uavdrop.lab.campaign import main as campaign_main
 
             return campaign_main(args)
         if args.command == "bench":
@@ -198,19 +198,19 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     if args.bench_command == "estimation":
-        from uavdrop.estimation.bench import bench_estimation, print_report
+        from uavdrop.lab.estimation_bench import bench_estimation, print_report
 
         print_report(bench_estimation(args.scenario, args.seed, args.duration), args.json)
         return EXIT_OK
     if args.bench_command == "perception":
-        from uavdrop.perception.bench_heldout import bench_perception
-        from uavdrop.perception.bench_heldout import print_report as print_perception
+        from uavdrop.lab.perception_heldout import bench_perception
+        from uavdrop.lab.perception_heldout import print_report as print_perception
 
         result = bench_perception(args.sequences, args.frames, args.seed)
         print_perception(result, args.json)
         return EXIT_OK
     if args.bench_command == "nmpc":
-        from uavdrop.control.nmpc_bench import main as bench_nmpc_main
+        from uavdrop.lab.nmpc_bench import main as bench_nmpc_main
 
         return bench_nmpc_main(
             as_json=args.json,
@@ -220,7 +220,7 @@ def _bench(args: argparse.Namespace) -> int:
             gap_samples=args.gap_samples,
         )
     if args.bench_command == "prediction":
-        from uavdrop.prediction.driver_bench import main as bench_prediction_main
+        from uavdrop.lab.driver_bench import main as bench_prediction_main
 
         if args.drives < 1:
             print(f"uavdrop: --drives = {args.drives}: give at least 1 drive", file=sys.stderr)
@@ -229,18 +229,19 @@ def _bench(args: argparse.Namespace) -> int:
             as_json=args.json, drives=args.drives, seed=args.seed, config_path=args.config
         )
     if args.bench_command == "durability":
-        from uavdrop.log.durability import main as durability_main
+        from uavdrop.lab.durability import main as durability_main
 
         return durability_main(args)
     if args.bench_command == "fuzz":
-        from uavdrop.links.fuzz import main as fuzz_main
+        from uavdrop.lab.fuzz import main as fuzz_main
 
         return fuzz_main(args)
     return EXIT_BAD_INPUT  # pragma: no cover - argparse requires a bench
 
 
 def _fly(args: argparse.Namespace) -> int:
-    from uavdrop.flight import fly_real, fly_sim
+    from uavdrop.app.flight import fly_real
+    from uavdrop.sim.flight import fly_sim
     from uavdrop.sim.scenario import load_scenario
 
     if args.sitl:

@@ -20,7 +20,6 @@ and does not change what the recorder does.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import os
 import random
@@ -31,7 +30,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Coroutine, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -76,33 +75,6 @@ class Kill:
     """why the log did not read back, or the child ended before the kill"""
 
 
-def _child(fd: int, argv: Sequence[str]) -> int:
-    """The child: the uavdrop CLI, with a beacon on the flight's loop writing to ``fd``."""
-    from uavdrop import cli, clock
-
-    real_run = clock.run
-
-    def run_with_beacon(main: Coroutine[Any, Any, T], *, virtual: bool = False) -> T:
-        async def beaconed() -> T:
-            loop = asyncio.get_running_loop()
-
-            async def beacon() -> None:
-                while True:
-                    os.write(fd, f"{loop.time():.6f}\n".encode())
-                    await asyncio.sleep(BEACON_PERIOD_S)
-
-            task = loop.create_task(beacon())
-            try:
-                return await main
-            finally:
-                task.cancel()
-
-        return real_run(beaconed(), virtual=virtual)
-
-    clock.run = run_with_beacon
-    return cli.main(list(argv))
-
-
 class _Beacons:
     """Reads the child's beacons in a thread; ``last`` is the newest, ``started`` the first."""
 
@@ -139,7 +111,7 @@ def kill_one(index: int, kill_after_s: float, folder: Path) -> Kill:
         "--log", str(log_path),
     ]  # fmt: skip
     child = subprocess.Popen(  # noqa: S603 - our own argument list, no shell
-        [sys.executable, "-m", "uavdrop.log.durability", "--child-fd", str(write_fd), "--", *argv],
+        [sys.executable, "-m", "uavdrop.cli.beacon", "--child-fd", str(write_fd), "--", *argv],
         pass_fds=(write_fd,),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -238,10 +210,3 @@ def main(args: argparse.Namespace) -> int:
     ok = figures["read_back"] == figures["kills"] and figures["over_limit"] == 0
     return 0 if ok and not figures["errors"] else 1
 
-
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description="child of uavdrop bench durability")
-    parser.add_argument("--child-fd", type=int, required=True)
-    parser.add_argument("argv", nargs=argparse.REMAINDER)
-    ns = parser.parse_args()
-    sys.exit(_child(ns.child_fd, [a for a in ns.argv if a != "--"]))

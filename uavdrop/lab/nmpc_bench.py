@@ -126,7 +126,7 @@ def bench_nmpc_flight(
     and ``max_state_gap_pct`` (:func:`cost_gap` on ``gap_samples`` states), and the flight's
     ``outcome``, ``tracking_rms_m`` and ``max_load_angle_deg``.
     """
-    from uavdrop.flight import fly_sim  # the whole flight stack, for this benchmark only
+    from uavdrop.sim.flight import fly_sim  # the whole flight stack, for this benchmark only
     from uavdrop.sim.scenario import load_scenario
 
     scenario = load_scenario(None, config_path, seed=seed)

@@ -13,29 +13,23 @@ tension samples' ``seq``.
 from __future__ import annotations
 
 import asyncio
-import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import structlog
 
-from uavdrop.app import Application
-from uavdrop.control.release import ReleaseCheck, ReleaseRule
+from uavdrop.app.application import Application
+from uavdrop.control.release import ReleaseRule
 from uavdrop.log import topics
 from uavdrop.log.recorder import ClockMap, FlightRecorder
 from uavdrop.log.topics import (
     FailsafeEvent,
-    LoadTruth,
     PhaseChange,
     ReleaseDecision,
     ReleaseInputs,
-    TargetTruth,
-    VehicleTruth,
 )
-from uavdrop.sim.session import SimSession
-from uavdrop.sim.world import World
-from uavdrop.state import LoadEstimate, SharedState, TargetPrediction, VehicleState
+from uavdrop.state import LoadEstimate, ReleaseCheck, SharedState, TargetPrediction, VehicleState
 
 log = structlog.get_logger("uavdrop.log")
 
@@ -91,57 +85,33 @@ class RecordedReleaseRule:
         self.rule.reset()
 
 
-def vehicle_truth(t: float, world: World) -> VehicleTruth:
-    """The world's vehicle at loop time ``t`` [s]."""
-    return VehicleTruth(t=t, p_I=world.p_I, v_I=world.v_I, a_I=world.a_I)
+class TruthSource(Protocol):
+    """What a simulated world offers the flight log: its truth records for loop time ``t``."""
 
-
-def load_truth(t: float, world: World) -> LoadTruth:
-    """The world's load at loop time ``t`` [s]; n_I and the angles are NaN when the load sits at
-    the vehicle's centre (no direction)."""
-    p, p_L = world.p_I, world.p_L_I
-    r = p_L - p
-    norm = math.hypot(*r)
-    n = r / norm if norm > 1e-6 else r * math.nan
-    phi, theta = world.load_angles if norm > 1e-6 else (math.nan, math.nan)
-    return LoadTruth(
-        t=t,
-        p_L_I=p_L,
-        v_L_I=world.v_L_I,
-        n_I=n,
-        eta_L=(phi, theta),
-        tension_n=world.tension_n,
-        mode=world.mode.value,
-    )
-
-
-def target_truth(t: float, world: World) -> TargetTruth:
-    """The world's target at loop time ``t`` [s]."""
-    return TargetTruth(t=t, p_I=world.target.p_I, v_I=world.target.v_I)
+    def records(self, t: float) -> Iterable[tuple[str, object]]:
+        """(topic, datum) pairs to log at ``t`` [s] (none when nothing is due)."""
+        ...
 
 
 async def observe(
     app: Application,
     recorder: FlightRecorder,
     *,
-    session: SimSession | None = None,
+    truth: TruthSource | None = None,
     poll_hz: float = POLL_HZ,
     record_release: bool = True,
 ) -> None:
-    """Log what changes in ``app.state`` (and ``session``'s world) until cancelled.
+    """Log what changes in ``app.state`` (and ``truth``'s records) until cancelled.
 
     ``record_release``: also log ``state.release`` (outcome only) — off when the rule is a
     :class:`RecordedReleaseRule`, which logs each check with its inputs.
     """
     loop = asyncio.get_running_loop()
     period = 1.0 / poll_hz
-    truth_period = 1.0 / app.cfg.control.rate_hz
     state: SharedState = app.state
     seen: dict[str, Any] = {}
     phases = 0
     failsafe = ""
-    landing_logged = False
-    next_truth = -math.inf
     while True:
         t = loop.time()
         for attr, topic in _STATE_TOPICS:
@@ -160,15 +130,9 @@ async def observe(
         if app.failsafe_reason and app.failsafe_reason != failsafe:
             failsafe = app.failsafe_reason
             recorder.record(topics.FAILSAFE, t, FailsafeEvent(t, failsafe))
-        world = session.world if session is not None else None
-        if world is not None and t >= next_truth:
-            next_truth = t + truth_period
-            recorder.record(topics.TRUTH_VEHICLE, t, vehicle_truth(t, world))
-            recorder.record(topics.TRUTH_LOAD, t, load_truth(t, world))
-            recorder.record(topics.TRUTH_TARGET, t, target_truth(t, world))
-            if world.landing is not None and not landing_logged:
-                landing_logged = True
-                recorder.record(topics.TRUTH_LANDING, t, world.landing)
+        if truth is not None:
+            for topic, datum in truth.records(t):
+                recorder.record(topic, t, datum)
         recorder.tick(t)
         await asyncio.sleep(period)
 
@@ -177,7 +141,7 @@ def attach_recorder(
     app: Application,
     path: Path | str,
     *,
-    session: SimSession | None = None,
+    truth: TruthSource | None = None,
     mission: object | None = None,
     poll_hz: float = POLL_HZ,
     flush_period_s: float = 0.05,
@@ -187,7 +151,8 @@ def attach_recorder(
     """Record the flight ``app`` is about to fly to the MCAP file ``path``; close it after.
 
     Call before ``app.run(mission)``, and ``recorder.close()`` after it returns (in a
-    ``finally``). ``session``: the simulated world, whose truth is logged on /truth/*;
+    ``finally``). ``truth``: the simulated world's truth (``uavdrop.sim.truth_log``), logged on
+    /truth/*;
     ``mission``: an object with a ``rule`` attribute (TrackAndReleaseMission), whose rule is
     wrapped in a :class:`RecordedReleaseRule`; ``info``: facts stored in the log's
     ``uavdrop.info`` metadata (scenario, seed, ...). The configuration is stored for replay.
@@ -207,7 +172,7 @@ def attach_recorder(
         (
             "recorder",
             lambda: observe(
-                app, recorder, session=session, poll_hz=poll_hz, record_release=not wrapped
+                app, recorder, truth=truth, poll_hz=poll_hz, record_release=not wrapped
             ),
         )
     )

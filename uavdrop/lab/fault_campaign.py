@@ -1,7 +1,7 @@
 """The fault campaign: every fault of the catalogue on the same seeded worlds, judged for safety.
 
 ``uavdrop campaign --faults [--runs-per-fault N] [--seed S] [--json]`` flies each case of
-:data:`CATALOGUE` on N worlds (the per-run seeds of :func:`uavdrop.sim.campaign.run_seeds`, the
+:data:`CATALOGUE` on N worlds (the per-run seeds of :func:`uavdrop.lab.campaign.run_seeds`, the
 same N worlds for every case, so cases compare pair-wise). Each run is a scenario file
 ``DIR/scenarios/<case>-<seed>.toml`` whose ``[[faults]]`` inject the fault on the real links
 (:mod:`uavdrop.sim.faults`), flown in fast mode by the campaign's parallel runner, so any run can
@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from uavdrop.config import ConfigError, default_config_path, load_config
-from uavdrop.sim.campaign import (
+from uavdrop.lab.campaign import (
     RunOutcome,
     RunTask,
     _fly_all,
@@ -52,7 +52,7 @@ from uavdrop.sim.campaign import (
     run_seeds,
     to_toml,
 )
-from uavdrop.sim.campaign_report import one_line
+from uavdrop.lab.campaign_report import one_line
 from uavdrop.sim.scenario import load_scenario
 
 FAULT_AT_S = 12.0

@@ -1,6 +1,6 @@
 """``uavdrop bench perception``: the classical and the CNN detectors on the held-out frames.
 
-The frames are :data:`~uavdrop.perception.scenes.HELD_OUT` sequences (texture seeds, lighting,
+The frames are :data:`~uavdrop.lab.scenes.HELD_OUT` sequences (texture seeds, lighting,
 box-top shade and heights the CNNs were never trained on), 30 Hz each, the tracker reset at the
 start of every sequence. Per detector (the full :class:`LoadDetector` and
 :class:`TargetTracker` pipelines, built by :func:`~uavdrop.perception.cnn.make_detectors`):
@@ -30,10 +30,10 @@ import cv2
 import numpy as np
 
 from uavdrop.config import Config, load_config
+from uavdrop.lab.scenes import HELD_OUT, LabelledFrame, sequences
 from uavdrop.perception.cnn import make_detectors
 from uavdrop.perception.detection import NotFound
 from uavdrop.perception.geometry import CameraModel
-from uavdrop.perception.scenes import HELD_OUT, LabelledFrame, sequences
 
 FALSE_PX = 25.0
 """a detection further than this from its label is a false detection [px]"""

@@ -18,13 +18,13 @@ from typing import Any, Protocol
 
 import structlog
 
+from uavdrop.app.service import sd_notify, watchdog_interval_s
+from uavdrop.app.supervisor import Supervisor
 from uavdrop.config import Config
 from uavdrop.control.failure import ControllerError
 from uavdrop.links.autopilot import AutopilotLink, CommandError
 from uavdrop.perception.camera import Frame, FrameSource
-from uavdrop.service import sd_notify, watchdog_interval_s
-from uavdrop.state import Phase, Setpoint, SharedState
-from uavdrop.supervisor import Supervisor
+from uavdrop.state import Phase, Setpoint, SharedState, Vec
 
 log = structlog.get_logger("uavdrop.app")
 
@@ -71,6 +71,11 @@ class Reporter(Protocol):
 
     def failsafe(self, reason: str) -> None:
         """A failsafe took over."""
+
+
+def summary_xy(p_I: Vec | None) -> list[float] | None:
+    """The horizontal part of a position in I [m], rounded to 0.1 mm, for ``summary.json``."""
+    return None if p_I is None else [round(float(p_I[0]), 4), round(float(p_I[1]), 4)]
 
 
 @dataclass

@@ -29,15 +29,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import structlog
 
-from uavdrop.app import Application, Controller, GripperLike
+from uavdrop.app.application import Application, Controller, GripperLike
+from uavdrop.app.preflight import run_preflight
 from uavdrop.config import Config
 from uavdrop.control.hold import HoldController
 from uavdrop.control.pid import CascadedPid
-from uavdrop.control.release import G_MPS2, ReleaseCheck, ReleaseRule
+from uavdrop.control.release import G_MPS2, ReleaseRule
 from uavdrop.control.tracking import make_tracker
 from uavdrop.links.autopilot import CommandError
-from uavdrop.preflight import run_preflight
-from uavdrop.state import Phase, Setpoint, SharedState, TargetTrack, Vec
+from uavdrop.state import Phase, ReleaseCheck, Setpoint, SharedState, TargetTrack, Vec
 
 log = structlog.get_logger("uavdrop.mission")
 

@@ -34,11 +34,11 @@ import numpy as np
 import structlog
 from numpy.typing import NDArray
 
-from uavdrop.app import Application
+from uavdrop.app.application import Application
+from uavdrop.app.mission import failsafe_land, land_and_wait
+from uavdrop.app.preflight import run_preflight
 from uavdrop.config import Config, ConfigError
 from uavdrop.links.autopilot import CommandError
-from uavdrop.mission import failsafe_land, land_and_wait
-from uavdrop.preflight import run_preflight
 from uavdrop.state import Phase, Setpoint, SharedState
 
 log = structlog.get_logger("uavdrop.identify")

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import structlog
 
-from uavdrop.app import Application
+from uavdrop.app.application import Application
 from uavdrop.config import Config
 from uavdrop.control.release import G_MPS2
 from uavdrop.control.tracking import NmpcTracker, make_tracker

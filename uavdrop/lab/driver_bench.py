@@ -3,7 +3,7 @@ prediction``): the figure behind the choice of z_des (docs/campaigns.md).
 
 Drives of the simulator's target (:class:`~uavdrop.sim.target.GroundTarget`) with the peak
 speed, mean speed and turn rate that ``uavdrop campaign --seed`` draws for its first runs
-(:func:`~uavdrop.sim.campaign.draw_params`; 1 m/s^2), each with its run's seed, are measured
+(:func:`~uavdrop.lab.campaign.draw_params`; 1 m/s^2), each with its run's seed, are measured
 at 30 Hz with Gaussian position noise and fed to the
 :class:`~uavdrop.prediction.bezier.BezierPredictor` of ``[bezier]``. Every 7th frame after the
 first 5 s, its prediction ``T`` ahead is compared with where the target then is, for each fall
@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from uavdrop.config import Config, load_config
+from uavdrop.lab.campaign import draw_params, run_seeds
 from uavdrop.prediction.bezier import BezierPredictor
-from uavdrop.sim.campaign import draw_params, run_seeds
 from uavdrop.sim.target import GroundTarget, TargetMotion
 
 CAMERA_HZ = 30.0

@@ -5,7 +5,7 @@ capture time), to a fresh load detector and target tracker (``make_detectors``: 
 ``[perception] detector`` or another one). What they find is compared with what the flight
 found in the same frame: the load pixel and n_I, the target pixel and p_T_I, over the frames
 where both found it, and how often each found it. The replayed detections then feed the load
-UKF and the Bezier stages of :mod:`uavdrop.log.replay` in place of the recorded ones.
+UKF and the Bezier stages of :mod:`uavdrop.tools.replay` in place of the recorded ones.
 
 Differences come from the JPEG compression of the recorded frames and, when frames were recorded
 below the camera's rate, from the tracker seeing only the recorded ones. KCF cannot bridge such
@@ -20,21 +20,19 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from uavdrop.config import Config
+from uavdrop.estimation.frame_log import FrameError, decode_frame, frame_time_ns
 from uavdrop.log import topics
-from uavdrop.log.frames import FrameError, decode_frame, frame_time_ns
 from uavdrop.log.reader import FlightLog
 from uavdrop.perception.cnn import CnnTargetDetector, make_detectors
 from uavdrop.perception.detection import NotFound, Pixel
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.state import Vec
-
-if TYPE_CHECKING:
-    from uavdrop.log.replay import ReplayReport
+from uavdrop.tools.replay_report import ReplayReport
 
 Detector = Literal["classical", "cnn"]
 NAMED_PROBLEMS = 5

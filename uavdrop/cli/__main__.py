@@ -1,0 +1,7 @@
+"""``python -m uavdrop.cli``: the ``uavdrop`` command."""
+
+import sys
+
+from uavdrop.cli import main
+
+sys.exit(main())

@@ -1,0 +1,161 @@
+"""The laboratory and the simulated world: [campaign], [sim] and its tables. Fields: one line of
+doc each, with the unit and the allowed range."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from uavdrop.config.base import Vec3, spec
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """Monte Carlo campaigns (``uavdrop campaign``): what counts as a success, what is randomized.
+
+    Each range is ``[low, high]``; every run draws each value uniformly within it.
+    """
+
+    success_radius_m: float = spec(
+        "a run succeeds when its load lands this close to the box centre [m]", gt=0, le=10
+    )
+    worst_runs: int = spec("worst runs listed in the table and the report [-]", ge=1, le=1000)
+    target_peak_share: tuple[float, float] = spec(
+        "target peak speed as a share of [sim.target] peak_speed_mps [-]", gt=0, le=1
+    )
+    target_mean_share: tuple[float, float] = spec(
+        "target mean speed as a share of the drawn peak speed [-]", ge=0, le=1
+    )
+    target_turn_rate_dps: tuple[float, float] = spec(
+        "target's largest turn rate [deg/s]", gt=0, le=360
+    )
+    target_start_distance_m: tuple[float, float] = spec(
+        "target start distance from home, at a uniform bearing and heading [m]", ge=0, le=1000
+    )
+    wind_speed_mps: tuple[float, float] = spec(
+        "mean horizontal wind speed, from a uniform direction [m/s]", ge=0, le=30
+    )
+    gust_intensity_mps: tuple[float, float] = spec(
+        "gust standard deviation per horizontal axis [m/s]", ge=0, le=10
+    )
+    tension_noise_n: tuple[float, float] = spec(
+        "load-cell noise standard deviation [N]", ge=0, le=100
+    )
+    camera_noise_std_dn: tuple[float, float] = spec(
+        "camera sensor noise standard deviation [DN of 255]", ge=0, le=50
+    )
+    camera_latency_s: tuple[float, float] = spec(
+        "camera capture-to-application latency [s]", ge=0, le=1
+    )
+
+
+
+@dataclass(frozen=True)
+class SimAutopilotConfig:
+    """The simulated ArduPilot's true inner loops (measured on ArduCopter SITL), not the model's."""
+
+    tau_tilt_s: float = spec("roll/pitch first-order time constant [s]", gt=0, le=2)
+    delay_tilt_s: float = spec("roll/pitch dead time [s]", ge=0, le=1)
+    tau_climb_s: float = spec("climb-rate time constant [s]", gt=0, le=5)
+    delay_climb_s: float = spec("climb-rate dead time [s]", ge=0, le=2)
+    yaw_rate_max_dps: float = spec("largest yaw rate while turning to a yaw setpoint [deg/s]", gt=0)
+    guid_timeout_s: float = spec(
+        "GUID_TIMEOUT: setpoint silence before the vehicle levels [s]", ge=0.1, le=5
+    )
+    level_tau_s: float = spec("time constant of levelling after GUID_TIMEOUT [s]", gt=0, le=2)
+    ekf_ready_s: float = spec("time after start before a position estimate exists [s]", ge=0)
+    land_speed_mps: float = spec("LAND descent speed [m/s]", gt=0)
+    angle_max_deg: float = spec("ANGLE_MAX: largest lean angle it flies [deg]", gt=0, le=80)
+    thrust_to_weight: float = spec(
+        "largest thrust over the vehicle's weight (without the load) [-]", gt=1, le=5
+    )
+
+
+
+@dataclass(frozen=True)
+class SimWindConfig:
+    """The simulated wind: a mean plus a seeded Ornstein-Uhlenbeck gust process per axis."""
+
+    mean_mps: Vec3 = spec("mean wind velocity in I, east north up [m/s]", ge=-30, le=30)
+    gust_intensity_mps: float = spec(
+        "gust standard deviation per horizontal axis (vertical: half of it) [m/s]", ge=0, le=10
+    )
+    gust_time_constant_s: float = spec("gust correlation time constant [s]", gt=0, le=120)
+    seed: int = spec("seed of the gust process [-]", ge=0)
+
+
+
+@dataclass(frozen=True)
+class SimTargetConfig:
+    """The simulated ground target's motion, driven like by a person with a joystick."""
+
+    mean_speed_mps: float = spec("average speed of the random drive [m/s]", ge=0, le=10)
+    peak_speed_mps: float = spec("largest speed, at least mean_speed_mps [m/s]", gt=0, le=15)
+    max_accel_mps2: float = spec(
+        "largest acceleration, along and across the path [m/s^2]", gt=0, le=10
+    )
+    max_turn_rate_dps: float = spec("largest turn rate [deg/s]", gt=0, le=360)
+    mean_hold_s: float = spec("mean time between joystick changes [s]", gt=0, le=60)
+    arena_radius_m: float = spec(
+        "beyond this distance from the start the driver turns back [m]", gt=0, le=1000
+    )
+    start_m: tuple[float, float] = spec("start position, east north [m]", ge=-1000, le=1000)
+    start_heading_deg: float = spec(
+        "start heading, ENU (0 = east, 90 = north) [deg]", ge=-360, le=360
+    )
+    start_delay_s: float = spec(
+        "the target waits at its start this long (while the UAV takes off) [s]", ge=0, le=600
+    )
+    seed: int = spec("seed of the random drive [-]", ge=0)
+
+
+
+@dataclass(frozen=True)
+class SimCameraConfig:
+    """How the simulated camera forms its images: noise, exposure, blur, drops, what it sees."""
+
+    exposure_s: float = spec(
+        "shutter time over which the image smears with motion [s]", ge=0, le=0.1
+    )
+    noise_std_dn: float = spec("sensor noise standard deviation [DN of 255]", ge=0, le=50)
+    gain_amplitude: float = spec("the exposure gain varies slowly within 1 +- this [-]", ge=0, lt=1)
+    gain_period_s: float = spec("period of the slow exposure change [s]", gt=0, le=3600)
+    drop_probability: float = spec("probability that a frame is lost [-]", ge=0, lt=1)
+    load_radius_m: float = spec("radius of the load as the camera sees it [m]", gt=0, le=1)
+    load_colour_bgr: tuple[int, int, int] = spec(
+        "load colour, blue green red [0-255]", ge=0, le=255
+    )
+    target_colour_bgr: tuple[int, int, int] = spec(
+        "colour of the box on the target, blue green red [0-255]", ge=0, le=255
+    )
+    seed: int = spec("seed of the ground texture, noise, exposure and drops [-]", ge=0)
+
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The simulated world's truth (only used by ``--sim`` and the tests)."""
+
+    physics_hz: float = spec("fixed integrator rate [Hz]", ge=200, le=5000)
+    drag_vehicle_nspm: float = spec("vehicle linear drag coefficient [N s/m]", ge=0)
+    drag_load_nspm: float = spec("load linear drag coefficient [N s/m]", ge=0)
+    gripper_open_s: float = spec(
+        "the simulated gripper frees the load this long after its open command arrives [s]",
+        ge=0,
+        le=1,
+    )
+    tension_noise_n: float = spec("load-cell noise standard deviation [N]", ge=0)
+    tension_bias_n: float = spec("load-cell bias [N]")
+    tension_rate_hz: float = spec("load-cell sample rate (HX711: 80) [Hz]", gt=0, le=1000)
+    home_lat_deg: float = spec("latitude reported for home [deg]", ge=-90, le=90)
+    home_lon_deg: float = spec("longitude reported for home [deg]", ge=-180, le=180)
+    render_camera: bool = spec("render the downward camera's frames (perception needs them)")
+    fast_control_ms: float = spec(
+        "in fast mode, virtual time charged per control step for its computation [ms]", ge=0, le=100
+    )
+    fast_perception_ms: float = spec(
+        "in fast mode, virtual time charged per frame for perception [ms]", ge=0, le=500
+    )
+    autopilot: SimAutopilotConfig = spec("simulated autopilot")
+    wind: SimWindConfig = spec("simulated wind")
+    target: SimTargetConfig = spec("simulated ground target's motion")
+    camera: SimCameraConfig = spec("simulated camera's image formation")
