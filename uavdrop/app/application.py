@@ -340,6 +340,7 @@ class Application:
             setpoints_sent=health.setpoints_sent,
             link_errors={
                 "mavlink": health.mavlink_errors,
+                "mavlink_foreign": health.mavlink_foreign,
                 "arduino": health.arduino_errors,
                 "arduino_reconnects": health.arduino_reconnects,
             },

@@ -36,13 +36,17 @@ class AutopilotLink(Protocol):
         """Ask for the telemetry the application needs at the configured rates."""
 
     async def set_mode(self, name: str) -> None:
-        """Switch flight mode (e.g. "GUIDED", "LAND", "LOITER")."""
+        """Switch flight mode (e.g. "GUIDED", "LAND", "LOITER"); returns once a HEARTBEAT
+        reports it, re-requesting while the autopilot replaces it (e.g. at the end of its boot)."""
 
     async def arm(self, timeout_s: float = 60.0) -> None:
         """Arm the motors, retrying while pre-arm checks refuse, for up to ``timeout_s``."""
 
+    async def disarm(self) -> None:
+        """Stop the motors (on the ground: an aborted take-off)."""
+
     async def takeoff(self, alt_m: float) -> None:
-        """Take off to ``alt_m`` above home [m]."""
+        """Take off to ``alt_m`` above the ground where the vehicle armed [m]."""
 
     async def land(self) -> None:
         """Land where we are; the autopilot disarms on touchdown."""

@@ -20,10 +20,12 @@ import collections
 import contextlib
 import dataclasses
 import math
+from collections.abc import Awaitable, Callable
 
 import numpy as np
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from pymavlink.dialects.v20 import development as mavlink_development
 
 from uavdrop.config import LinksConfig, VehicleConfig
 from uavdrop.links.autopilot import CommandError
@@ -84,6 +86,13 @@ COMMAND_TRIES = 3
 """COMMAND_LONG sends (first one included) before a command counts as unanswered"""
 ARM_RETRY_S = 1.0
 """pause between arming attempts while pre-arm checks fail [s]"""
+MODE_CONFIRM_S = 2.5
+"""how long a HEARTBEAT may take to report a mode the autopilot acknowledged [s] (PX4's
+heartbeat comes at 1 Hz; ArduPilot's at 1 Hz until request_intervals asks for 5 Hz)"""
+MODE_TRIES = 4
+"""mode requests (first one included) before a mode that does not hold is an error"""
+FOREIGN_IDS = frozenset(mavlink_development.mavlink_map) - frozenset(mavlink2.mavlink_map)
+"""message ids of MAVLink's development.xml (which PX4 streams) that ardupilotmega lacks"""
 STATUSTEXT_CHARS = 50
 """longest STATUSTEXT text (one chunk) [characters]"""
 NAMED_VALUE_CHARS = 10
@@ -130,32 +139,79 @@ def result_name(result: int | None) -> str:
 
 
 class ClockOffset:
-    """Maps the autopilot's boot clock onto the companion's loop clock.
+    """Maps the autopilot's boot clock onto the companion's loop clock, following a rate difference.
 
-    Each stamped message gives ``t_receive - t_boot`` = offset + latency, latency >= 0; the
-    minimum over a sliding window is the offset with the least latency, so the mapped time is
-    the measurement's time on the companion clock, never later than its reception. A boot
-    clock that jumps back (autopilot reboot) restarts the estimate.
+    Each stamped message gives ``t_receive - t_boot`` = offset(t) + latency, latency >= 0. The
+    smallest such difference per ``bin_s`` of boot time is the offset seen with the least
+    latency; a straight line through those minima over the last ``window_s`` (least squares)
+    is the offset and its drift, so an autopilot clock that runs slow (PX4 SITL in lockstep,
+    ~1 %) maps without lagging. The line is lowered to pass under every minimum (so the mapped
+    time is never later than a reception), and a mapped time is never later than its reception.
+    With one bin only (the first ``bin_s``) the offset is that bin's minimum. A boot clock that
+    jumps back (autopilot reboot) restarts the estimate.
     """
 
-    def __init__(self, window_s: float = 10.0) -> None:
+    def __init__(self, window_s: float = 20.0, bin_s: float = 1.0) -> None:
         self.window_s = window_s
-        self._samples: collections.deque[tuple[float, float]] = collections.deque()
+        self.bin_s = bin_s
+        self._bins: collections.OrderedDict[int, float] = collections.OrderedDict()
+        self._line = (0.0, 0.0, 0.0)  # (t_boot reference, offset there, drift [s/s])
         self._last_boot = -math.inf
+
+    @property
+    def drift(self) -> float:
+        """The fitted rate of change of the offset [s/s] (the companion clock's rate over the
+        autopilot's, minus 1)."""
+        return self._line[2]
 
     def to_local(self, t_boot_s: float, t_receive: float) -> float:
         """Companion time [s] of a measurement stamped ``t_boot_s``, received at ``t_receive``."""
         if t_boot_s < self._last_boot - 1.0:
-            self._samples.clear()
+            self._bins.clear()
         self._last_boot = t_boot_s
         offset = t_receive - t_boot_s
-        # Monotonic deque: offsets increase from the front, so the front is the window minimum.
-        while self._samples and self._samples[-1][1] >= offset:
-            self._samples.pop()
-        self._samples.append((t_receive, offset))
-        while t_receive - self._samples[0][0] > self.window_s:
-            self._samples.popleft()
-        return t_boot_s + self._samples[0][1]
+        key = math.floor(t_boot_s / self.bin_s)
+        best = self._bins.get(key)
+        if best is None or offset < best:
+            self._bins[key] = offset
+            while self._bins and next(iter(self._bins)) < key - self.window_s / self.bin_s:
+                self._bins.popitem(last=False)
+            self._fit()
+        t0, off0, drift = self._line
+        return min(t_receive, t_boot_s + off0 + drift * (t_boot_s - t0))
+
+    def _fit(self) -> None:
+        keys = np.fromiter(self._bins.keys(), dtype=float)
+        mins = np.fromiter(self._bins.values(), dtype=float)
+        t = (keys + 0.5) * self.bin_s
+        t0 = float(t[-1])
+        if len(t) < 3:
+            self._line = (t0, float(np.min(mins)), 0.0)
+            return
+        drift = float(np.polyfit(t - t0, mins, 1)[0])
+        off0 = float(np.min(mins - drift * (t - t0)))
+        self._line = (t0, off0, drift)
+
+
+class GroundReference:
+    """Heights above the ground where the vehicle armed, from the autopilot's local z.
+
+    The autopilot's local origin need not lie on the ground (PX4 SITL: -0.56 to +0.05 m). While
+    the vehicle is disarmed (on the ground) the reference follows its local height; once armed it
+    stays where the vehicle armed. The application's ``p_I`` z and the take-off height are
+    measured from it; the SITL coupling (``sim/sitl.py``) applies the same rule to the same bytes.
+    """
+
+    def __init__(self) -> None:
+        self.armed = False
+        self.z_ground_m = 0.0
+        """the local height of the ground where the vehicle armed (or stands) [m, up]"""
+
+    def height(self, z_up_m: float) -> float:
+        """Height above the reference of a local height ``z_up_m`` [m]."""
+        if not self.armed:
+            self.z_ground_m = z_up_m
+        return z_up_m - self.z_ground_m
 
 
 class MavlinkLink:
@@ -193,6 +249,8 @@ class MavlinkLink:
         if signing_key is not None:
             enable_signing(self._mav, signing_key)
         self._clock = ClockOffset()
+        self.ground = GroundReference()
+        """where heights are measured from (the ground where the vehicle armed)"""
         self._acks: dict[int, asyncio.Future[int]] = {}
         self._command_lock = asyncio.Lock()
         self._heartbeat = asyncio.Event()
@@ -323,19 +381,48 @@ class MavlinkLink:
     async def set_mode(self, name: str) -> None:
         """Switch to ArduCopter mode ``name`` (a COPTER_MODES key, e.g. GUIDED, LAND).
 
-        Returns once the autopilot acknowledged it; ``state.vehicle.mode`` follows with its next
-        HEARTBEAT. Raises ValueError for an unknown name and CommandError when refused.
+        Returns once a HEARTBEAT reports the mode (``state.vehicle.mode``), re-requesting it when
+        the autopilot acknowledged it and then reported another (ArduCopter replaces a mode set
+        while it boots by its boot mode). Raises ValueError for an unknown name and CommandError
+        when refused or when the mode does not hold.
         """
-        number = COPTER_MODES.get(name.upper())
+        key = name.upper()
+        number = COPTER_MODES.get(key)
         if number is None:
             raise ValueError(
                 f"flight mode {name!r}: unknown; known modes: {', '.join(COPTER_MODES)}"
             )
-        await self._command_ok(
-            f"set mode {name.upper()}",
+
+        async def request() -> None:
+            await self._command_ok(
+                f"set mode {key}",
+                mavlink2.MAV_CMD_DO_SET_MODE,
+                mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                number,
+            )
+
+        await self._until_mode(key, request)
+
+    async def _until_mode(self, key: str, request: Callable[[], Awaitable[None]]) -> None:
+        """``request()`` the mode ``key`` until a HEARTBEAT reports it, MODE_TRIES times at most."""
+        loop = asyncio.get_running_loop()
+        for _ in range(MODE_TRIES):
+            await request()
+            deadline = loop.time() + MODE_CONFIRM_S
+            while loop.time() < deadline:
+                if self.state.vehicle.mode == key:
+                    return
+                self._heartbeat.clear()
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(max(0.0, deadline - loop.time())):
+                        await self._heartbeat.wait()
+            log.info("mode acknowledged but not reported, asking again", mode=key,
+                     reported=self.state.vehicle.mode)
+        raise CommandError(
+            f"set mode {key}: acknowledged {MODE_TRIES} times but the autopilot keeps reporting "
+            f"{self.state.vehicle.mode!r} (still booting, or a pilot/RC switch holds the mode?)",
             mavlink2.MAV_CMD_DO_SET_MODE,
-            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            number,
+            mavlink2.MAV_RESULT_ACCEPTED,
         )
 
     async def arm(self, timeout_s: float = 60.0) -> None:
@@ -365,8 +452,13 @@ class MavlinkLink:
             result,
         )
 
+    async def disarm(self) -> None:
+        """Stop the motors (MAV_CMD_COMPONENT_ARM_DISARM 0); CommandError when refused."""
+        await self._command_ok("disarm", mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+
     async def takeoff(self, alt_m: float) -> None:
-        """Start a GUIDED take-off to ``alt_m`` above home [m]; returns once it is accepted."""
+        """Start a GUIDED take-off to ``alt_m`` above home (where it armed) [m]; returns once it is
+        accepted."""
         if not alt_m > 0:
             raise ValueError(f"takeoff alt_m = {alt_m!r}: must be a positive height [m]")
         await self._command_ok(
@@ -463,8 +555,11 @@ class MavlinkLink:
             log.debug("mavlink parse error", error=str(exc))
             return
         for msg in messages:
+            if isinstance(msg, mavlink2.MAVLink_unknown) and msg.get_msgId() in FOREIGN_IDS:
+                self.state.health.mavlink_foreign += 1
+                continue
             if msg.get_type() == "BAD_DATA" or isinstance(msg, mavlink2.MAVLink_unknown):
-                # an unknown id cannot be checked (no CRC_EXTRA): a damaged id, or a foreign dialect
+                # an id of no dialect we know cannot be checked (no CRC_EXTRA): a damaged id
                 self.state.health.mavlink_errors += 1
                 continue
             if (
@@ -486,11 +581,10 @@ class MavlinkLink:
         if kind == "HEARTBEAT":
             if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
                 return
+            armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.ground.armed = armed
             new = dataclasses.replace(
-                v,
-                t=max(v.t, t_rx),
-                mode=self._mode_name(int(msg.custom_mode)),
-                armed=bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+                v, t=max(v.t, t_rx), mode=self._mode_name(int(msg.custom_mode)), armed=armed
             )
             self._heartbeat.set()
         elif kind == "ATTITUDE":
@@ -501,10 +595,12 @@ class MavlinkLink:
         elif kind == "LOCAL_POSITION_NED":
             t = self._clock.to_local(msg.time_boot_ms / 1000.0, t_rx)
             self._t_position_rx = t_rx
+            p_I = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
+            p_I[2] = self.ground.height(float(p_I[2]))
             new = dataclasses.replace(
                 v,
                 t=max(v.t, t),
-                p_I=ned_to_enu(np.array([msg.x, msg.y, msg.z])),
+                p_I=p_I,
                 v_I=ned_to_enu(np.array([msg.vx, msg.vy, msg.vz])),
                 t_position=t,
             )
