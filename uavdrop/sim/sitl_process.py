@@ -36,10 +36,13 @@ times from the start of the simulation):
   estimate as well: EKF_STATUS_REPORT flags with attitude, horizontal/vertical velocity and
   absolute horizontal/vertical position set and neither ``EKF_UNINITIALIZED`` nor
   ``EKF_CONST_POS_MODE``; GPS_RAW_INT fix >= 3 and LOCAL_POSITION_NED arriving. Ready is all of
-  those, held for :data:`READY_HOLD_S`. See :data:`MEASURED` for the figures.
+  those, held for :data:`READY_HOLD_S`; LOCAL_POSITION_NED appears only with the position
+  estimate (~41 s), so it is the last to come. Ready at ~42 s; arming in GUIDED at once then
+  succeeded (see :data:`MEASURED`).
 - PX4: HEARTBEAT at once; the pre-arm bit of SYS_STATUS health, GPS fix >= 3 and
   LOCAL_POSITION_NED together; its "Ready for takeoff!" STATUSTEXT (sent only while it hears a
-  GCS heartbeat on the link, which the check sends) is recorded but not required.
+  GCS heartbeat on the link, which the check sends) is recorded but not required: it comes at
+  ~10 s (the SITL README), while arming is accepted once the pre-arm bit is set (~4-6 s).
 
 All times are seconds of ``time.monotonic()``; no frames are involved here.
 """
@@ -81,9 +84,20 @@ STATUS_FRESH_S = 3.0
 """A status message (SYS_STATUS, EKF_STATUS_REPORT, ...) older than this is stale, s."""
 
 MEASURED: dict[str, str] = {
-    "ardupilot": "filled in from the runs of scripts/record_sitl.py; see tests/data/sitl",
-    "px4": "filled in from the runs of scripts/record_sitl.py; see tests/data/sitl",
+    "ardupilot": (
+        "from its first SERIAL0 client: HEARTBEAT 0.02-0.8 s (BOOT, STANDBY at 2.7 s, STABILIZE);"
+        " GPS fix 3 at 9-10 s; 'EKF3 IMU0 origin set' 20 s; pre-arm bit 22.5-23.3 s; 'EKF3 IMU0"
+        " is using GPS', EKF flags and the first LOCAL_POSITION_NED together at 40.8-41.6 s;"
+        " ready 41.9-42.6 s; GUIDED then ARM accepted at the first attempt 1.5 s later"
+    ),
+    "px4": (
+        "from the start: HEARTBEAT ~0.9 s (UNINIT, AUTO.LOITER); GPS fix and LOCAL_POSITION_NED"
+        " at once; STANDBY and the pre-arm bit together at 2.9-5.2 s; ready 3.9-6.2 s; ARM in"
+        " Hold accepted at the first attempt right then (5.8 s), before 'Ready for takeoff!'"
+        " (~10 s per the SITL README)"
+    ),
 }
+"""Readiness as measured on these SITLs (2 runs each, on a loaded 2-core machine)."""
 
 # MAVLink constants (common.xml / ardupilotmega.xml), so that this module imports without them.
 MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
