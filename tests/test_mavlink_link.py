@@ -349,7 +349,8 @@ async def test_connects_over_a_serial_port() -> None:
 
 
 async def test_mode_change_and_arming_refused_before_the_position_estimate() -> None:
-    cfg = load_config(overrides={"sim": {"autopilot": {"ekf_ready_s": 1.0}}})
+    # set_mode waits for a HEARTBEAT (1 Hz here) that reports GUIDED: the EKF is ready later.
+    cfg = load_config(overrides={"sim": {"autopilot": {"ekf_ready_s": 2.5}}})
     s = await connect_udp(cfg)
     try:
         with pytest.raises(CommandError, match="Mode not armable"):

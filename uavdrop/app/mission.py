@@ -53,6 +53,10 @@ WAYPOINT_REACHED_M = 1.5
 """a search or return waypoint counts as reached this close (load, horizontally) [m]"""
 
 
+ON_GROUND_M = 0.5
+"""below this height above where it armed, an aborted vehicle is on the ground: disarm [m]"""
+
+
 class MissionAborted(Exception):  # noqa: N818 - an outcome, not an error
     """Raised inside a mission when a step cannot be completed; carries the outcome."""
 
@@ -132,6 +136,16 @@ def lost_target_guess(state: SharedState, t: float) -> Vec:
     else:
         guess = state.vehicle.p_I
     return np.array(guess if np.all(np.isfinite(guess)) else state.vehicle.p_I, dtype=float)
+
+
+async def disarm_on_ground(app: Application, why: str) -> None:
+    """Disarm a vehicle that never left the ground (an aborted take-off); a refusal is logged
+    (the autopilot disarms a landed vehicle by itself after a while)."""
+    try:
+        await app.autopilot.disarm()
+        log.warning("disarmed on the ground", why=why)
+    except CommandError as exc:
+        log.error("disarm refused on the ground", why=why, error=str(exc))
 
 
 async def land_and_wait(app: Application, why: str) -> bool:
@@ -247,8 +261,11 @@ class DropMission:
         except MissionAborted as abort:
             if app.failsafe_event.is_set():
                 return await failsafe_land(app)
-            if app.state.vehicle.armed:
+            v = app.state.vehicle
+            if v.armed and float(v.p_I[2]) > ON_GROUND_M:
                 return await self._return_home(app, abort.why)
+            if v.armed:
+                await disarm_on_ground(app, abort.why)
             app.set_phase(Phase.ABORTED, abort.why)
             return abort.outcome
         return await self._phases(app)
@@ -257,6 +274,11 @@ class DropMission:
     async def _arm_and_take_off(self, app: Application) -> None:
         cfg, ap = app.cfg, app.autopilot
         app.set_phase(Phase.ARM, "every preflight check passed")
+        try:  # the mode may have changed since preflight (ArduCopter's boot ends in STABILIZE)
+            if app.state.vehicle.mode != "GUIDED":
+                await ap.set_mode("GUIDED")
+        except CommandError as exc:
+            raise MissionAborted("mode_refused", str(exc)) from exc
         try:
             await ap.arm(timeout_s=cfg.mission.ready_timeout_s)
         except CommandError as exc:

@@ -28,6 +28,10 @@ from uavdrop.state import GripperState
 
 log = structlog.get_logger("uavdrop.preflight")
 
+TILT_OVERSHOOT_MARGIN_DEG = 5.0
+"""least room between a setpoint's combined tilt and the tilt failsafe [deg]: ArduCopter SITL
+overshot a saturated 35 deg reversal to 36.5 deg (issue 21)"""
+
 RATE_WINDOW_S = 1.0
 """how long message and frame rates are counted [s]"""
 RATE_FRACTION = 0.8
@@ -83,6 +87,14 @@ def config_sanity(cfg: Config) -> list[str]:
             f"[release] max_fall_s = {cfg.release.max_fall_s} s is shorter than the fall from "
             f"z_des plus the gripper latency ({fall_s:.2f} s): the load could never be released"
         )
+    margin = cfg.safety.max_tilt_deg - cfg.vehicle.max_combined_tilt_deg
+    if margin < TILT_OVERSHOOT_MARGIN_DEG:
+        problems.append(
+            f"[vehicle] max_combined_tilt_deg = {cfg.vehicle.max_combined_tilt_deg} deg leaves "
+            f"{margin:g} deg under the tilt failsafe [safety] max_tilt_deg = "
+            f"{cfg.safety.max_tilt_deg} deg; the autopilot's overshoot needs "
+            f">= {TILT_OVERSHOOT_MARGIN_DEG:g} deg: lower the first or raise the second"
+        )
     if (
         cfg.vehicle.max_tilt_deg > cfg.sim.autopilot.angle_max_deg
         and cfg.links.autopilot == "ardupilot"
@@ -119,7 +131,7 @@ async def run_preflight(app: Application, *, dry_run: bool = False) -> list[Chec
             add("guided", True, "dry run: the mode stays the pilot's")
         else:
             await ap.set_mode("GUIDED")
-            add("guided", True, "GUIDED accepted")
+            add("guided", True, "GUIDED reported by the autopilot's heartbeat")
     except CommandError as exc:
         add("guided", False, f"GUIDED not available: {exc}")
         return checks

@@ -172,6 +172,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "sim":
             from uavdrop.sim.autopilot import serve_autopilot
 
+            kind = args.listen.split(":", 1)[0]
+            if kind not in ("udpin", "udp", "tcpin"):
+                print(
+                    f"uavdrop: sim autopilot --listen {args.listen}: {kind}: connects out instead "
+                    "of serving; give a URL to listen on: udpin:HOST:PORT or tcpin:HOST:PORT",
+                    file=sys.stderr,
+                )
+                return EXIT_BAD_INPUT
             asyncio.run(serve_autopilot(args.listen, _load(args.config)))
             return EXIT_OK
         if args.command in log_commands.COMMANDS:

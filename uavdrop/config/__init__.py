@@ -50,6 +50,7 @@ __all__ = [
     "SimAutopilotConfig",
     "SimCameraConfig",
     "SimConfig",
+    "SimSitlConfig",
     "SimTargetConfig",
     "SimWindConfig",
     "TargetConfig",

@@ -132,6 +132,25 @@ class SimCameraConfig:
 
 
 @dataclass(frozen=True)
+class SimSitlConfig:
+    """Flights against a real autopilot SITL (``--sitl``, ``uavdrop campaign --sitl``)."""
+
+    dir: str = spec(
+        "folder holding start-arducopter / start-px4 (docs/sitl.md); empty: $UAVDROP_SITL_DIR, "
+        "else the repository's ../shared/sitl"
+    )
+    lag_s: float = spec(
+        "the simulated world (load, target, camera) runs this far behind the loop clock, so it "
+        "shows the SITL's state at that time from the states already received [s]",
+        ge=0,
+        le=0.5,
+    )
+    ready_timeout_s: float = spec(
+        "how long a SITL campaign waits for a fresh SITL to be armable [s]", gt=0, le=600
+    )
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """The simulated world's truth (only used by ``--sim`` and the tests)."""
 
@@ -159,3 +178,4 @@ class SimConfig:
     wind: SimWindConfig = spec("simulated wind")
     target: SimTargetConfig = spec("simulated ground target's motion")
     camera: SimCameraConfig = spec("simulated camera's image formation")
+    sitl: SimSitlConfig = spec("flights against a real autopilot SITL")

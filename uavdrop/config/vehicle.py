@@ -31,6 +31,12 @@ class VehicleConfig:
     k_climb: float = spec("climb-rate loop gain K_z [-]", gt=0, le=2)
     tau_climb_s: float = spec("climb-rate loop time constant tau_z [s]", gt=0, le=5)
     max_tilt_deg: float = spec("roll and pitch setpoint limit (the set U) [deg]", gt=0, le=45)
+    max_combined_tilt_deg: float = spec(
+        "limit of a setpoint's combined tilt, acos(cos roll cos pitch): kept under [safety] "
+        "max_tilt_deg by the autopilot's overshoot (preflight checks the margin) [deg]",
+        gt=0,
+        le=60,
+    )
     max_climb_mps: float = spec("climb-rate setpoint limit, upwards [m/s]", gt=0, le=10)
     max_descent_mps: float = spec("climb-rate setpoint limit, downwards [m/s]", gt=0, le=10)
     wpnav_speed_up_mps: float = spec(
@@ -39,6 +45,11 @@ class VehicleConfig:
     wpnav_speed_dn_mps: float = spec(
         "autopilot WPNAV_SPEED_DN: descent at thrust 0 [m/s]", gt=0, le=10
     )
+
+    @property
+    def max_combined_tilt_rad(self) -> float:
+        """``max_combined_tilt_deg`` [rad]."""
+        return math.radians(self.max_combined_tilt_deg)
 
     @property
     def max_tilt_rad(self) -> float:

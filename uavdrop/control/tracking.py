@@ -12,6 +12,7 @@ import numpy as np
 
 from uavdrop.config import Config
 from uavdrop.control.failure import ControllerError
+from uavdrop.control.limits import limit_tilt
 from uavdrop.control.nmpc import NmpcController, NmpcResult, sample_prediction
 from uavdrop.control.nmpc_approach import ApproachReference
 from uavdrop.control.nmpc_integral import TrackingIntegral
@@ -63,6 +64,8 @@ class NmpcTracker:
         self.last: NmpcResult | None = None
         """the newest solve, for the flight log and the supervisor"""
         self.max_failures = cfg.nmpc.max_consecutive_failures
+        self.max_combined_tilt_rad = cfg.vehicle.max_combined_tilt_rad
+        """the NMPC's roll and pitch are scaled down together beyond this combined tilt [rad]"""
         self._max_gap_s = _MAX_GAP_PERIODS / cfg.control.rate_hz
         self._horizon_delay_s = cfg.nmpc.setpoint_latency_s + cfg.vehicle.tilt_delay_s
         self._u_applied: Vec | None = None
@@ -122,9 +125,10 @@ class NmpcTracker:
                 f"(limit {self.max_failures}; last: {result.reason})"
             )
         u = result.u
-        return Setpoint(
-            t=t, roll=float(u[0]), pitch=float(u[1]), yaw=float(u[2]), climb_mps=float(u[3])
-        )
+        roll, pitch = limit_tilt(float(u[0]), float(u[1]), self.max_combined_tilt_rad)
+        if (roll, pitch) != (float(u[0]), float(u[1])):
+            self._u_applied = np.array([roll, pitch, u[2], u[3]])
+        return Setpoint(t=t, roll=roll, pitch=pitch, yaw=float(u[2]), climb_mps=float(u[3]))
 
 
 Tracker = PidTracker | NmpcTracker

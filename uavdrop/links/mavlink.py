@@ -154,7 +154,7 @@ class ClockOffset:
     def __init__(self, window_s: float = 20.0, bin_s: float = 1.0) -> None:
         self.window_s = window_s
         self.bin_s = bin_s
-        self._bins: collections.OrderedDict[int, float] = collections.OrderedDict()
+        self._bins: dict[int, tuple[float, float]] = {}  # boot-time bin: (min offset, t_receive)
         self._line = (0.0, 0.0, 0.0)  # (t_boot reference, offset there, drift [s/s])
         self._last_boot = -math.inf
 
@@ -172,18 +172,19 @@ class ClockOffset:
         offset = t_receive - t_boot_s
         key = math.floor(t_boot_s / self.bin_s)
         best = self._bins.get(key)
-        if best is None or offset < best:
-            self._bins[key] = offset
-            while self._bins and next(iter(self._bins)) < key - self.window_s / self.bin_s:
-                self._bins.popitem(last=False)
+        if best is None or offset < best[0]:
+            self._bins[key] = (offset, t_receive)
+            stale = [k for k, (_, t_rx) in self._bins.items() if t_receive - t_rx > self.window_s]
+            for old in stale:
+                del self._bins[old]
             self._fit()
         t0, off0, drift = self._line
         return min(t_receive, t_boot_s + off0 + drift * (t_boot_s - t0))
 
     def _fit(self) -> None:
-        keys = np.fromiter(self._bins.keys(), dtype=float)
-        mins = np.fromiter(self._bins.values(), dtype=float)
-        t = (keys + 0.5) * self.bin_s
+        keys = sorted(self._bins)
+        t = (np.array(keys, dtype=float) + 0.5) * self.bin_s
+        mins = np.array([self._bins[k][0] for k in keys])
         t0 = float(t[-1])
         if len(t) < 3:
             self._line = (t0, float(np.min(mins)), 0.0)
@@ -197,19 +198,21 @@ class GroundReference:
     """Heights above the ground where the vehicle armed, from the autopilot's local z.
 
     The autopilot's local origin need not lie on the ground (PX4 SITL: -0.56 to +0.05 m). While
-    the vehicle is disarmed (on the ground) the reference follows its local height; once armed it
-    stays where the vehicle armed. The application's ``p_I`` z and the take-off height are
-    measured from it; the SITL coupling (``sim/sitl.py``) applies the same rule to the same bytes.
+    a HEARTBEAT says the vehicle is disarmed (on the ground) the reference follows its local
+    height; once armed it stays where the vehicle armed; before any HEARTBEAT it is 0 (the
+    local origin). The application's ``p_I`` z and the take-off height are measured from it;
+    the SITL coupling (``sim/sitl.py``) applies the same rule to the same bytes.
     """
 
     def __init__(self) -> None:
-        self.armed = False
+        self.armed: bool | None = None
+        """the newest HEARTBEAT's armed flag (None: no HEARTBEAT yet)"""
         self.z_ground_m = 0.0
         """the local height of the ground where the vehicle armed (or stands) [m, up]"""
 
     def height(self, z_up_m: float) -> float:
         """Height above the reference of a local height ``z_up_m`` [m]."""
-        if not self.armed:
+        if self.armed is False:
             self.z_ground_m = z_up_m
         return z_up_m - self.z_ground_m
 

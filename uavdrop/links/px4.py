@@ -24,7 +24,7 @@ the same COMMAND_LONG arming, but PX4's flight modes and PX4's reading of SET_AT
   GUIDED take-off, so :meth:`Px4Link.takeoff` climbs in OFFBOARD on the thrust loop to the
   height above where it stands.
 
-Why not mavsdk (installed, 4.x): its offboard streaming, telemetry and command calls run on
+Why not mavsdk (not a dependency): its offboard streaming, telemetry and command calls run on
 libcmavsdk's own threads, timers and sockets, so it cannot run over a
 :class:`~uavdrop.links.transport.ByteStream` (memory pipes, the serial/pty code) nor on the
 virtual-time loop of fast mode, which waits for nothing done in other threads (``clock.py``).
@@ -197,6 +197,26 @@ class Px4Link(MavlinkLink):
     def _mode_name(self, custom_mode: int) -> str:
         return px4_mode_name(custom_mode)
 
+    def send_heartbeat(self) -> None:
+        """The companion's HEARTBEAT, and one as a ground station (component
+        MAV_COMP_ID_MISSIONPLANNER): PX4 sends STATUSTEXT (why it refuses to arm or to switch
+        mode) only on a link where it hears a MAV_TYPE_GCS heartbeat."""
+        super().send_heartbeat()
+        component = self._mav.srcComponent
+        self._mav.srcComponent = mavlink2.MAV_COMP_ID_MISSIONPLANNER
+        try:
+            self._send(
+                self._mav.heartbeat_encode(
+                    mavlink2.MAV_TYPE_GCS,
+                    mavlink2.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink2.MAV_STATE_ACTIVE,
+                )
+            )
+        finally:
+            self._mav.srcComponent = component
+
     # ---------------------------------------------------------------- the stream
 
     async def run(self) -> None:
@@ -309,25 +329,29 @@ class Px4Link(MavlinkLink):
         """Switch to the PX4 mode standing for ``name`` (a PX4_MODES key; "GUIDED" = OFFBOARD).
 
         "GUIDED" first streams setpoints for OFFBOARD_PRESTREAM_S. Any other mode stops the
-        stream once PX4 accepted it. Raises ValueError for an unknown name and CommandError
-        when refused.
+        stream once PX4 accepted it. Returns once a HEARTBEAT reports the mode (PX4's come at
+        1 Hz). Raises ValueError for an unknown name and CommandError when refused.
         """
         key = name.upper()
         mode = PX4_MODES.get(key)
         if mode is None:
             raise ValueError(f"flight mode {name!r}: unknown; known modes: {', '.join(PX4_MODES)}")
         what = f"set mode {key} (PX4 {mode.px4_name})"
-        if key == "GUIDED":
-            await self._enter_offboard(what, mode)
-            return
-        await self._command_ok(
-            what,
-            mavlink2.MAV_CMD_DO_SET_MODE,
-            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            mode.main,
-            mode.sub,
-        )
-        self._stop_stream(f"switched to {mode.px4_name}")
+
+        async def request() -> None:
+            if key == "GUIDED":
+                await self._enter_offboard(what, mode)
+                return
+            await self._command_ok(
+                what,
+                mavlink2.MAV_CMD_DO_SET_MODE,
+                mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                mode.main,
+                mode.sub,
+            )
+            self._stop_stream(f"switched to {mode.px4_name}")
+
+        await self._until_mode(key, request)
 
     async def _enter_offboard(self, what: str, mode: Px4Mode) -> None:
         loop = asyncio.get_running_loop()

@@ -41,8 +41,9 @@ class LabelledFrame(Frame):
 class SimCameraSource:
     """Renders ``scene()`` at ``camera.rate_hz`` and delivers each frame ``camera.latency_s`` late.
 
-    ``scene`` returns the snapshot of the world's truth at the moment it is called; the frame is
-    stamped with that snapshot's time ``t``. The capture schedule starts at the first call of
+    ``scene`` returns the snapshot of the world's truth at the moment it is called, true
+    ``scene_lag_s`` before it; the frame is stamped with that snapshot's time ``t`` and delivered
+    ``latency_s`` after it. The capture schedule starts at the first call of
     :meth:`next_frame`.
     """
 
@@ -55,11 +56,13 @@ class SimCameraSource:
         drop_probability: float,
         seed: int,
         labels: bool = False,
+        scene_lag_s: float = 0.0,
     ) -> None:
         if not 0.0 <= drop_probability < 1.0:
             raise ValueError(f"drop_probability must be in [0, 1), got {drop_probability!r}")
         self._period = 1.0 / camera.rate_hz
-        self._latency = camera.latency_s
+        # a scene true scene_lag_s ago was captured then: it arrives latency_s after that
+        self._latency = max(0.0, camera.latency_s - scene_lag_s)
         self._renderer = renderer
         self._scene = scene
         self._drop_probability = drop_probability
@@ -73,9 +76,15 @@ class SimCameraSource:
 
     @classmethod
     def from_config(
-        cls, config: Config, scene: Callable[[], SceneSnapshot], *, labels: bool = False
+        cls,
+        config: Config,
+        scene: Callable[[], SceneSnapshot],
+        *,
+        labels: bool = False,
+        scene_lag_s: float = 0.0,
     ) -> SimCameraSource:
-        """The camera of ``[camera]`` with the image formation of ``[sim.camera]`` (its seed)."""
+        """The camera of ``[camera]`` with the image formation of ``[sim.camera]`` (its seed);
+        ``scene_lag_s``: the scenes show the world that long ago [s] (SITL flights)."""
         sim = config.sim.camera
         renderer = Renderer(CameraModel.from_config(config.camera), sim, seed=sim.seed)
         return cls(
@@ -85,6 +94,7 @@ class SimCameraSource:
             drop_probability=sim.drop_probability,
             seed=sim.seed,
             labels=labels,
+            scene_lag_s=scene_lag_s,
         )
 
     async def next_frame(self) -> Frame:

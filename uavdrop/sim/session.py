@@ -68,8 +68,11 @@ class Metrics:
     target_speed_max_mps: float = 0.0
 
 
-def scene_snapshot(world: World, cfg: Config, *, hide_target: bool = False) -> SceneSnapshot:
-    """What the camera photographs now: the world's truth at this loop time.
+def scene_snapshot(
+    world: World, cfg: Config, t: float, *, hide_target: bool = False
+) -> SceneSnapshot:
+    """What the camera photographs now: the world's truth, true at loop time ``t`` [s] (the loop's
+    time, or ``[sim.sitl] lag_s`` before it in SITL flights).
 
     ``hide_target`` (the target_occluded fault) moves the target out of every view.
     """
@@ -79,7 +82,7 @@ def scene_snapshot(world: World, cfg: Config, *, hide_target: bool = False) -> S
         world.p_I - np.array([0.0, 0.0, cfg.load.cable_length_m]) if world.released else world.p_L_I
     )
     return SceneSnapshot(
-        t=asyncio.get_running_loop().time(),
+        t=t,
         p_I=world.p_I,
         R_I_B=world.R_I_B,
         target_xy_I=target.p_I[:2] + (HIDDEN_OFFSET_M if hide_target else 0.0),
@@ -171,12 +174,17 @@ class SimSession:
             port_path = self.arduino.open_pty(Path(self._tmp.name), "ttyACM0")
             link = ArduinoLink(replace(cfg.links, arduino_port=port_path), state)
         clock = self.fault_clock
+        lag = self.world_lag_s
         if cfg.sim.render_camera:
             source = SimCameraSource.from_config(
                 cfg,
                 lambda: scene_snapshot(
-                    world, cfg, hide_target=clock.active("target_occluded", loop.time()) is not None
+                    world,
+                    cfg,
+                    loop.time() - lag,
+                    hide_target=clock.active("target_occluded", loop.time()) is not None,
                 ),
+                scene_lag_s=lag,
             )
             self.camera = FaultyCamera(source, clock)
         self._tasks += [
@@ -187,7 +195,8 @@ class SimSession:
         if cfg.estimation.source == "truth":
             self._tasks.append(
                 loop.create_task(
-                    provide_truth(world, state, cfg, self.target_visible), name="truth"
+                    provide_truth(world, state, cfg, self.target_visible, lag_s=lag),
+                    name="truth",
                 )
             )
         return link
@@ -206,7 +215,7 @@ class SimSession:
         cfg = self.cfg
         world = World.from_config(cfg)
         self.world = world
-        coupler = SitlCoupler(world, cfg.sim.physics_hz)
+        coupler = SitlCoupler(world, cfg.sim.physics_hz, self.world_lag_s)
         self.sitl = coupler
         stream = TeeStream(await open_stream(url, cfg.links.mavlink_baud), coupler)
         self._streams.append(stream)
@@ -215,6 +224,12 @@ class SimSession:
         for task in self._tasks:
             task.add_done_callback(self._task_done)
         return stream, link
+
+    @property
+    def world_lag_s(self) -> float:
+        """How far the world runs behind the loop clock [s]: ``[sim.sitl] lag_s`` against a
+        SITL (its states arrive late), else 0."""
+        return self.cfg.sim.sitl.lag_s if self.sitl_url is not None else 0.0
 
     def target_visible(self, t: float) -> bool:
         """Whether the camera could see the target at loop time ``t`` (camera faults)."""
@@ -269,6 +284,18 @@ class SimSession:
         heading = math.radians(float(fault.params.get("direction_deg", 0.0)))
         log.warning("fault: wind gust", speed_mps=speed, direction_deg=math.degrees(heading))
         self.world.wind.set_extra((speed * math.cos(heading), speed * math.sin(heading), 0.0))
+
+    def _sitl_summary(self) -> dict[str, Any]:
+        """What the SITL coupling saw, for ``summary.json``."""
+        assert self.sitl is not None
+        c = self.sitl
+        return {
+            "sitl_messages": c.messages,
+            "sitl_world_steps_extrapolated": c.extrapolated,
+            "sitl_world_offset_xy_I": None if c.offset_I is None else list(c.offset_I),
+            "sitl_clock_drift": round(c.clock.drift, 6),
+            "sitl_ground_z_m": round(c.ground.z_ground_m, 3),
+        }
 
     async def pilot_takes_off(self, alt_m: float) -> None:
         """A simulated pilot arms, takes off to ``alt_m`` and holds in LOITER (for dry runs)."""
@@ -344,7 +371,7 @@ class SimSession:
                 None if self.gripper_opened_s is None else round(self.gripper_opened_s, 3)
             ),
             "sim_errors": list(self.errors),
-            **({"sitl_messages": self.sitl.messages} if self.sitl is not None else {}),
+            **(self._sitl_summary() if self.sitl is not None else {}),
         }
 
     async def stop(self) -> None:

@@ -16,6 +16,7 @@ Frames: ENU inertial I; heading psi is the ENU yaw of the path (0 = east, pi/2 =
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -218,6 +219,13 @@ class GroundTarget:
         c, s = math.cos(self._psi), math.sin(self._psi)
         along, across = c * dx + s * dy, -s * dx + c * dy
         return abs(along) <= self.box_size_m[0] / 2 and abs(across) <= self.box_size_m[1] / 2
+
+    def translate(self, east_m: float, north_m: float) -> None:
+        """Move the target, its start and arena by (east, north) [m] in I."""
+        self._x += east_m
+        self._y += north_m
+        x0, y0 = self.motion.start_I
+        self.motion = dataclasses.replace(self.motion, start_I=(x0 + east_m, y0 + north_m))
 
     # --- motion ----------------------------------------------------------------------------
 

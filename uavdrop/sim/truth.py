@@ -36,18 +36,24 @@ def truth_prediction(t: float, p_T_I: Vec, v_T_I: Vec, horizon_s: float) -> Targ
 
 
 async def provide_truth(
-    world: World, state: SharedState, cfg: Config, target_visible: Callable[[float], bool]
+    world: World,
+    state: SharedState,
+    cfg: Config,
+    target_visible: Callable[[float], bool],
+    *,
+    lag_s: float = 0.0,
 ) -> None:
     """Write the world's load and target truth into ``state`` at the control rate, forever.
 
     While ``target_visible(t)`` is False (camera faults) the target is not updated, as a camera
-    pipeline would see nothing.
+    pipeline would see nothing. ``lag_s``: the world shows the loop time minus this [s] (SITL
+    flights), and the truth is stamped so.
     """
     loop = asyncio.get_running_loop()
     period = 1.0 / cfg.control.rate_hz
     cable_m = cfg.load.cable_length_m
     while True:
-        t = loop.time()
+        t = loop.time() - lag_s
         if float(np.linalg.norm(world.p_L_I - world.p_I)) > 0.5 * cable_m:
             state.load = world.load_truth(
                 t

@@ -138,6 +138,10 @@ class Landing:
         )
 
 
+DRIVEN_AIRBORNE_M = 0.05
+"""a driven (SITL) vehicle reported lower than this stands on the ground [m]"""
+
+
 class World:
     """Vehicle, cable, load, wind and ground target, advanced together in fixed steps.
 
@@ -280,7 +284,17 @@ class World:
             raise RuntimeError("drive_vehicle needs a pinned world (World(..., pinned=True))")
         self._s[0:3] = _vec3("p_I", p_I)
         self._s[3:6] = _vec3("v_I", v_I)
-        self._airborne = self._s[2] > 0
+        # a vehicle standing on the ground reports heights of a few mm either side of it
+        self._airborne = self._s[2] > DRIVEN_AIRBORNE_M
+
+    def translate(self, east_m: float, north_m: float) -> None:
+        """Move everything (vehicle, load, target and its arena) by (east, north) [m] in I: the
+        world laid around a vehicle found elsewhere (SITL flights)."""
+        self._s[0] += east_m
+        self._s[1] += north_m
+        self._s[6] += east_m
+        self._s[7] += north_m
+        self.target.translate(east_m, north_m)
 
     def release(self) -> None:
         """Open the gripper: the load falls from now on (a second call does nothing)."""
