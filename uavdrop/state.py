@@ -214,8 +214,8 @@ class Health:
     mavlink_errors: int = 0
     """MAVLink messages that failed to decode or were refused (writer: mavlink link)"""
     mavlink_foreign: int = 0
-    """well-formed MAVLink messages of a dialect the link does not decode (PX4's development.xml
-    ids): not errors (writer: mavlink link)"""
+    """well-framed MAVLink messages from the autopilot of ids the link's dialect lacks (PX4's
+    newer common.xml messages): not errors (writer: mavlink link)"""
     arduino_errors: int = 0
     """corrupt, truncated or garbage Arduino lines (writer: arduino link)"""
     arduino_reconnects: int = 0

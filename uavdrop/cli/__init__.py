@@ -81,6 +81,11 @@ def _parser() -> argparse.ArgumentParser:
     campaign.add_argument("--scenario", type=Path, help="base scenario TOML (docs/scenarios.md)")
     campaign.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
     campaign.add_argument("--jobs", type=int, help="worker processes (default: all cores)")
+    campaign.add_argument(
+        "--sitl",
+        choices=("ardupilot", "px4"),
+        help="fly each run in real time against a fresh real SITL (docs/sitl.md)",
+    )
     campaign.add_argument("--json", action="store_true", help="print campaign.json on stdout")
     campaign.add_argument(
         "--out", type=Path, help="result folder (default: [log] dir/campaign-<controller>-seed<S>)"
@@ -190,6 +195,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from uavdrop.lab.fault_campaign import main as fault_campaign_main
 
             return fault_campaign_main(args)
+        if args.command == "campaign" and args.sitl:
+            from uavdrop.lab.sitl_campaign import main as sitl_campaign_main
+
+            return sitl_campaign_main(args)
         if args.command == "campaign":
             from uavdrop.lab.campaign import main as campaign_main
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import math
 import multiprocessing
@@ -616,8 +617,14 @@ def run_campaign(
     return campaign
 
 
-def main(args: argparse.Namespace) -> int:
-    """``uavdrop campaign``: 0 when every run flew, 1 when some run raised (ConfigError: exit 2)."""
+def main(
+    args: argparse.Namespace, *, fly: FlyFunction | None = None, one_at_a_time: bool = False
+) -> int:
+    """``uavdrop campaign``: 0 when every run flew, 1 when some run raised (ConfigError: exit 2).
+
+    ``fly``: how a run flies (None: :func:`fly_fast`); ``one_at_a_time``: one run at a time
+    whatever ``--jobs`` says (real-time flights against a SITL).
+    """
     spec = CampaignSpec(
         runs=args.runs,
         seed=args.seed,
@@ -628,7 +635,9 @@ def main(args: argparse.Namespace) -> int:
         out=args.out,
         logs=args.logs,
     )
-    campaign = run_campaign(spec, progress=sys.stderr)
+    if fly is not None and one_at_a_time:
+        spec = dataclasses.replace(spec, jobs=1)
+    campaign = run_campaign(spec, progress=sys.stderr, fly=fly)
     report = write_report(campaign, Path(campaign["out"]))
     if args.json:
         print(json.dumps(campaign, indent=2))

@@ -25,7 +25,6 @@ from collections.abc import Awaitable, Callable
 import numpy as np
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-from pymavlink.dialects.v20 import development as mavlink_development
 
 from uavdrop.config import LinksConfig, VehicleConfig
 from uavdrop.links.autopilot import CommandError
@@ -91,8 +90,6 @@ MODE_CONFIRM_S = 2.5
 heartbeat comes at 1 Hz; ArduPilot's at 1 Hz until request_intervals asks for 5 Hz)"""
 MODE_TRIES = 4
 """mode requests (first one included) before a mode that does not hold is an error"""
-FOREIGN_IDS = frozenset(mavlink_development.mavlink_map) - frozenset(mavlink2.mavlink_map)
-"""message ids of MAVLink's development.xml (which PX4 streams) that ardupilotmega lacks"""
 STATUSTEXT_CHARS = 50
 """longest STATUSTEXT text (one chunk) [characters]"""
 NAMED_VALUE_CHARS = 10
@@ -138,23 +135,40 @@ def result_name(result: int | None) -> str:
     return entry.name if entry is not None else f"MAV_RESULT_{result}"
 
 
+TRIM_S = 0.003
+"""a bin whose least delay lies this far above the fitted line is left out of the fit [s]"""
+TRIM_PASSES = 3
+"""fits of the offset line, each without the bins above the previous one"""
+
+
+MAVLINK2_HEADER_LEN = 10
+"""STX, length, two flag bytes, sequence, system, component, 3-byte message id [bytes]"""
+
+
+def _frame_id(buf: bytes | bytearray) -> int:
+    """The message id in a raw MAVLink 2 frame's header."""
+    return int.from_bytes(bytes(buf[7:10]), "little")
+
+
 class ClockOffset:
     """Maps the autopilot's boot clock onto the companion's loop clock, following a rate difference.
 
     Each stamped message gives ``t_receive - t_boot`` = offset(t) + latency, latency >= 0. The
     smallest such difference per ``bin_s`` of boot time is the offset seen with the least
-    latency; a straight line through those minima over the last ``window_s`` (least squares)
-    is the offset and its drift, so an autopilot clock that runs slow (PX4 SITL in lockstep,
-    ~1 %) maps without lagging. The line is lowered to pass under every minimum (so the mapped
-    time is never later than a reception), and a mapped time is never later than its reception.
+    latency; a straight line through those minima over the last ``window_s`` (least squares,
+    refitted without the bins more than TRIM_S above it: seconds in which every message came
+    late because the sender stalled) is the offset and its drift, so an autopilot clock that
+    runs slow (PX4 SITL in lockstep: 1-1.5 % here) maps without lagging. The line is lowered to
+    the lowest kept minimum, and a mapped time is never later than its reception.
     With one bin only (the first ``bin_s``) the offset is that bin's minimum. A boot clock that
     jumps back (autopilot reboot) restarts the estimate.
     """
 
-    def __init__(self, window_s: float = 20.0, bin_s: float = 1.0) -> None:
+    def __init__(self, window_s: float = 10.0, bin_s: float = 1.0) -> None:
         self.window_s = window_s
         self.bin_s = bin_s
-        self._bins: dict[int, tuple[float, float]] = {}  # boot-time bin: (min offset, t_receive)
+        # boot-time bin: (least offset, the boot time and the receive time it was seen at)
+        self._bins: dict[int, tuple[float, float, float]] = {}
         self._line = (0.0, 0.0, 0.0)  # (t_boot reference, offset there, drift [s/s])
         self._last_boot = -math.inf
 
@@ -173,8 +187,8 @@ class ClockOffset:
         key = math.floor(t_boot_s / self.bin_s)
         best = self._bins.get(key)
         if best is None or offset < best[0]:
-            self._bins[key] = (offset, t_receive)
-            stale = [k for k, (_, t_rx) in self._bins.items() if t_receive - t_rx > self.window_s]
+            self._bins[key] = (offset, t_boot_s, t_receive)
+            stale = [k for k, b in self._bins.items() if t_receive - b[2] > self.window_s]
             for old in stale:
                 del self._bins[old]
             self._fit()
@@ -183,15 +197,21 @@ class ClockOffset:
 
     def _fit(self) -> None:
         keys = sorted(self._bins)
-        t = (np.array(keys, dtype=float) + 0.5) * self.bin_s
+        t = np.array([self._bins[k][1] for k in keys])
         mins = np.array([self._bins[k][0] for k in keys])
         t0 = float(t[-1])
         if len(t) < 3:
             self._line = (t0, float(np.min(mins)), 0.0)
             return
-        drift = float(np.polyfit(t - t0, mins, 1)[0])
-        off0 = float(np.min(mins - drift * (t - t0)))
-        self._line = (t0, off0, drift)
+        keep = np.ones(len(t), dtype=bool)
+        for _ in range(TRIM_PASSES):  # bins where every message came late (the sender stalled)
+            drift, icpt = np.polyfit(t[keep] - t0, mins[keep], 1)
+            resid = mins - (icpt + drift * (t - t0))
+            keep = resid <= TRIM_S
+            if keep.sum() < 3:
+                break
+        off0 = float(np.min((mins - drift * (t - t0))[keep])) if keep.sum() >= 3 else icpt
+        self._line = (t0, float(off0), float(drift))
 
 
 class GroundReference:
@@ -245,6 +265,8 @@ class MavlinkLink:
         """the acceleration source request_intervals() obtained: HIGHRES_IMU, SCALED_IMU or ''"""
         self.received: collections.Counter[str] = collections.Counter()
         """messages decoded, by type (preflight measures the telemetry rates with it)"""
+        self.foreign_ids: collections.Counter[int] = collections.Counter()
+        """messages of ids this dialect does not know, from the autopilot, by id"""
         self._mav = mavlink2.MAVLink(
             None, srcSystem=links.source_system, srcComponent=links.source_component
         )
@@ -558,11 +580,14 @@ class MavlinkLink:
             log.debug("mavlink parse error", error=str(exc))
             return
         for msg in messages:
-            if isinstance(msg, mavlink2.MAVLink_unknown) and msg.get_msgId() in FOREIGN_IDS:
+            if isinstance(msg, mavlink2.MAVLink_unknown) and self._from_autopilot(msg):
+                # a well-framed message from the autopilot of a newer dialect (PX4 streams ids
+                # 8, 380, 410, 411, 436 that pymavlink's ardupilotmega lacks): its CRC cannot be
+                # checked without the definition, so it is counted apart, by id, not as an error
                 self.state.health.mavlink_foreign += 1
+                self.foreign_ids[_frame_id(msg.get_msgbuf())] += 1
                 continue
             if msg.get_type() == "BAD_DATA" or isinstance(msg, mavlink2.MAVLink_unknown):
-                # an id of no dialect we know cannot be checked (no CRC_EXTRA): a damaged id
                 self.state.health.mavlink_errors += 1
                 continue
             if (
@@ -575,6 +600,15 @@ class MavlinkLink:
             except (ValueError, ArithmeticError, TypeError) as exc:
                 self.state.health.mavlink_errors += 1
                 log.warning("mavlink message not usable", message=msg.get_type(), error=str(exc))
+
+    def _from_autopilot(self, msg: mavlink2.MAVLink_message) -> bool:
+        """Whether an undecoded frame came from the autopilot (its raw header says)."""
+        buf = msg.get_msgbuf()
+        return (
+            len(buf) >= MAVLINK2_HEADER_LEN
+            and buf[0] == mavlink2.PROTOCOL_MARKER_V2
+            and (buf[5], buf[6]) == (self.target_system, AUTOPILOT_COMPONENT)
+        )
 
     def _handle(self, msg: mavlink2.MAVLink_message, t_rx: float) -> None:
         kind = msg.get_type()

@@ -43,7 +43,7 @@ from uavdrop.sim.faults import (
 from uavdrop.sim.px4 import make_sim_autopilot
 from uavdrop.sim.renderer import SceneSnapshot
 from uavdrop.sim.scenario import Fault
-from uavdrop.sim.sitl import SitlCoupler, TeeStream
+from uavdrop.sim.sitl import SitlCoupler, TeeStream, sitl_pilot_takes_off
 from uavdrop.sim.truth import provide_truth
 from uavdrop.sim.truth_log import WorldTruthLog
 from uavdrop.sim.world import World
@@ -124,6 +124,7 @@ class SimSession:
     _tasks: list[asyncio.Task[Any]] = field(default_factory=list)
     _streams: list[ByteStream] = field(default_factory=list)
     _tmp: tempfile.TemporaryDirectory[str] | None = None
+    _sitl_stream: ByteStream | None = None
 
     async def start(self, state: SharedState) -> tuple[ByteStream, ArduinoLink]:
         """Start the world; returns the application's MAVLink stream and its Arduino link.
@@ -219,6 +220,7 @@ class SimSession:
         self.sitl = coupler
         stream = TeeStream(await open_stream(url, cfg.links.mavlink_baud), coupler)
         self._streams.append(stream)
+        self._sitl_stream = stream
         link = self._start_world(state, world)
         self._tasks.append(asyncio.get_running_loop().create_task(coupler.run(), name="sitl"))
         for task in self._tasks:
@@ -299,6 +301,12 @@ class SimSession:
 
     async def pilot_takes_off(self, alt_m: float) -> None:
         """A simulated pilot arms, takes off to ``alt_m`` and holds in LOITER (for dry runs)."""
+        if self.sitl is not None:
+            assert self._sitl_stream is not None
+            await sitl_pilot_takes_off(
+                self._sitl_stream, self.sitl, self.cfg.links.autopilot, alt_m
+            )
+            return
         assert self.autopilot is not None
         ap = self.autopilot
         while not ap.ekf_ready:

@@ -37,6 +37,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from uavdrop.links.mavlink import ClockOffset, GroundReference
 from uavdrop.links.transport import ByteStream
 from uavdrop.model.frames import euler_ned_to_enu, euler_to_matrix, ned_to_enu
+from uavdrop.sim.faults import GCS_COMPONENT, GCS_SYSTEM
 from uavdrop.sim.world import STANDARD_GRAVITY_MPS2, World
 from uavdrop.state import Vec
 
@@ -222,3 +223,42 @@ class TeeStream:
     def close(self) -> None:
         """Close the connection to the SITL."""
         self.inner.close()
+
+
+async def sitl_pilot_takes_off(
+    stream: ByteStream, coupler: SitlCoupler, autopilot: str, alt_m: float
+) -> None:
+    """A pilot (a ground station, system 255) arms the SITL, takes off to ``alt_m`` above where it
+    armed [m] and leaves it holding there, for dry runs (``--sitl --dry-run``).
+
+    ArduCopter: GUIDED, arm, NAV_TAKEOFF, LOITER once at height. PX4: MIS_TAKEOFF_ALT, arm,
+    NAV_TAKEOFF (AUTO.TAKEOFF ends in AUTO.LOITER by itself).
+    """
+    mav = mavlink2.MAVLink(None, srcSystem=GCS_SYSTEM, srcComponent=GCS_COMPONENT)
+
+    def command(cmd: int, *params: float) -> None:
+        p = [*params, *([0.0] * (7 - len(params)))]
+        stream.write(bytes(mav.command_long_encode(1, 1, cmd, 0, *p).pack(mav)))
+
+    px4 = autopilot == "px4"
+    if px4:
+        stream.write(
+            bytes(
+                mav.param_set_encode(
+                    1, 1, b"MIS_TAKEOFF_ALT", alt_m, mavlink2.MAV_PARAM_TYPE_REAL32
+                ).pack(mav)
+            )
+        )
+    else:
+        command(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
+    while not coupler.ground.armed:
+        command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        await asyncio.sleep(1.0)
+    command(mavlink2.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, math.nan if px4 else alt_m)
+    while True:
+        pose = coupler.pose_at(math.inf)
+        if pose is not None and float(pose.p_I[2]) >= 0.95 * alt_m:
+            break
+        await asyncio.sleep(0.1)
+    if not px4:
+        command(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5)

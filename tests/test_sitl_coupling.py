@@ -1,0 +1,151 @@
+"""The SITL coupling's pieces against known numbers: the clock mapping under a slow autopilot
+clock, heights from where the vehicle armed, the world laid around the vehicle at arming, the
+pose at a frame's capture time, the combined-tilt limit, foreign message ids."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from pymavlink.generator.mavcrc import x25crc
+
+from uavdrop.config import load_config
+from uavdrop.control.limits import limit_tilt, tilt_of
+from uavdrop.links.mavlink import ClockOffset, GroundReference, MavlinkLink
+from uavdrop.links.transport import memory_pipe
+from uavdrop.sim.sitl import SitlCoupler
+from uavdrop.sim.world import World
+from uavdrop.state import SharedState
+
+
+@pytest.mark.parametrize("rate", [1.0, 0.985, 1.01], ids=["same-rate", "1.5%-slow", "1%-fast"])
+def test_clock_offset_follows_a_clock_that_runs_at_another_rate(rate: float) -> None:
+    # The autopilot's clock reads rate * t; messages at 50 Hz arrive 2 ms + exponential(3 ms)
+    # late, and every 7th second the sender stalls (all its messages 80 ms late).
+    rng = np.random.default_rng(4)
+    clock = ClockOffset()
+    errors = []
+    for k in range(50 * 30):
+        t_true = 100.0 + k / 50.0
+        late = 0.002 + float(rng.exponential(0.003))
+        if int(t_true) % 7 == 0:
+            late += 0.08
+        mapped = clock.to_local(rate * (t_true - 100.0), t_true + late)
+        if t_true > 112.0:
+            errors.append(mapped - t_true)
+    # the least-delayed samples are 2 ms late: the mapping is within a few ms of the truth
+    assert max(abs(e) for e in errors) < 0.004
+    assert clock.drift == pytest.approx(1.0 / rate - 1.0, abs=2e-4)
+
+
+def test_heights_are_measured_from_where_the_vehicle_armed() -> None:
+    ground = GroundReference()
+    assert ground.height(-0.56) == pytest.approx(-0.56)  # no HEARTBEAT yet: the local origin
+    ground.armed = False
+    assert ground.height(-0.56) == 0.0  # standing, disarmed: the ground is where it stands
+    ground.armed = True
+    assert ground.height(6.0 - 0.56) == pytest.approx(6.0)  # armed: from where it armed
+
+
+@pytest.mark.parametrize(
+    ("roll_deg", "pitch_deg", "max_deg"),
+    [(25.0, 25.0, 30.0), (35.0, 0.0, 30.0), (10.0, -20.0, 30.0), (-40.0, 40.0, 20.0)],
+    ids=["diagonal", "roll-only", "inside", "steep"],
+)
+def test_limit_tilt_keeps_the_combined_tilt_and_its_direction(
+    roll_deg: float, pitch_deg: float, max_deg: float
+) -> None:
+    roll, pitch = math.radians(roll_deg), math.radians(pitch_deg)
+    r, p = limit_tilt(roll, pitch, math.radians(max_deg))
+    combined = math.degrees(math.acos(math.cos(roll) * math.cos(pitch)))
+    if combined <= max_deg:
+        assert (r, p) == (roll, pitch)
+        return
+    assert math.degrees(tilt_of(r, p)) == pytest.approx(max_deg, abs=1e-6)
+    assert r / roll == pytest.approx(p / pitch if pitch else r / roll)  # one common scale
+    if roll_deg == pitch_deg:  # closed form: cos(max) = cos^2(phi)
+        assert r == pytest.approx(math.acos(math.sqrt(math.cos(math.radians(max_deg)))))
+
+
+def _coupler() -> tuple[SitlCoupler, World]:
+    cfg = load_config()
+    world = World.from_config(cfg)
+    return SitlCoupler(world, cfg.sim.physics_hz, lag_s=0.05), world
+
+
+AP = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+
+
+def _bytes(msg: mavlink2.MAVLink_message) -> bytes:
+    return bytes(msg.pack(AP))
+
+
+def _heartbeat(armed: bool) -> bytes:
+    flags = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if armed:
+        flags |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    return _bytes(
+        AP.heartbeat_encode(
+            mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, flags, 6 << 16, 4
+        )
+    )
+
+
+def test_the_world_is_laid_around_the_vehicle_where_it_armed() -> None:
+    coupler, world = _coupler()
+    target_start = world.target.p_I[:2].copy()
+    coupler.feed(_heartbeat(False), 10.0)
+    # NED: 7.1 m north, 0.1 m east, z +0.56 (the local origin is 0.56 m above the ground)
+    coupler.feed(_bytes(AP.local_position_ned_encode(1000, 7.1, 0.1, 0.56, 0, 0, 0)), 10.01)
+    assert coupler.ready_t is None  # not armed: the world does not run
+    coupler.feed(_heartbeat(True), 10.2)
+    assert coupler.ready_t == pytest.approx(10.2)
+    assert coupler.offset_I == pytest.approx((0.1, 7.1))
+    assert world.p_I[:2] == pytest.approx([0.1, 7.1])
+    assert world.p_L_I[:2] == pytest.approx([0.1, 7.1])  # the load lies under the vehicle
+    assert world.target.p_I[:2] == pytest.approx(target_start + np.array([0.1, 7.1]))
+    coupler.feed(_bytes(AP.local_position_ned_encode(1300, 7.1, 0.1, -1.44, 0, 0, 0)), 10.31)
+    coupler.feed(_bytes(AP.attitude_encode(1300, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)), 10.31)
+    pose = coupler.pose_at(10.31)
+    assert pose is not None and float(pose.p_I[2]) == pytest.approx(2.0)  # above where it armed
+
+
+def test_the_pose_at_a_capture_time_is_interpolated_between_received_states() -> None:
+    coupler, _ = _coupler()
+    # two states 20 ms apart on the autopilot's clock, both received with the same delay: they
+    # map to their receive times (the least-delayed sample defines the offset)
+    coupler.feed(_bytes(AP.local_position_ned_encode(1000, 0.0, 0.0, -5.0, 2.0, 0, 0)), 50.005)
+    coupler.feed(_bytes(AP.attitude_encode(1000, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0)), 50.005)
+    coupler.feed(_bytes(AP.local_position_ned_encode(1020, 0.04, 0.0, -5.0, 2.0, 0, 0)), 50.025)
+    coupler.feed(_bytes(AP.attitude_encode(1020, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0)), 50.025)
+    pose = coupler.pose_at(50.015)  # halfway
+    assert pose is not None
+    assert pose.p_I == pytest.approx([0.0, 0.02, 5.0])  # NED north 0.02 m is ENU y
+    assert pose.rpy[0] == pytest.approx(0.2)
+    assert coupler.extrapolated == 0
+    ahead = coupler.pose_at(50.040)  # 15 ms past the newest state: extrapolated at 2 m/s
+    assert ahead is not None and ahead.p_I[1] == pytest.approx(0.04 + 2.0 * 0.015)
+    assert coupler.extrapolated == 1
+
+
+def test_messages_of_a_newer_dialect_from_the_autopilot_are_counted_apart() -> None:
+    cfg = load_config()
+    link = MavlinkLink(memory_pipe()[0], cfg.links, cfg.vehicle, state := SharedState())
+
+    def frame(system: int, component: int) -> bytes:
+        """A MAVLink 2 frame of id 411 (CURRENT_EVENT_SEQUENCE, newer common.xml), as PX4
+        sends it: STX, length, flags, seq, system, component, 24-bit id, payload, CRC."""
+        payload = b"\x01\x00\x00"
+        head = struct.pack("<BBBBBBB", 0xFD, len(payload), 0, 0, 0, system, component)
+        head += struct.pack("<I", 411)[:3]
+        crc = x25crc(head[1:] + payload)
+        crc.accumulate(struct.pack("B", 106))  # its CRC_EXTRA
+        return head + payload + struct.pack("<H", crc.crc)
+
+    link.feed(frame(1, 1), 1.0)
+    link.feed(frame(42, 7), 1.1)
+    assert state.health.mavlink_foreign == 1 and link.foreign_ids == {411: 1}
+    assert state.health.mavlink_errors == 1  # an unknown id from elsewhere stays an error

@@ -1,0 +1,87 @@
+"""Campaigns against the real autopilots: ``uavdrop campaign --sitl ardupilot|px4``.
+
+The same campaign as :mod:`uavdrop.lab.campaign` (drawn worlds, ``campaign.json``, the report),
+with each run flown in real time against a fresh SITL (:class:`~uavdrop.sim.sitl_process.
+SitlProcess`, started for that run and always ended after it), the load, target, camera and
+Arduino simulated around it (``uavdrop fly mission --sitl``). Runs fly one after the other:
+each SITL runs in real time and wants the CPU. The SITL folder is ``[sim.sitl] dir``, else
+``$UAVDROP_SITL_DIR``, else the repository's ``../shared/sitl`` (docs/sitl.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import structlog
+
+from uavdrop.lab.campaign import FlyFunction
+from uavdrop.lab.campaign import main as campaign_main
+from uavdrop.sim.scenario import Scenario
+from uavdrop.sim.sitl_process import SitlError, SitlKind, SitlProcess, sitl_dir
+
+log = structlog.get_logger("uavdrop.campaign")
+
+SITL_PARAMS: dict[SitlKind, dict[str, float | int | str]] = {
+    "ardupilot": {},
+    "px4": {"SIH_KDV": 0.1},
+}
+"""parameters each fresh SITL starts with, on top of its defaults (docs/sitl.md says why):
+PX4's SIH drag SIH_KDV 1.0 N/(m/s) on a 1 kg quad brakes 1.5-2 m/s^2 at 2 m/s, 0.1 is closer to
+a real multirotor; ArduCopter's defaults (GUID_TIMEOUT 3 s, fence off) serve as they are"""
+
+
+def sitl_scenario(scenario: Scenario, kind: SitlKind) -> Scenario:
+    """``scenario`` with ``[links] autopilot`` set to the SITL's firmware."""
+    cfg = scenario.config
+    links = dataclasses.replace(cfg.links, autopilot=kind)
+    return dataclasses.replace(scenario, config=dataclasses.replace(cfg, links=links))
+
+
+def fly_on_sitl(
+    kind: SitlKind, scenario: Scenario, log_path: Path | None = None
+) -> Mapping[str, Any]:
+    """Fly ``scenario`` in real time against a fresh ``kind`` SITL; its summary.json object.
+
+    Raises :class:`SitlError` when the SITL folder is missing or the SITL does not become
+    armable within ``[sim.sitl] ready_timeout_s``.
+    """
+    from uavdrop.sim.flight import fly_sim
+
+    sitl = scenario.config.sim.sitl
+    folder = sitl_dir(sitl.dir or None)
+    if folder is None:
+        raise SitlError(
+            "no SITL folder: set [sim.sitl] dir or $UAVDROP_SITL_DIR to a folder holding "
+            "start-arducopter / start-px4 (docs/sitl.md)"
+        )
+    with SitlProcess(
+        kind, params=SITL_PARAMS[kind], sitl_path=folder, ready_timeout_s=sitl.ready_timeout_s
+    ) as process:
+        log.info("sitl ready", kind=kind, url=process.url, instance=process.instance)
+        summary = fly_sim(sitl_scenario(scenario, kind), log_path=log_path, sitl_url=process.url)
+        out = summary.as_dict()
+        out["sitl"] = {"kind": kind, "instance": process.instance, "url": process.url}
+        return out
+
+
+def fly_ardupilot(scenario: Scenario, log_path: Path | None = None) -> Mapping[str, Any]:
+    """A campaign run against a fresh ArduCopter SITL (a module-level FlyFunction)."""
+    return fly_on_sitl("ardupilot", scenario, log_path)
+
+
+def fly_px4(scenario: Scenario, log_path: Path | None = None) -> Mapping[str, Any]:
+    """A campaign run against a fresh PX4 SIH SITL (a module-level FlyFunction)."""
+    return fly_on_sitl("px4", scenario, log_path)
+
+
+FLY_ON: dict[str, FlyFunction] = {"ardupilot": fly_ardupilot, "px4": fly_px4}
+"""the campaign's fly function for each ``--sitl`` choice"""
+
+
+def main(args: argparse.Namespace) -> int:
+    """``uavdrop campaign --sitl KIND``: the campaign, one real-time SITL flight at a time."""
+    return campaign_main(args, fly=FLY_ON[args.sitl], one_at_a_time=True)
