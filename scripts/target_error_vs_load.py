@@ -3,7 +3,8 @@
 
 Reads the flight logs of a campaign flown with ``--logs`` (``DIR/runs/<seed>/flight.mcap``) and,
 for every frame in which both the load and the target were found (``/perception``), compares the
-measured box-top centre ``p_T_I`` with the simulator's ``/truth/target`` at that time. Frames
+measured box-top centre ``p_T_I`` with the simulator's ``/truth/target`` at that time
+(interpolated between the truth's samples). Frames
 are binned by the image distance between the load pixel and the target pixel [px]: below ~60 px
 the load hangs over the box top at the tracking height and hides part of it.
 
@@ -32,12 +33,14 @@ def frame_errors(log_path: Path) -> list[tuple[float, float, float]]:
     log = read_log(log_path)
     truth = log[topics.TRUTH_TARGET].messages
     t_truth = np.array([m["t"] for m in truth])
+    xy_truth = np.array([m["p_I"][:2] for m in truth])
     rows = []
     for m in log[topics.PERCEPTION].messages:
         if m["p_T_I"] is None or m["load_px"] is None:
             continue
-        j = min(int(np.searchsorted(t_truth, m["t"])), len(truth) - 1)
-        error = math.dist(m["p_T_I"][:2], truth[j]["p_I"][:2])
+        # the truth at the frame's capture time, interpolated between its 50 Hz samples
+        xy = [float(np.interp(m["t"], t_truth, xy_truth[:, k])) for k in range(2)]
+        error = math.dist(m["p_T_I"][:2], xy)
         apart = math.dist(m["load_px"], m["target_px"])
         rows.append((apart, error, float(m["p_I"][2])))
     return rows

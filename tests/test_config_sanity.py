@@ -37,12 +37,19 @@ def test_the_shipped_config_is_consistent(cfg: Config) -> None:
         ),
         ("bezier", {"horizon_s": 0.3}, r"horizon_s = 0.3 s is shorter than the fall .*0\.40 s"),
         ("nmpc", {"approach_brake_mps2": 0.5}, r"approach_brake_mps2 = 0.5 m/s\^2 is below"),
+        # the tilt failsafe is at 35 deg: a 32 deg combined tilt leaves 3 deg for the overshoot
+        (
+            "vehicle",
+            {"max_combined_tilt_deg": 32.0},
+            r"max_combined_tilt_deg = 32.0 deg leaves 3 deg under the tilt failsafe",
+        ),
     ],
     ids=[
         "fall-cap-below-the-fall",
         "release-height-above-tracking",
         "horizon-below-the-fall",
         "brake-below-the-gentle-cap",
+        "tilt-too-near-the-failsafe",
     ],
 )
 def test_settings_that_cannot_fly_together(

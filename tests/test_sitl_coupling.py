@@ -4,6 +4,8 @@ pose at a frame's capture time, the combined-tilt limit, foreign message ids."""
 
 from __future__ import annotations
 
+import asyncio
+import dataclasses
 import math
 import struct
 
@@ -12,13 +14,16 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
+from uavdrop.app.mission import DropMission, MissionAborted
+from uavdrop.cli import EXIT_BAD_INPUT, main
 from uavdrop.config import load_config
 from uavdrop.control.limits import limit_tilt, tilt_of
+from uavdrop.control.release import make_release_rule
 from uavdrop.links.mavlink import ClockOffset, GroundReference, MavlinkLink
 from uavdrop.links.transport import memory_pipe
 from uavdrop.sim.sitl import SitlCoupler
 from uavdrop.sim.world import World
-from uavdrop.state import SharedState
+from uavdrop.state import Phase, SharedState
 
 
 @pytest.mark.parametrize("rate", [1.0, 0.985, 1.01], ids=["same-rate", "1.5%-slow", "1%-fast"])
@@ -149,3 +154,53 @@ def test_messages_of_a_newer_dialect_from_the_autopilot_are_counted_apart() -> N
     link.feed(frame(42, 7), 1.1)
     assert state.health.mavlink_foreign == 1 and link.foreign_ids == {411: 1}
     assert state.health.mavlink_errors == 1  # an unknown id from elsewhere stays an error
+
+
+@pytest.mark.parametrize(
+    "url", ["tcp:127.0.0.1:5760", "udpout:127.0.0.1:14550"], ids=["tcp-client", "udp-out"]
+)
+def test_sim_autopilot_refuses_a_url_that_connects_out(
+    url: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["sim", "autopilot", "--listen", url]) == EXIT_BAD_INPUT
+    assert "connects out" in capsys.readouterr().err
+
+
+class _Autopilot:
+    """Records the commands an aborted take-off sends."""
+
+    def __init__(self) -> None:
+        self.disarmed = 0
+
+    async def disarm(self) -> None:
+        self.disarmed += 1
+
+
+class _App:
+    """What DropMission._aborted_take_off reads of the application."""
+
+    def __init__(self, armed: bool, height_m: float) -> None:
+        self.state = SharedState()
+        self.state.vehicle = dataclasses.replace(
+            self.state.vehicle, armed=armed, p_I=np.array([0.0, 0.0, height_m])
+        )
+        self.autopilot = _Autopilot()
+        self.failsafe_event = asyncio.Event()
+        self.phases: list[tuple[Phase, str]] = []
+
+    def set_phase(self, phase: Phase, why: str) -> None:
+        self.phases.append((phase, why))
+
+
+@pytest.mark.parametrize(
+    ("armed", "disarms"), [(True, 1), (False, 0)], ids=["armed-on-the-ground", "never-armed"]
+)
+async def test_an_aborted_take_off_leaves_the_vehicle_disarmed(armed: bool, disarms: int) -> None:
+    mission = DropMission(make_release_rule(load_config()), gripper=None, duration_s=60.0)  # type: ignore[arg-type]
+    app = _App(armed=armed, height_m=0.02)
+    why = "take off to 6.5 m: refused with MAV_RESULT_FAILED"
+    abort = MissionAborted("takeoff_refused", why)
+    outcome = await mission._aborted_take_off(app, abort)  # type: ignore[arg-type]
+    assert outcome == "takeoff_refused"
+    assert app.autopilot.disarmed == disarms
+    assert app.phases == [(Phase.ABORTED, why)]

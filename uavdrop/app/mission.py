@@ -259,16 +259,21 @@ class DropMission:
         try:
             await self._arm_and_take_off(app)
         except MissionAborted as abort:
-            if app.failsafe_event.is_set():
-                return await failsafe_land(app)
-            v = app.state.vehicle
-            if v.armed and float(v.p_I[2]) > ON_GROUND_M:
-                return await self._return_home(app, abort.why)
-            if v.armed:
-                await disarm_on_ground(app, abort.why)
-            app.set_phase(Phase.ABORTED, abort.why)
-            return abort.outcome
+            return await self._aborted_take_off(app, abort)
         return await self._phases(app)
+
+    async def _aborted_take_off(self, app: Application, abort: MissionAborted) -> str:
+        """End a mission whose arming or take-off failed: land an airborne vehicle, disarm one
+        still on the ground (an armed vehicle must not be left sitting there)."""
+        if app.failsafe_event.is_set():
+            return await failsafe_land(app)
+        v = app.state.vehicle
+        if v.armed and float(v.p_I[2]) > ON_GROUND_M:
+            return await self._return_home(app, abort.why)
+        if v.armed:
+            await disarm_on_ground(app, abort.why)
+        app.set_phase(Phase.ABORTED, abort.why)
+        return abort.outcome
 
     # -- before the phase machine ------------------------------------------------------------
     async def _arm_and_take_off(self, app: Application) -> None:

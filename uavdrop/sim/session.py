@@ -348,7 +348,7 @@ class SimSession:
     def truth_log(self) -> WorldTruthLog:
         """The world's truth for the flight log, sampled at the control rate (after ``start``)."""
         assert self.world is not None
-        return WorldTruthLog(self.world, self.cfg.control.rate_hz)
+        return WorldTruthLog(self.world, self.cfg.control.rate_hz, self.world_lag_s)
 
     def summary(self) -> dict[str, Any]:
         """The world's figures for ``summary.json`` (issue 3's keys)."""

@@ -40,10 +40,13 @@ def target_truth(t: float, world: World) -> TargetTruth:
 
 
 class WorldTruthLog:
-    """The truth records of ``world`` every ``1 / rate_hz`` seconds, and its landing once."""
+    """The truth records of ``world`` every ``1 / rate_hz`` seconds, and its landing once;
+    stamped ``lag_s`` before the loop time they are logged at (the world runs that far behind
+    the loop clock in SITL flights)."""
 
-    def __init__(self, world: World, rate_hz: float) -> None:
+    def __init__(self, world: World, rate_hz: float, lag_s: float = 0.0) -> None:
         self.world = world
+        self.lag_s = lag_s
         self.period = 1.0 / rate_hz
         """time between two truth samples [s]"""
         self._next = -math.inf
@@ -54,11 +57,11 @@ class WorldTruthLog:
         if t < self._next:
             return []
         self._next = t + self.period
-        world = self.world
+        world, t_world = self.world, t - self.lag_s
         out: list[tuple[str, object]] = [
-            (topics.TRUTH_VEHICLE, vehicle_truth(t, world)),
-            (topics.TRUTH_LOAD, load_truth(t, world)),
-            (topics.TRUTH_TARGET, target_truth(t, world)),
+            (topics.TRUTH_VEHICLE, vehicle_truth(t_world, world)),
+            (topics.TRUTH_LOAD, load_truth(t_world, world)),
+            (topics.TRUTH_TARGET, target_truth(t_world, world)),
         ]
         if world.landing is not None and not self._landing_logged:
             self._landing_logged = True
