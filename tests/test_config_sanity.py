@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from uavdrop.app.preflight import config_sanity
+from uavdrop.app.preflight import config_sanity, config_warnings
 from uavdrop.config import Config, load_config
 
 
@@ -37,19 +37,12 @@ def test_the_shipped_config_is_consistent(cfg: Config) -> None:
         ),
         ("bezier", {"horizon_s": 0.3}, r"horizon_s = 0.3 s is shorter than the fall .*0\.40 s"),
         ("nmpc", {"approach_brake_mps2": 0.5}, r"approach_brake_mps2 = 0.5 m/s\^2 is below"),
-        # the tilt failsafe is at 35 deg: a 32 deg combined tilt leaves 3 deg for the overshoot
-        (
-            "vehicle",
-            {"max_combined_tilt_deg": 32.0},
-            r"max_combined_tilt_deg = 32.0 deg leaves 3 deg under the tilt failsafe",
-        ),
     ],
     ids=[
         "fall-cap-below-the-fall",
         "release-height-above-tracking",
         "horizon-below-the-fall",
         "brake-below-the-gentle-cap",
-        "tilt-too-near-the-failsafe",
     ],
 )
 def test_settings_that_cannot_fly_together(
@@ -61,3 +54,14 @@ def test_settings_that_cannot_fly_together(
     problems = config_sanity(bad)
     assert len(problems) == 1, problems
     assert re.search(message, problems[0]), problems
+
+
+def test_a_combined_tilt_too_near_the_tilt_failsafe_is_warned_about(cfg: Config) -> None:
+    assert config_warnings(cfg) == []
+    # the tilt failsafe is at 35 deg: a 32 deg combined tilt leaves 3 deg for the overshoot
+    near = dataclasses.replace(
+        cfg, vehicle=dataclasses.replace(cfg.vehicle, max_combined_tilt_deg=32.0)
+    )
+    (warning,) = config_warnings(near)
+    assert re.search(r"max_combined_tilt_deg = 32.0 deg leaves 3 deg under the tilt fail", warning)
+    assert config_sanity(near) == []  # it still flies

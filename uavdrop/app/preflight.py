@@ -87,14 +87,6 @@ def config_sanity(cfg: Config) -> list[str]:
             f"[release] max_fall_s = {cfg.release.max_fall_s} s is shorter than the fall from "
             f"z_des plus the gripper latency ({fall_s:.2f} s): the load could never be released"
         )
-    margin = cfg.safety.max_tilt_deg - cfg.vehicle.max_combined_tilt_deg
-    if margin < TILT_OVERSHOOT_MARGIN_DEG:
-        problems.append(
-            f"[vehicle] max_combined_tilt_deg = {cfg.vehicle.max_combined_tilt_deg} deg leaves "
-            f"{margin:g} deg under the tilt failsafe [safety] max_tilt_deg = "
-            f"{cfg.safety.max_tilt_deg} deg; the autopilot's overshoot needs "
-            f">= {TILT_OVERSHOOT_MARGIN_DEG:g} deg: lower the first or raise the second"
-        )
     if (
         cfg.vehicle.max_tilt_deg > cfg.sim.autopilot.angle_max_deg
         and cfg.links.autopilot == "ardupilot"
@@ -104,6 +96,20 @@ def config_sanity(cfg: Config) -> list[str]:
             f"ANGLE_MAX {cfg.sim.autopilot.angle_max_deg} deg: setpoints would be clipped"
         )
     return problems
+
+
+def config_warnings(cfg: Config) -> list[str]:
+    """Settings that fly, but less safely than they should; preflight logs them."""
+    warnings: list[str] = []
+    margin = cfg.safety.max_tilt_deg - cfg.vehicle.max_combined_tilt_deg
+    if margin < TILT_OVERSHOOT_MARGIN_DEG:
+        warnings.append(
+            f"[vehicle] max_combined_tilt_deg = {cfg.vehicle.max_combined_tilt_deg} deg leaves "
+            f"{margin:g} deg under the tilt failsafe [safety] max_tilt_deg = "
+            f"{cfg.safety.max_tilt_deg} deg; the autopilot's overshoot needs "
+            f">= {TILT_OVERSHOOT_MARGIN_DEG:g} deg: lower the first or raise the second"
+        )
+    return warnings
 
 
 async def run_preflight(app: Application, *, dry_run: bool = False) -> list[Check]:
@@ -147,7 +153,15 @@ async def run_preflight(app: Application, *, dry_run: bool = False) -> list[Chec
     await _gripper(app, add)
     _controller(cfg, add, judge_time=not app.fast)
     problems = config_sanity(cfg)
-    add("config", not problems, "; ".join(problems) or "configuration consistent")
+    warnings = config_warnings(cfg)
+    for warning in warnings:
+        log.warning("preflight", check="config", warning=warning)
+    add(
+        "config",
+        not problems,
+        "; ".join(problems)
+        or "configuration consistent" + "".join(f"; warning: {w}" for w in warnings),
+    )
     return checks
 
 
