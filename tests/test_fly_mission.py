@@ -79,7 +79,12 @@ def test_fly_mission_sim_real_time_over_udp_and_pty(
     assert [name for name, _ in summary["phases"]] == FLOWN  # type: ignore[attr-defined]
     times = [t for _, t in summary["phases"]]  # type: ignore[attr-defined]
     assert times == sorted(times)
-    assert summary["link_errors"] == {"mavlink": 0, "arduino": 0, "arduino_reconnects": 0}
+    assert summary["link_errors"] == {
+        "mavlink": 0,
+        "mavlink_foreign": 0,
+        "arduino": 0,
+        "arduino_reconnects": 0,
+    }
     assert summary["sim_errors"] == []
     assert summary["released"] is True
     # setpoints streamed at 50 Hz over real UDP from search to land (allow for a busy machine)

@@ -25,6 +25,7 @@ from collections.abc import Awaitable, Callable
 import numpy as np
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from pymavlink.dialects.v20 import development as mavlink_development
 
 from uavdrop.config import LinksConfig, VehicleConfig
 from uavdrop.links.autopilot import CommandError
@@ -141,6 +142,12 @@ TRIM_PASSES = 3
 """fits of the offset line, each without the bins above the previous one"""
 
 
+FOREIGN_IDS = frozenset({8, 380, 410, 411}) | (
+    frozenset(mavlink_development.mavlink_map) - frozenset(mavlink2.mavlink_map)
+)
+"""ids of MAVLink messages newer than pymavlink's ardupilotmega dialect: those PX4 v1.17 streams
+(measured on its SITL: 8, 380, 410 EVENT, 411 CURRENT_EVENT_SEQUENCE, 436 CURRENT_MODE) and
+development.xml's"""
 MAVLINK2_HEADER_LEN = 10
 """STX, length, two flag bytes, sequence, system, component, 3-byte message id [bytes]"""
 
@@ -580,10 +587,9 @@ class MavlinkLink:
             log.debug("mavlink parse error", error=str(exc))
             return
         for msg in messages:
-            if isinstance(msg, mavlink2.MAVLink_unknown) and self._from_autopilot(msg):
-                # a well-framed message from the autopilot of a newer dialect (PX4 streams ids
-                # 8, 380, 410, 411, 436 that pymavlink's ardupilotmega lacks): its CRC cannot be
-                # checked without the definition, so it is counted apart, by id, not as an error
+            if isinstance(msg, mavlink2.MAVLink_unknown) and self._foreign(msg):
+                # a message of a newer dialect from the autopilot: its CRC cannot be checked
+                # without the definition, so it is counted apart, by id, not as an error
                 self.state.health.mavlink_foreign += 1
                 self.foreign_ids[_frame_id(msg.get_msgbuf())] += 1
                 continue
@@ -601,13 +607,15 @@ class MavlinkLink:
                 self.state.health.mavlink_errors += 1
                 log.warning("mavlink message not usable", message=msg.get_type(), error=str(exc))
 
-    def _from_autopilot(self, msg: mavlink2.MAVLink_message) -> bool:
-        """Whether an undecoded frame came from the autopilot (its raw header says)."""
+    def _foreign(self, msg: mavlink2.MAVLink_message) -> bool:
+        """Whether an undecoded frame is a known newer-dialect message from the autopilot (its
+        raw header says); any other unknown id is a damaged frame."""
         buf = msg.get_msgbuf()
         return (
             len(buf) >= MAVLINK2_HEADER_LEN
             and buf[0] == mavlink2.PROTOCOL_MARKER_V2
             and (buf[5], buf[6]) == (self.target_system, AUTOPILOT_COMPONENT)
+            and _frame_id(buf) in FOREIGN_IDS
         )
 
     def _handle(self, msg: mavlink2.MAVLink_message, t_rx: float) -> None:
