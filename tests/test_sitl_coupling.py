@@ -48,11 +48,16 @@ def test_clock_offset_follows_a_clock_that_runs_at_another_rate(rate: float) -> 
 
 def test_heights_are_measured_from_where_the_vehicle_armed() -> None:
     ground = GroundReference()
-    assert ground.height(-0.56) == pytest.approx(-0.56)  # no HEARTBEAT yet: the local origin
+    assert ground.height(-0.56, 0.0) == pytest.approx(-0.56)  # no HEARTBEAT: the local origin
     ground.armed = False
-    assert ground.height(-0.56) == 0.0  # standing, disarmed: the ground is where it stands
+    assert ground.height(-0.56, 0.1) == 0.0  # standing, disarmed: the ground is where it stands
+    # armed, the take-off starts before the next HEARTBEAT says so: z rises, the ground stays
+    assert ground.height(-0.52, 0.2) == pytest.approx(0.04)
     ground.armed = True
-    assert ground.height(6.0 - 0.56) == pytest.approx(6.0)  # armed: from where it armed
+    assert ground.height(6.0 - 0.56, 5.0) == pytest.approx(6.0)  # armed: from where it armed
+    ground.armed = False  # landed elsewhere, 0.3 m lower, disarmed: the ground follows it
+    ground.height(-0.86, 30.0)
+    assert ground.height(-0.86, 31.5) == pytest.approx(0.0)
 
 
 @pytest.mark.parametrize(

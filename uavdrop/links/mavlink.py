@@ -148,6 +148,8 @@ FOREIGN_IDS = frozenset({8, 380, 410, 411}) | (
 """ids of MAVLink messages newer than pymavlink's ardupilotmega dialect: those PX4 v1.17 streams
 (measured on its SITL: 8, 380, 410 EVENT, 411 CURRENT_EVENT_SEQUENCE, 436 CURRENT_MODE) and
 development.xml's"""
+GROUND_WINDOW_S = 1.0
+"""a disarmed vehicle's ground is its lowest local height over this long [s]"""
 MAVLINK2_HEADER_LEN = 10
 """STX, length, two flag bytes, sequence, system, component, 3-byte message id [bytes]"""
 
@@ -224,11 +226,12 @@ class ClockOffset:
 class GroundReference:
     """Heights above the ground where the vehicle armed, from the autopilot's local z.
 
-    The autopilot's local origin need not lie on the ground (PX4 SITL: -0.56 to +0.05 m). While
-    a HEARTBEAT says the vehicle is disarmed (on the ground) the reference follows its local
-    height; once armed it stays where the vehicle armed; before any HEARTBEAT it is 0 (the
-    local origin). The application's ``p_I`` z and the take-off height are measured from it;
-    the SITL coupling (``sim/sitl.py``) applies the same rule to the same bytes.
+    The autopilot's local origin need not lie on the ground (PX4 SITL: -1.08 to +0.05 m). While
+    a HEARTBEAT says the vehicle is disarmed (on the ground) the reference is the lowest local
+    height of the last GROUND_WINDOW_S; once armed it stays there (a take-off that starts before
+    the next HEARTBEAT reports the arming only raises z, which the minimum ignores); before any
+    HEARTBEAT it is 0 (the local origin). The application's ``p_I`` z and the take-off height are
+    measured from it; the SITL coupling (``sim/sitl.py``) applies the same rule to the same bytes.
     """
 
     def __init__(self) -> None:
@@ -236,11 +239,17 @@ class GroundReference:
         """the newest HEARTBEAT's armed flag (None: no HEARTBEAT yet)"""
         self.z_ground_m = 0.0
         """the local height of the ground where the vehicle armed (or stands) [m, up]"""
+        self._recent: collections.deque[tuple[float, float]] = collections.deque()
 
-    def height(self, z_up_m: float) -> float:
-        """Height above the reference of a local height ``z_up_m`` [m]."""
+    def height(self, z_up_m: float, t: float) -> float:
+        """Height above the reference of a local height ``z_up_m`` measured at ``t`` [m, s]."""
         if self.armed is False:
-            self.z_ground_m = z_up_m
+            self._recent.append((t, z_up_m))
+            while t - self._recent[0][0] > GROUND_WINDOW_S:
+                self._recent.popleft()
+            self.z_ground_m = min(z for _, z in self._recent)
+        else:
+            self._recent.clear()
         return z_up_m - self.z_ground_m
 
 
@@ -641,7 +650,7 @@ class MavlinkLink:
             t = self._clock.to_local(msg.time_boot_ms / 1000.0, t_rx)
             self._t_position_rx = t_rx
             p_I = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
-            p_I[2] = self.ground.height(float(p_I[2]))
+            p_I[2] = self.ground.height(float(p_I[2]), t)
             new = dataclasses.replace(
                 v,
                 t=max(v.t, t),
