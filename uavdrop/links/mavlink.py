@@ -140,6 +140,9 @@ TRIM_S = 0.003
 """a bin whose least delay lies this far above the fitted line is left out of the fit [s]"""
 TRIM_PASSES = 3
 """fits of the offset line, each without the bins above the previous one"""
+MAX_DRIFT = 0.02
+"""largest clock-rate difference believed [s/s]: PX4 SITL in lockstep ran 1.0-1.5 % slow, and a
+sender that stalls and then catches up (a starved PX4) must not bend the line further"""
 
 
 FOREIGN_IDS = frozenset({8, 380, 410, 411}) | (
@@ -215,6 +218,8 @@ class ClockOffset:
         keep = np.ones(len(t), dtype=bool)
         for _ in range(TRIM_PASSES):  # bins where every message came late (the sender stalled)
             drift, icpt = np.polyfit(t[keep] - t0, mins[keep], 1)
+            drift = min(MAX_DRIFT, max(-MAX_DRIFT, float(drift)))
+            icpt = float(np.median(mins[keep] - drift * (t[keep] - t0)))
             resid = mins - (icpt + drift * (t - t0))
             keep = resid <= TRIM_S
             if keep.sum() < 3:
