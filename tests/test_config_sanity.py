@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from uavdrop.app.preflight import config_sanity
+from uavdrop.app.preflight import config_sanity, config_warnings
 from uavdrop.config import Config, load_config
 
 
@@ -54,3 +54,14 @@ def test_settings_that_cannot_fly_together(
     problems = config_sanity(bad)
     assert len(problems) == 1, problems
     assert re.search(message, problems[0]), problems
+
+
+def test_a_combined_tilt_too_near_the_tilt_failsafe_is_warned_about(cfg: Config) -> None:
+    assert config_warnings(cfg) == []
+    # the tilt failsafe is at 35 deg: a 32 deg combined tilt leaves 3 deg for the overshoot
+    near = dataclasses.replace(
+        cfg, vehicle=dataclasses.replace(cfg.vehicle, max_combined_tilt_deg=32.0)
+    )
+    (warning,) = config_warnings(near)
+    assert re.search(r"max_combined_tilt_deg = 32.0 deg leaves 3 deg under the tilt fail", warning)
+    assert config_sanity(near) == []  # it still flies

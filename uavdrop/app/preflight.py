@@ -28,6 +28,10 @@ from uavdrop.state import GripperState
 
 log = structlog.get_logger("uavdrop.preflight")
 
+TILT_OVERSHOOT_MARGIN_DEG = 5.0
+"""least room between a setpoint's combined tilt and the tilt failsafe [deg]: ArduCopter SITL
+overshot a saturated 35 deg reversal to 36.5 deg (issue 21)"""
+
 RATE_WINDOW_S = 1.0
 """how long message and frame rates are counted [s]"""
 RATE_FRACTION = 0.8
@@ -94,6 +98,20 @@ def config_sanity(cfg: Config) -> list[str]:
     return problems
 
 
+def config_warnings(cfg: Config) -> list[str]:
+    """Settings that fly, but less safely than they should; preflight logs them."""
+    warnings: list[str] = []
+    margin = cfg.safety.max_tilt_deg - cfg.vehicle.max_combined_tilt_deg
+    if margin < TILT_OVERSHOOT_MARGIN_DEG:
+        warnings.append(
+            f"[vehicle] max_combined_tilt_deg = {cfg.vehicle.max_combined_tilt_deg} deg leaves "
+            f"{margin:g} deg under the tilt failsafe [safety] max_tilt_deg = "
+            f"{cfg.safety.max_tilt_deg} deg; the autopilot's overshoot needs "
+            f">= {TILT_OVERSHOOT_MARGIN_DEG:g} deg: lower the first or raise the second"
+        )
+    return warnings
+
+
 async def run_preflight(app: Application, *, dry_run: bool = False) -> list[Check]:
     """Run every check; the list says which passed and why not.
 
@@ -119,7 +137,7 @@ async def run_preflight(app: Application, *, dry_run: bool = False) -> list[Chec
             add("guided", True, "dry run: the mode stays the pilot's")
         else:
             await ap.set_mode("GUIDED")
-            add("guided", True, "GUIDED accepted")
+            add("guided", True, "GUIDED reported by the autopilot's heartbeat")
     except CommandError as exc:
         add("guided", False, f"GUIDED not available: {exc}")
         return checks
@@ -135,7 +153,15 @@ async def run_preflight(app: Application, *, dry_run: bool = False) -> list[Chec
     await _gripper(app, add)
     _controller(cfg, add, judge_time=not app.fast)
     problems = config_sanity(cfg)
-    add("config", not problems, "; ".join(problems) or "configuration consistent")
+    warnings = config_warnings(cfg)
+    for warning in warnings:
+        log.warning("preflight", check="config", warning=warning)
+    add(
+        "config",
+        not problems,
+        "; ".join(problems)
+        or "configuration consistent" + "".join(f"; warning: {w}" for w in warnings),
+    )
     return checks
 
 

@@ -81,6 +81,11 @@ def _parser() -> argparse.ArgumentParser:
     campaign.add_argument("--scenario", type=Path, help="base scenario TOML (docs/scenarios.md)")
     campaign.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
     campaign.add_argument("--jobs", type=int, help="worker processes (default: all cores)")
+    campaign.add_argument(
+        "--sitl",
+        choices=("ardupilot", "px4"),
+        help="fly each run in real time against a fresh real SITL (docs/sitl.md)",
+    )
     campaign.add_argument("--json", action="store_true", help="print campaign.json on stdout")
     campaign.add_argument(
         "--out", type=Path, help="result folder (default: [log] dir/campaign-<controller>-seed<S>)"
@@ -172,6 +177,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "sim":
             from uavdrop.sim.autopilot import serve_autopilot
 
+            kind = args.listen.split(":", 1)[0]
+            if kind not in ("udpin", "udp", "tcpin"):
+                print(
+                    f"uavdrop: sim autopilot --listen {args.listen}: {kind}: connects out instead "
+                    "of serving; give a URL to listen on: udpin:HOST:PORT or tcpin:HOST:PORT",
+                    file=sys.stderr,
+                )
+                return EXIT_BAD_INPUT
             asyncio.run(serve_autopilot(args.listen, _load(args.config)))
             return EXIT_OK
         if args.command in log_commands.COMMANDS:
@@ -182,6 +195,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from uavdrop.lab.fault_campaign import main as fault_campaign_main
 
             return fault_campaign_main(args)
+        if args.command == "campaign" and args.sitl:
+            from uavdrop.lab.sitl_campaign import main as sitl_campaign_main
+
+            return sitl_campaign_main(args)
         if args.command == "campaign":
             from uavdrop.lab.campaign import main as campaign_main
 

@@ -20,10 +20,12 @@ import collections
 import contextlib
 import dataclasses
 import math
+from collections.abc import Awaitable, Callable
 
 import numpy as np
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from pymavlink.dialects.v20 import development as mavlink_development
 
 from uavdrop.config import LinksConfig, VehicleConfig
 from uavdrop.links.autopilot import CommandError
@@ -84,6 +86,11 @@ COMMAND_TRIES = 3
 """COMMAND_LONG sends (first one included) before a command counts as unanswered"""
 ARM_RETRY_S = 1.0
 """pause between arming attempts while pre-arm checks fail [s]"""
+MODE_CONFIRM_S = 2.5
+"""how long a HEARTBEAT may take to report a mode the autopilot acknowledged [s] (PX4's
+heartbeat comes at 1 Hz; ArduPilot's at 1 Hz until request_intervals asks for 5 Hz)"""
+MODE_TRIES = 4
+"""mode requests (first one included) before a mode that does not hold is an error"""
 STATUSTEXT_CHARS = 50
 """longest STATUSTEXT text (one chunk) [characters]"""
 NAMED_VALUE_CHARS = 10
@@ -129,33 +136,126 @@ def result_name(result: int | None) -> str:
     return entry.name if entry is not None else f"MAV_RESULT_{result}"
 
 
-class ClockOffset:
-    """Maps the autopilot's boot clock onto the companion's loop clock.
+TRIM_S = 0.003
+"""a bin whose least delay lies this far above the fitted line is left out of the fit [s]"""
+TRIM_PASSES = 3
+"""fits of the offset line, each without the bins above the previous one"""
+MAX_DRIFT = 0.02
+"""largest clock-rate difference believed [s/s]: PX4 SITL in lockstep ran 1.0-1.5 % slow, and a
+sender that stalls and then catches up (a starved PX4) must not bend the line further"""
 
-    Each stamped message gives ``t_receive - t_boot`` = offset + latency, latency >= 0; the
-    minimum over a sliding window is the offset with the least latency, so the mapped time is
-    the measurement's time on the companion clock, never later than its reception. A boot
-    clock that jumps back (autopilot reboot) restarts the estimate.
+
+FOREIGN_IDS = frozenset({8, 380, 410, 411}) | (
+    frozenset(mavlink_development.mavlink_map) - frozenset(mavlink2.mavlink_map)
+)
+"""ids of MAVLink messages newer than pymavlink's ardupilotmega dialect: those PX4 v1.17 streams
+(measured on its SITL: 8, 380, 410 EVENT, 411 CURRENT_EVENT_SEQUENCE, 436 CURRENT_MODE) and
+development.xml's"""
+GROUND_WINDOW_S = 1.0
+"""a disarmed vehicle's ground is its lowest local height over this long [s]"""
+MAVLINK2_HEADER_LEN = 10
+"""STX, length, two flag bytes, sequence, system, component, 3-byte message id [bytes]"""
+
+
+def _frame_id(buf: bytes | bytearray) -> int:
+    """The message id in a raw MAVLink 2 frame's header."""
+    return int.from_bytes(bytes(buf[7:10]), "little")
+
+
+class ClockOffset:
+    """Maps the autopilot's boot clock onto the companion's loop clock, following a rate difference.
+
+    Each stamped message gives ``t_receive - t_boot`` = offset(t) + latency, latency >= 0. The
+    smallest such difference per ``bin_s`` of boot time is the offset seen with the least
+    latency; a straight line through those minima over the last ``window_s`` (least squares,
+    refitted without the bins more than TRIM_S above it: seconds in which every message came
+    late because the sender stalled) is the offset and its drift, so an autopilot clock that
+    runs slow (PX4 SITL in lockstep: 1-1.5 % here) maps without lagging. The line is lowered to
+    the lowest kept minimum, and a mapped time is never later than its reception.
+    With one bin only (the first ``bin_s``) the offset is that bin's minimum. A boot clock that
+    jumps back (autopilot reboot) restarts the estimate.
     """
 
-    def __init__(self, window_s: float = 10.0) -> None:
+    def __init__(self, window_s: float = 10.0, bin_s: float = 1.0) -> None:
         self.window_s = window_s
-        self._samples: collections.deque[tuple[float, float]] = collections.deque()
+        self.bin_s = bin_s
+        # boot-time bin: (least offset, the boot time and the receive time it was seen at)
+        self._bins: dict[int, tuple[float, float, float]] = {}
+        self._line = (0.0, 0.0, 0.0)  # (t_boot reference, offset there, drift [s/s])
         self._last_boot = -math.inf
+
+    @property
+    def drift(self) -> float:
+        """The fitted rate of change of the offset [s/s] (the companion clock's rate over the
+        autopilot's, minus 1)."""
+        return self._line[2]
 
     def to_local(self, t_boot_s: float, t_receive: float) -> float:
         """Companion time [s] of a measurement stamped ``t_boot_s``, received at ``t_receive``."""
         if t_boot_s < self._last_boot - 1.0:
-            self._samples.clear()
+            self._bins.clear()
         self._last_boot = t_boot_s
         offset = t_receive - t_boot_s
-        # Monotonic deque: offsets increase from the front, so the front is the window minimum.
-        while self._samples and self._samples[-1][1] >= offset:
-            self._samples.pop()
-        self._samples.append((t_receive, offset))
-        while t_receive - self._samples[0][0] > self.window_s:
-            self._samples.popleft()
-        return t_boot_s + self._samples[0][1]
+        key = math.floor(t_boot_s / self.bin_s)
+        best = self._bins.get(key)
+        if best is None or offset < best[0]:
+            self._bins[key] = (offset, t_boot_s, t_receive)
+            stale = [k for k, b in self._bins.items() if t_receive - b[2] > self.window_s]
+            for old in stale:
+                del self._bins[old]
+            self._fit()
+        t0, off0, drift = self._line
+        return min(t_receive, t_boot_s + off0 + drift * (t_boot_s - t0))
+
+    def _fit(self) -> None:
+        keys = sorted(self._bins)
+        t = np.array([self._bins[k][1] for k in keys])
+        mins = np.array([self._bins[k][0] for k in keys])
+        t0 = float(t[-1])
+        if len(t) < 3:
+            self._line = (t0, float(np.min(mins)), 0.0)
+            return
+        keep = np.ones(len(t), dtype=bool)
+        for _ in range(TRIM_PASSES):  # bins where every message came late (the sender stalled)
+            drift, icpt = np.polyfit(t[keep] - t0, mins[keep], 1)
+            drift = min(MAX_DRIFT, max(-MAX_DRIFT, float(drift)))
+            icpt = float(np.median(mins[keep] - drift * (t[keep] - t0)))
+            resid = mins - (icpt + drift * (t - t0))
+            keep = resid <= TRIM_S
+            if keep.sum() < 3:
+                break
+        off0 = float(np.min((mins - drift * (t - t0))[keep])) if keep.sum() >= 3 else icpt
+        self._line = (t0, float(off0), float(drift))
+
+
+class GroundReference:
+    """Heights above the ground where the vehicle armed, from the autopilot's local z.
+
+    The autopilot's local origin need not lie on the ground (PX4 SITL: -1.08 to +0.05 m). While
+    a HEARTBEAT says the vehicle is disarmed (on the ground) the reference is the lowest local
+    height of the last GROUND_WINDOW_S; once armed it stays there (a take-off that starts before
+    the next HEARTBEAT reports the arming only raises z, which the minimum ignores); before any
+    HEARTBEAT it is 0 (the local origin). The application's ``p_I`` z and the take-off height are
+    measured from it; the SITL coupling (``sim/sitl.py``) applies the same rule to the same bytes.
+    """
+
+    def __init__(self) -> None:
+        self.armed: bool | None = None
+        """the newest HEARTBEAT's armed flag (None: no HEARTBEAT yet)"""
+        self.z_ground_m = 0.0
+        """the local height of the ground where the vehicle armed (or stands) [m, up]"""
+        self._recent: collections.deque[tuple[float, float]] = collections.deque()
+
+    def height(self, z_up_m: float, t: float) -> float:
+        """Height above the reference of a local height ``z_up_m`` measured at ``t`` [m, s]."""
+        if self.armed is False:
+            self._recent.append((t, z_up_m))
+            while t - self._recent[0][0] > GROUND_WINDOW_S:
+                self._recent.popleft()
+            self.z_ground_m = min(z for _, z in self._recent)
+        else:
+            self._recent.clear()
+        return z_up_m - self.z_ground_m
 
 
 class MavlinkLink:
@@ -186,6 +286,8 @@ class MavlinkLink:
         """the acceleration source request_intervals() obtained: HIGHRES_IMU, SCALED_IMU or ''"""
         self.received: collections.Counter[str] = collections.Counter()
         """messages decoded, by type (preflight measures the telemetry rates with it)"""
+        self.foreign_ids: collections.Counter[int] = collections.Counter()
+        """messages of ids this dialect does not know, from the autopilot, by id"""
         self._mav = mavlink2.MAVLink(
             None, srcSystem=links.source_system, srcComponent=links.source_component
         )
@@ -193,6 +295,8 @@ class MavlinkLink:
         if signing_key is not None:
             enable_signing(self._mav, signing_key)
         self._clock = ClockOffset()
+        self.ground = GroundReference()
+        """where heights are measured from (the ground where the vehicle armed)"""
         self._acks: dict[int, asyncio.Future[int]] = {}
         self._command_lock = asyncio.Lock()
         self._heartbeat = asyncio.Event()
@@ -323,19 +427,48 @@ class MavlinkLink:
     async def set_mode(self, name: str) -> None:
         """Switch to ArduCopter mode ``name`` (a COPTER_MODES key, e.g. GUIDED, LAND).
 
-        Returns once the autopilot acknowledged it; ``state.vehicle.mode`` follows with its next
-        HEARTBEAT. Raises ValueError for an unknown name and CommandError when refused.
+        Returns once a HEARTBEAT reports the mode (``state.vehicle.mode``), re-requesting it when
+        the autopilot acknowledged it and then reported another (ArduCopter replaces a mode set
+        while it boots by its boot mode). Raises ValueError for an unknown name and CommandError
+        when refused or when the mode does not hold.
         """
-        number = COPTER_MODES.get(name.upper())
+        key = name.upper()
+        number = COPTER_MODES.get(key)
         if number is None:
             raise ValueError(
                 f"flight mode {name!r}: unknown; known modes: {', '.join(COPTER_MODES)}"
             )
-        await self._command_ok(
-            f"set mode {name.upper()}",
+
+        async def request() -> None:
+            await self._command_ok(
+                f"set mode {key}",
+                mavlink2.MAV_CMD_DO_SET_MODE,
+                mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                number,
+            )
+
+        await self._until_mode(key, request)
+
+    async def _until_mode(self, key: str, request: Callable[[], Awaitable[None]]) -> None:
+        """``request()`` the mode ``key`` until a HEARTBEAT reports it, MODE_TRIES times at most."""
+        loop = asyncio.get_running_loop()
+        for _ in range(MODE_TRIES):
+            await request()
+            deadline = loop.time() + MODE_CONFIRM_S
+            while loop.time() < deadline:
+                if self.state.vehicle.mode == key:
+                    return
+                self._heartbeat.clear()
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(max(0.0, deadline - loop.time())):
+                        await self._heartbeat.wait()
+            log.info("mode acknowledged but not reported, asking again", mode=key,
+                     reported=self.state.vehicle.mode)
+        raise CommandError(
+            f"set mode {key}: acknowledged {MODE_TRIES} times but the autopilot keeps reporting "
+            f"{self.state.vehicle.mode!r} (still booting, or a pilot/RC switch holds the mode?)",
             mavlink2.MAV_CMD_DO_SET_MODE,
-            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            number,
+            mavlink2.MAV_RESULT_ACCEPTED,
         )
 
     async def arm(self, timeout_s: float = 60.0) -> None:
@@ -365,8 +498,13 @@ class MavlinkLink:
             result,
         )
 
+    async def disarm(self) -> None:
+        """Stop the motors (MAV_CMD_COMPONENT_ARM_DISARM 0); CommandError when refused."""
+        await self._command_ok("disarm", mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+
     async def takeoff(self, alt_m: float) -> None:
-        """Start a GUIDED take-off to ``alt_m`` above home [m]; returns once it is accepted."""
+        """Start a GUIDED take-off to ``alt_m`` above home (where it armed) [m]; returns once it is
+        accepted."""
         if not alt_m > 0:
             raise ValueError(f"takeoff alt_m = {alt_m!r}: must be a positive height [m]")
         await self._command_ok(
@@ -463,8 +601,13 @@ class MavlinkLink:
             log.debug("mavlink parse error", error=str(exc))
             return
         for msg in messages:
+            if isinstance(msg, mavlink2.MAVLink_unknown) and self._foreign(msg):
+                # a message of a newer dialect from the autopilot: its CRC cannot be checked
+                # without the definition, so it is counted apart, by id, not as an error
+                self.state.health.mavlink_foreign += 1
+                self.foreign_ids[_frame_id(msg.get_msgbuf())] += 1
+                continue
             if msg.get_type() == "BAD_DATA" or isinstance(msg, mavlink2.MAVLink_unknown):
-                # an unknown id cannot be checked (no CRC_EXTRA): a damaged id, or a foreign dialect
                 self.state.health.mavlink_errors += 1
                 continue
             if (
@@ -478,6 +621,17 @@ class MavlinkLink:
                 self.state.health.mavlink_errors += 1
                 log.warning("mavlink message not usable", message=msg.get_type(), error=str(exc))
 
+    def _foreign(self, msg: mavlink2.MAVLink_message) -> bool:
+        """Whether an undecoded frame is a known newer-dialect message from the autopilot (its
+        raw header says); any other unknown id is a damaged frame."""
+        buf = msg.get_msgbuf()
+        return (
+            len(buf) >= MAVLINK2_HEADER_LEN
+            and buf[0] == mavlink2.PROTOCOL_MARKER_V2
+            and (buf[5], buf[6]) == (self.target_system, AUTOPILOT_COMPONENT)
+            and _frame_id(buf) in FOREIGN_IDS
+        )
+
     def _handle(self, msg: mavlink2.MAVLink_message, t_rx: float) -> None:
         kind = msg.get_type()
         self.received[kind] += 1
@@ -486,11 +640,10 @@ class MavlinkLink:
         if kind == "HEARTBEAT":
             if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
                 return
+            armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.ground.armed = armed
             new = dataclasses.replace(
-                v,
-                t=max(v.t, t_rx),
-                mode=self._mode_name(int(msg.custom_mode)),
-                armed=bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+                v, t=max(v.t, t_rx), mode=self._mode_name(int(msg.custom_mode)), armed=armed
             )
             self._heartbeat.set()
         elif kind == "ATTITUDE":
@@ -501,10 +654,12 @@ class MavlinkLink:
         elif kind == "LOCAL_POSITION_NED":
             t = self._clock.to_local(msg.time_boot_ms / 1000.0, t_rx)
             self._t_position_rx = t_rx
+            p_I = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
+            p_I[2] = self.ground.height(float(p_I[2]), t)
             new = dataclasses.replace(
                 v,
                 t=max(v.t, t),
-                p_I=ned_to_enu(np.array([msg.x, msg.y, msg.z])),
+                p_I=p_I,
                 v_I=ned_to_enu(np.array([msg.vx, msg.vy, msg.vz])),
                 t_position=t,
             )
