@@ -75,8 +75,8 @@ def _parser() -> argparse.ArgumentParser:
     campaign = sub.add_parser(
         "campaign", help="Monte Carlo campaign of randomized simulated flights (fast mode)"
     )
-    campaign.add_argument("--runs", type=int, default=20, help="number of randomized flights")
-    campaign.add_argument("--seed", type=int, default=0, help="campaign seed (runs' seeds derive)")
+    campaign.add_argument("--runs", type=int, help="number of randomized flights (default 20)")
+    campaign.add_argument("--seed", type=int, help="campaign seed (runs' seeds derive; default 0)")
     campaign.add_argument("--controller", choices=("nmpc", "pid"), help="overrides [control] kind")
     campaign.add_argument("--scenario", type=Path, help="base scenario TOML (docs/scenarios.md)")
     campaign.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
@@ -89,6 +89,17 @@ def _parser() -> argparse.ArgumentParser:
         "--logs",
         action="store_true",
         help="write each run's summary.json and MCAP flight log (flight.mcap) in DIR/runs/<seed>/",
+    )
+    campaign.add_argument(
+        "--cluster",
+        metavar="tcp://HOST:PORT",
+        help="fly on the Dask scheduler there (default: [campaign] cluster; empty: this machine)",
+    )
+    campaign.add_argument(
+        "--resume",
+        type=Path,
+        metavar="DIR",
+        help="finish the campaign in DIR (its --out): fly only the runs without a result there",
     )
     campaign.add_argument(
         "--faults", action="store_true", help="fly the fault catalogue (docs/reliability.md)"
@@ -181,6 +192,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "campaign" and args.faults:
             from uavdrop.lab.fault_campaign import main as fault_campaign_main
 
+            if args.cluster is not None or args.resume is not None:
+                print(
+                    "uavdrop: --faults flies on this machine; drop --cluster and --resume "
+                    "(an interrupted fault campaign resumes in its --out)",
+                    file=sys.stderr,
+                )
+                return EXIT_BAD_INPUT
+            args.seed = 0 if args.seed is None else args.seed
             return fault_campaign_main(args)
         if args.command == "campaign":
             from uavdrop.lab.campaign import main as campaign_main

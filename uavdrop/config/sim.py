@@ -46,6 +46,9 @@ class CampaignConfig:
     camera_latency_s: tuple[float, float] = spec(
         "camera capture-to-application latency [s]", ge=0, le=1
     )
+    cluster: str = spec(
+        "Dask scheduler the campaign's flights run on, tcp://HOST:PORT; empty: this machine"
+    )
 
 
 

@@ -10,6 +10,12 @@ worker process, exactly as ``uavdrop fly mission --sim --fast --scenario DIR/sce
 --seed <seed>`` would, so any run can be re-flown alone and a seed's result does not depend on the
 number of jobs. A run that raises is recorded with its error; the campaign goes on.
 
+Runs with ``jobs`` > 1 fly on a Dask distributed cluster (:mod:`uavdrop.lab.cluster`): the one
+at ``--cluster`` / ``[campaign] cluster``, or a local cluster of ``jobs`` worker processes; each
+task carries its loaded scenario, so workers need neither the folder nor the configuration file.
+As each flight finishes its outcome is written to ``DIR/results/<seed>.json``
+(:mod:`uavdrop.lab.campaign_store`); ``--resume DIR`` flies only the runs without one.
+
 Results land in ``DIR/campaign.json`` (see :func:`uavdrop.lab.campaign_report.summarize`),
 ``DIR/report.md`` with its histograms, and with ``logs`` each run's ``DIR/runs/<seed>/summary.json``
 and its MCAP flight log ``DIR/runs/<seed>/flight.mcap`` (written by the worker as it flies, so a
@@ -25,14 +31,13 @@ import argparse
 import contextlib
 import json
 import math
-import multiprocessing
 import os
+import shutil
 import sys
 import time
 import tomllib
 import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal, Protocol, TextIO
@@ -41,7 +46,9 @@ import numpy as np
 import structlog
 
 from uavdrop.config import CampaignConfig, Config, ConfigError, default_config_path, merge
+from uavdrop.lab import campaign_store as store
 from uavdrop.lab.campaign_report import format_table, one_line, summarize, write_report
+from uavdrop.lab.cluster import check_address, open_client, run_all, worker_threads
 from uavdrop.log.console import configure_logging
 from uavdrop.sim.scenario import Scenario, load_scenario
 
@@ -64,7 +71,8 @@ _RANDOMIZE_KEY = 0xCA3
 """spawn key of a run's randomization stream, apart from the world's own seeds of the same seed"""
 BAR_WIDTH = 20
 """characters of the progress bar on a terminal"""
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+DEFAULT_RUNS = 20
+"""runs of ``uavdrop campaign`` without ``--runs``"""
 
 
 @dataclass(frozen=True)
@@ -83,6 +91,9 @@ class CampaignSpec:
     """config.toml (None: the default lookup of :func:`uavdrop.config.load_config`)"""
     jobs: int | None = None
     """worker processes (None: all cores); 1 flies in this process"""
+    cluster: str | None = None
+    """Dask scheduler address tcp://HOST:PORT to fly on (None: ``[campaign] cluster``, and
+    when that is empty a local cluster of ``jobs`` processes)"""
     out: Path | None = None
     """result folder (None: ``[log] dir``/campaign-<controller>-seed<seed>)"""
     logs: bool = False
@@ -101,6 +112,11 @@ class CampaignSpec:
             )
         if self.controller not in (None, "nmpc", "pid"):
             raise ConfigError(f"--controller {self.controller!r}: must be 'nmpc' or 'pid'")
+        if self.cluster is not None and self.jobs is not None:
+            raise ConfigError(
+                f"--jobs {self.jobs} with --cluster: the cluster's workers decide how many "
+                "flights run at once; drop --jobs"
+            )
 
 
 @dataclass(frozen=True)
@@ -303,6 +319,9 @@ class RunTask:
     fly: FlyFunction
     log_path: Path | None = None
     """where the run records its MCAP flight log (None: no log)"""
+    scenario: Scenario | None = None
+    """the scenario file loaded, travelling with the task so that the worker flying it reads
+    no file (None: the worker loads ``scenario_path`` with ``base_config``)"""
 
 
 @dataclass(frozen=True)
@@ -312,6 +331,8 @@ class RunOutcome:
     summary: Mapping[str, Any] | None
     error: str | None
     wall_time_s: float
+    traceback: str | None = None
+    """where ``error`` was raised (the formatted traceback), None without an error"""
 
 
 def fly_fast(scenario: Scenario, log_path: Path | None = None) -> Mapping[str, Any]:
@@ -326,17 +347,24 @@ def fly_task(task: RunTask) -> RunOutcome:
     """Fly one run from its scenario file; an exception becomes the recorded error."""
     start = time.perf_counter()
     try:
-        scenario = load_scenario(task.scenario_path, task.base_config, seed=task.seed)
+        scenario = task.scenario or load_scenario(
+            task.scenario_path, task.base_config, seed=task.seed
+        )
         summary: Mapping[str, Any] | None = task.fly(scenario, task.log_path)
-        error = None
     except Exception as exc:
-        summary = None
         error = f"{type(exc).__name__}: {exc}"
         frame = traceback.extract_tb(exc.__traceback__)[-1]
         structlog.get_logger("uavdrop.campaign").error(
             "run raised", seed=task.seed, error=error, where=f"{frame.filename}:{frame.lineno}"
         )
-    return RunOutcome(summary, error, time.perf_counter() - start)
+        return RunOutcome(None, error, time.perf_counter() - start, traceback.format_exc())
+    return RunOutcome(summary, None, time.perf_counter() - start)
+
+
+def fly_task_quietly(task: RunTask) -> RunOutcome:
+    """:func:`fly_task` in a worker process: its flights log at RUN_LOG_LEVEL only."""
+    configure_logging(RUN_LOG_LEVEL)
+    return fly_task(task)
 
 
 def make_record(
@@ -412,9 +440,10 @@ def _number(value: object) -> float | None:
 
 
 class Progress:
-    """done/total, the running success rate and an ETA on ``stream``.
+    """done/total, failed, running, the running success rate and an ETA on ``stream``.
 
-    On a terminal one line is rewritten in place; otherwise each finished run prints a line.
+    On a terminal one line is rewritten in place (also when only the running count changes);
+    otherwise each finished run prints a line.
     """
 
     def __init__(self, total: int, stream: TextIO, tty: bool | None = None) -> None:
@@ -422,6 +451,10 @@ class Progress:
         self.stream = stream
         self.tty = stream.isatty() if tty is None else tty
         self.done = 0
+        self.failed = 0
+        """finished runs that raised"""
+        self.running = 0
+        """runs being flown now"""
         self.successes = 0
         self._start = time.perf_counter()
         if self.tty:
@@ -431,22 +464,41 @@ class Progress:
     def update(self, record: Mapping[str, Any]) -> None:
         """Count one finished run and show the state."""
         self.done += 1
+        self.failed += bool(record["error"])
         self.successes += bool(record["success"])
-        elapsed = time.perf_counter() - self._start
-        eta = elapsed / self.done * (self.total - self.done)
-        width = len(str(self.total))
-        head = (
-            f"campaign {self.done:>{width}}/{self.total}  success {self.successes / self.done:6.1%}"
-            f"  ETA {_duration(eta)}"
-        )
+        self.running = min(self.running, self.total - self.done)
         if self.tty:
-            filled = round(BAR_WIDTH * self.done / self.total)
-            bar = "#" * filled + "." * (BAR_WIDTH - filled)
-            self.stream.write(f"\r[{bar}] {head}")
-            if self.done == self.total:
-                self.stream.write("\n")
+            self._redraw()
         else:
-            self.stream.write(f"{head}  (seed {record['seed']}: {_run_result(record)})\n")
+            self.stream.write(f"{self._head()}  (seed {record['seed']}: {_run_result(record)})\n")
+            self.stream.flush()
+
+    def set_running(self, running: int) -> None:
+        """Show that ``running`` runs are being flown now."""
+        if running != self.running:
+            self.running = running
+            if self.tty and self.done < self.total:
+                self._redraw()
+
+    def _head(self) -> str:
+        width = len(str(self.total))
+        success = f"{self.successes / self.done:6.1%}" if self.done else "   -  "
+        eta = (
+            _duration((time.perf_counter() - self._start) / self.done * (self.total - self.done))
+            if self.done
+            else "-"
+        )
+        return (
+            f"campaign {self.done:>{width}}/{self.total}  failed {self.failed}  running "
+            f"{self.running}  success {success}  ETA {eta}"
+        )
+
+    def _redraw(self) -> None:
+        filled = round(BAR_WIDTH * self.done / self.total)
+        bar = "#" * filled + "." * (BAR_WIDTH - filled)
+        self.stream.write(f"\r[{bar}] {self._head()}")
+        if self.done == self.total:
+            self.stream.write("\n")
         self.stream.flush()
 
 
@@ -464,21 +516,6 @@ def _run_result(record: Mapping[str, Any]) -> str:
 
 
 @contextlib.contextmanager
-def _single_threaded_children() -> Iterator[None]:
-    """One BLAS/OpenMP thread in the workers (set before they start, restored after)."""
-    saved = {name: os.environ.get(name) for name in _THREAD_VARS}
-    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))
-    try:
-        yield
-    finally:
-        for name, value in saved.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
-
-
-@contextlib.contextmanager
 def _quiet_flights() -> Iterator[None]:
     """Log flights flown in this process at RUN_LOG_LEVEL, restoring the logging after."""
     saved = structlog.get_config()
@@ -489,39 +526,37 @@ def _quiet_flights() -> Iterator[None]:
         structlog.configure(**saved)
 
 
-def _init_worker() -> None:
-    configure_logging(RUN_LOG_LEVEL)
-
-
 def _fly_all(
-    tasks: Sequence[RunTask], jobs: int, on_done: Callable[[RunTask, RunOutcome], None]
-) -> None:
-    """Fly ``tasks`` on ``jobs`` processes (1: in this process), reporting each as it ends."""
-    if jobs == 1:
+    tasks: Sequence[RunTask],
+    jobs: int,
+    on_done: Callable[[RunTask, RunOutcome], None],
+    *,
+    cluster: str | None = None,
+    cluster_source: str = "--cluster",
+    on_running: Callable[[int], None] | None = None,
+) -> int:
+    """Fly ``tasks``, reporting each as it ends: on the Dask scheduler at ``cluster``, else on a
+    local cluster of ``jobs`` processes, or with ``jobs`` 1 in this process. ``on_running``
+    hears how many flights are being flown whenever that may have changed. Returns how many
+    flights could fly at once (on a cluster: its worker threads when the flights were sent)."""
+    if cluster is None and jobs == 1:
         with _quiet_flights():
             for task in tasks:
+                if on_running is not None:
+                    on_running(1)
                 on_done(task, fly_task(task))
-        return
-    with (
-        _single_threaded_children(),
-        ProcessPoolExecutor(
-            max_workers=jobs,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker,
-        ) as pool,
-    ):
-        futures: dict[Future[RunOutcome], RunTask] = {pool.submit(fly_task, t): t for t in tasks}
-        try:
-            for future in as_completed(futures):
-                task = futures[future]
-                try:
-                    outcome = future.result()
-                except Exception as exc:  # the worker process itself died
-                    outcome = RunOutcome(None, f"worker failed: {type(exc).__name__}: {exc}", 0.0)
-                on_done(task, outcome)
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
+        return 1
+
+    def done(task: RunTask, result: RunOutcome | BaseException) -> None:
+        if isinstance(result, BaseException):  # the task never finished: its workers died
+            error = f"worker failed: {type(result).__name__}: {result}"
+            result = RunOutcome(None, error, 0.0)
+        on_done(task, result)
+
+    with open_client(cluster, jobs, source=cluster_source) as client:
+        threads = worker_threads(client)
+        run_all(client, fly_task_quietly, tasks, done, name="flight", on_tick=on_running)
+    return threads
 
 
 def default_jobs() -> int:
@@ -530,16 +565,23 @@ def default_jobs() -> int:
 
 
 def run_campaign(
-    spec: CampaignSpec, *, progress: TextIO | None = None, fly: FlyFunction | None = None
+    spec: CampaignSpec,
+    *,
+    progress: TextIO | None = None,
+    fly: FlyFunction | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Fly the campaign of ``spec``; returns the campaign.json object, also written to its folder.
 
     Copies the configuration to ``out/config.toml`` (every run and re-fly command reads that
-    snapshot), writes ``out/scenarios/<seed>.toml`` for every run before flying any,
-    ``out/campaign.json`` at the end and, with ``spec.logs``, ``out/runs/<seed>/summary.json``
-    and the run's flight log ``out/runs/<seed>/flight.mcap``.
+    snapshot), records the spec in ``out/spec.json``, writes ``out/scenarios/<seed>.toml`` for
+    every run before flying any, each flight's outcome to ``out/results/<seed>.json`` as it
+    finishes, ``out/campaign.json`` at the end and, with ``spec.logs``,
+    ``out/runs/<seed>/summary.json`` and the run's flight log ``out/runs/<seed>/flight.mcap``.
     ``progress``: a stream for the progress bar (None: silent). ``fly`` flies one scenario
     (None: :func:`fly_fast`; a module-level function, so that worker processes can import it).
+    ``resume``: ``out`` holds this campaign, begun before; fly only the runs without a result
+    there (without it, results already in ``out`` are discarded).
     Raises :class:`ConfigError` on a bad scenario or range before anything flies.
     """
     source_config = spec.base_config or default_config_path()
@@ -558,6 +600,24 @@ def run_campaign(
     base_raw: dict[str, Any] = (
         tomllib.loads(spec.scenario.read_text(encoding="utf-8")) if spec.scenario else {}
     )
+    if not resume:
+        shutil.rmtree(out / store.RESULTS_DIR, ignore_errors=True)
+        store.save_spec(
+            out,
+            {
+                "runs": spec.runs,
+                "seed": spec.seed,
+                "controller": controller,
+                "scenario": str(spec.scenario.resolve()) if spec.scenario else None,
+                "config": str(source_config.resolve()),
+                "logs": spec.logs,
+            },
+        )
+    cluster, cluster_source = spec.cluster, "--cluster"
+    if cluster is None and cfg.campaign.cluster:
+        cluster, cluster_source = cfg.campaign.cluster, "[campaign] cluster"
+    if cluster is not None:
+        check_address(cluster, cluster_source)
     seeds = run_seeds(spec.seed, spec.runs)
     tasks: list[RunTask] = []
     params: dict[int, RunParams] = {}
@@ -573,31 +633,60 @@ def run_campaign(
             where=where,
         )
         path = out / "scenarios" / f"{seed}.toml"
-        path.write_text(to_toml(table), encoding="utf-8")
-        load_scenario(path, config_path, seed=seed)  # refuse a bad draw before flying
+        text = to_toml(table)
+        if resume and path.is_file() and path.read_text(encoding="utf-8") != text:
+            raise ConfigError(
+                f"--resume {out}: {path} is not the run the campaign's spec draws now; the base "
+                "scenario or the configuration changed since it began: start a new campaign"
+            )
+        path.write_text(text, encoding="utf-8")
+        scenario = load_scenario(path, config_path, seed=seed)  # refuse a bad draw before flying
         log_path = None
         if spec.logs:
             log_path = out / "runs" / str(seed) / RUN_LOG
             log_path.parent.mkdir(parents=True, exist_ok=True)
-        tasks.append(RunTask(index, seed, path, config_path, fly or fly_fast, log_path))
+        tasks.append(RunTask(index, seed, path, config_path, fly or fly_fast, log_path, scenario))
 
-    jobs = min(spec.jobs or default_jobs(), spec.runs)
-    bar = Progress(spec.runs, progress) if progress is not None else None
     records: dict[int, dict[str, Any]] = {}
+    bar: Progress | None = None
 
-    def on_done(task: RunTask, outcome: RunOutcome) -> None:
+    def on_done(task: RunTask, outcome: RunOutcome, *, flown: bool = True) -> None:
         record = make_record(
             task, params[task.seed], outcome, cfg.campaign.success_radius_m, cfg.release.d_m
         )
         records[task.index] = record
+        if flown and not (outcome.error or "").startswith("worker failed"):
+            store.write_json_atomically(store.result_path(out, task.seed), _outcome_json(outcome))
         if task.log_path is not None and outcome.summary is not None:
             text = json.dumps(outcome.summary, indent=2) + "\n"
             (task.log_path.parent / "summary.json").write_text(text, encoding="utf-8")
-        if bar is not None:
+        if bar is not None and flown:
             bar.update(record)
 
+    done = store.finished(out) if resume else {}
+    for task in tasks:
+        if task.seed in done:
+            on_done(task, _outcome_from_json(done[task.seed]), flown=False)
+    to_fly = [t for t in tasks if t.index not in records]
+    if progress is not None:
+        if resume:
+            progress.write(
+                f"resuming {out}: {len(records)} of {spec.runs} runs done, "
+                f"flying the other {len(to_fly)}\n"
+            )
+        bar = Progress(len(to_fly), progress) if to_fly else None
     start = time.perf_counter()
-    _fly_all(tasks, jobs, on_done)
+    jobs = min(spec.jobs or default_jobs(), spec.runs)
+    if to_fly:
+        at_once = _fly_all(
+            to_fly,
+            min(jobs, len(to_fly)),
+            on_done,
+            cluster=cluster,
+            cluster_source=cluster_source,
+            on_running=None if bar is None else bar.set_running,
+        )
+        jobs = jobs if cluster is None else at_once
     results = [records[i] for i in range(spec.runs)]
     campaign: dict[str, Any] = {
         "seed": spec.seed,
@@ -605,6 +694,7 @@ def run_campaign(
         "scenario": str(spec.scenario) if spec.scenario else None,
         "config": str(config_path),
         "jobs": jobs,
+        "cluster": cluster,
         "wall_time_s": round(time.perf_counter() - start, 3),
         **summarize(results, cfg.campaign.success_radius_m, cfg.release.d_m),
         "worst_runs": cfg.campaign.worst_runs,
@@ -616,19 +706,53 @@ def run_campaign(
     return campaign
 
 
+def _outcome_json(outcome: RunOutcome) -> dict[str, Any]:
+    return {
+        "summary": outcome.summary,
+        "error": outcome.error,
+        "traceback": outcome.traceback,
+        "wall_time_s": outcome.wall_time_s,
+    }
+
+
+def _outcome_from_json(data: Mapping[str, Any]) -> RunOutcome:
+    return RunOutcome(data["summary"], data["error"], data["wall_time_s"], data["traceback"])
+
+
 def main(args: argparse.Namespace) -> int:
     """``uavdrop campaign``: 0 when every run flew, 1 when some run raised (ConfigError: exit 2)."""
-    spec = CampaignSpec(
-        runs=args.runs,
-        seed=args.seed,
-        controller=args.controller,
-        scenario=args.scenario,
-        base_config=args.config,
-        jobs=args.jobs,
-        out=args.out,
-        logs=args.logs,
-    )
-    campaign = run_campaign(spec, progress=sys.stderr)
+    if args.resume is not None:
+        out: Path = args.resume
+        recorded = store.load_spec(out)
+        given = {key: getattr(args, key) for key in store.SPEC_KEYS}
+        store.check_resume_args(out, recorded, given)
+        if args.out is not None and args.out.resolve() != out.resolve():
+            raise ConfigError(f"--out {args.out} with --resume {out}: the campaign lives in {out}")
+        scenario = recorded["scenario"]
+        spec = CampaignSpec(
+            runs=recorded["runs"],
+            seed=recorded["seed"],
+            controller=recorded["controller"],
+            scenario=Path(scenario) if scenario else None,
+            base_config=out / "config.toml",
+            jobs=args.jobs,
+            cluster=args.cluster,
+            out=out,
+            logs=recorded["logs"],
+        )
+    else:
+        spec = CampaignSpec(
+            runs=DEFAULT_RUNS if args.runs is None else args.runs,
+            seed=0 if args.seed is None else args.seed,
+            controller=args.controller,
+            scenario=args.scenario,
+            base_config=args.config,
+            jobs=args.jobs,
+            cluster=args.cluster,
+            out=args.out,
+            logs=args.logs,
+        )
+    campaign = run_campaign(spec, progress=sys.stderr, resume=args.resume is not None)
     report = write_report(campaign, Path(campaign["out"]))
     if args.json:
         print(json.dumps(campaign, indent=2))
