@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 QUICK_SCENARIO = """\
 name = "quick"
@@ -26,3 +28,17 @@ def write_quick(folder: Path) -> Path:
     path = folder / "quick.toml"
     path.write_text(QUICK_SCENARIO, encoding="utf-8")
     return path
+
+
+def write_truth(folder: Path) -> Path:
+    """QUICK_SCENARIO with truth estimates (no perception at all), as ``folder/truth.toml``:
+    the cheapest real flight, for campaigns flown on worker processes."""
+    path = folder / "truth.toml"
+    path.write_text(QUICK_SCENARIO + '\n[config.estimation]\nsource = "truth"\n', encoding="utf-8")
+    return path
+
+
+def comparable(record: Mapping[str, Any]) -> dict[str, Any]:
+    """A campaign result without what differs between two folders or two runs of one flight
+    (its wall time and the paths of its scenario file and flight log)."""
+    return {k: v for k, v in record.items() if k not in {"wall_time_s", "scenario", "log"}}
