@@ -2,20 +2,28 @@
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 from typing import Any
 
 import pytest
 from campaign_rig import comparable, write_quick
-from test_campaign import fake_summary
+from test_campaign import _record, fake_summary
 
 from uavdrop import cli
 from uavdrop.config import ConfigError, default_config_path
 from uavdrop.lab import campaign as campaign_mod
 from uavdrop.lab import campaign_store as store
 from uavdrop.lab import cluster
-from uavdrop.lab.campaign import CampaignSpec, RunTask, fly_task, run_campaign, run_seeds
+from uavdrop.lab.campaign import (
+    CampaignSpec,
+    Progress,
+    RunTask,
+    fly_task,
+    run_campaign,
+    run_seeds,
+)
 from uavdrop.sim.scenario import Scenario, load_scenario
 
 RUNS = 5
@@ -181,3 +189,18 @@ def test_no_scheduler_at_the_address_is_a_clear_error(
     with pytest.raises(ConfigError, match="no Dask scheduler answers there"):
         run_campaign(spec, fly=fake_summary)
     assert default_config_path().is_file()
+
+
+# -- progress ------------------------------------------------------------------------------------
+def test_progress_counts_failed_and_running_flights() -> None:
+    out = io.StringIO()
+    bar = Progress(3, out, tty=True)
+    bar.set_running(2)
+    assert "0/3  failed 0  running 2" in out.getvalue().rsplit("\r", 1)[1]
+    bar.update(_record(error="RuntimeError: x"))
+    bar.set_running(2)
+    assert "1/3  failed 1  running 2" in out.getvalue().rsplit("\r", 1)[1]
+    bar.update(_record(success=True))
+    bar.update(_record(success=True))
+    last = out.getvalue().rsplit("\r", 1)[1]
+    assert "3/3  failed 1  running 0  success  66.7%" in last and last.endswith("\n")

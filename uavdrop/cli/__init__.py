@@ -153,6 +153,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     bench_fuzz.add_argument("--seed", type=int, default=0, help="hypothesis seed")
     bench_fuzz.add_argument("--json", action="store_true", help="print JSON instead of lines")
+    bench_sim = bench_sub.add_parser(
+        "sim", help="simulated seconds per CPU second in fast mode, truth and camera pipelines"
+    )
+    bench_sim.add_argument("--scenario", type=Path, help="scenario TOML (default: config only)")
+    bench_sim.add_argument("--seed", type=int, default=0, help="seed of the flights")
+    bench_sim.add_argument("--json", action="store_true", help="print JSON instead of lines")
     bench_kill = bench_sub.add_parser(
         "durability", help="SIGKILL simulated flights at random moments; what the log kept"
     )
@@ -247,6 +253,12 @@ def _bench(args: argparse.Namespace) -> int:
         return bench_prediction_main(
             as_json=args.json, drives=args.drives, seed=args.seed, config_path=args.config
         )
+    if args.bench_command == "sim":
+        from uavdrop.lab.sim_bench import bench_sim
+        from uavdrop.lab.sim_bench import print_report as print_sim
+
+        print_sim(bench_sim(args.scenario, args.seed), args.json)
+        return EXIT_OK
     if args.bench_command == "durability":
         from uavdrop.lab.durability import main as durability_main
 
