@@ -37,6 +37,11 @@ from uavdrop.state import SharedState, TargetTrack, Vec, VehicleState
 
 _log = structlog.get_logger(__name__)
 
+POSE_WAIT_S = 0.25
+"""in real time, how long a frame newer than the newest pose waits for telemetry to cover it [s]"""
+POSE_POLL_S = 0.005
+"""how often such a frame looks again [s]"""
+
 PREDICTION_SAMPLES = 31
 """samples of the published prediction over the horizon"""
 INPUT_RATE_HZ = 100.0
@@ -85,6 +90,8 @@ class EstimationPipeline:
         """Process one camera frame and publish what it gave (the app's camera task calls it)."""
         self.frames += 1
         pose = self.poses.at(frame.t_capture)
+        if pose is None and not self.fast:
+            pose = await self._pose_when_it_arrives(frame.t_capture)
         if pose is None:
             self.no_pose += 1
             return
@@ -94,6 +101,19 @@ class EstimationPipeline:
         else:
             result = await asyncio.to_thread(self._process, frame, *pose)
         self._publish(result)
+
+    async def _pose_when_it_arrives(self, t_capture: float) -> tuple[Vec, Vec] | None:
+        """The pose at ``t_capture`` once telemetry covers it, waiting up to POSE_WAIT_S (real
+        time: telemetry can come later than the frame, e.g. from an autopilot SITL starved of
+        CPU); None when none comes, or before the first telemetry."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + POSE_WAIT_S
+        while loop.time() < deadline:
+            newest = self.poses.newest_t
+            if newest is None or newest >= t_capture:
+                break
+            await asyncio.sleep(POSE_POLL_S)
+        return self.poses.at(t_capture)
 
     def _process(self, frame: Frame, p_I: Vec, R_I_B: Vec) -> FrameResult:
         t0 = time.perf_counter()

@@ -25,6 +25,11 @@ class PoseHistory:
         self._p: deque[Vec] = deque()
         self._rpy: deque[tuple[float, float, float]] = deque()
 
+    @property
+    def newest_t(self) -> float | None:
+        """Time of the newest sample [s] (None: no sample yet)."""
+        return self._t[-1] if self._t else None
+
     def add(self, v: VehicleState) -> None:
         """Record ``v`` if it carries a newer attitude than the last sample."""
         t = v.t_attitude
