@@ -1,5 +1,6 @@
 """The systemd unit's hardening: serial ports and cameras by group only, nothing else of /dev,
-no capabilities; ``systemd-analyze security`` rates it (where systemd-analyze exists)."""
+no capabilities; ``systemd-analyze security`` rates it (where systemd-analyze exists); the
+real-time priorities the app asks for are within what the unit grants."""
 
 import re
 import shutil
@@ -7,6 +8,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
+
+from uavdrop.config import load_config
 
 UNIT = Path(__file__).resolve().parents[1] / "systemd" / "uavdrop.service"
 
@@ -35,6 +38,21 @@ def test_no_privileges() -> None:
     assert s["NoNewPrivileges"] == ["yes"]
     assert s["ProtectSystem"] == ["strict"]
     assert "~@privileged @resources @mount @debug @cpu-emulation @obsolete" in s["SystemCallFilter"]
+
+
+def test_real_time_priorities_are_granted_without_capabilities() -> None:
+    s = settings()
+    control = load_config().control
+    assert control.sched_policy in ("fifo", "rr")
+    assert int(s["LimitRTPRIO"][0]) >= control.sched_priority > control.image_priority
+    assert s["RestrictRealtime"] == ["no"] and s["CPUSchedulingResetOnFork"] == ["yes"]
+    assert "CPUSchedulingPolicy" not in s  # the app sets two levels itself, per thread
+    assert -20 <= int(s["Nice"][0]) < 0
+    # the deny list drops @resources; the scheduling calls come back after it, nothing else
+    filters = s["SystemCallFilter"]
+    allowed_again = filters[filters.index(next(f for f in filters if "@resources" in f)) + 1]
+    calls = {"sched_setscheduler", "sched_getscheduler", "sched_getparam"}
+    assert set(allowed_again.split()) == calls
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")

@@ -231,6 +231,20 @@ class Health:
     """NMPC steps slower than ``[nmpc] time_limit_ms`` (writer: control task, NMPC tracker)"""
 
 
+@dataclass(frozen=True)
+class FrameStamp:
+    """Which camera frame the newest published estimates came from, and when (loop clock)."""
+
+    seq: int
+    """the frame's sequence number"""
+    t_capture: float
+    """when the image was taken [s]"""
+    t_arrival: float
+    """when it reached the application (capture + ``[camera] latency_s``) [s]"""
+    t_published: float
+    """when its load measurement, target and prediction were published [s]"""
+
+
 @dataclass
 class SharedState:
     """Everything the tasks share; each attribute's doc names its single writer."""
@@ -247,6 +261,9 @@ class SharedState:
     """writer: the target-perception task"""
     prediction: TargetPrediction | None = None
     """writer: the prediction task"""
+    perceived_frame: FrameStamp | None = None
+    """the frame the newest load measurement, target and prediction came from; writer: the
+    estimation stage"""
     position_shift_I: Vec = field(default_factory=lambda: np.zeros(3))
     """sum of the position-estimate jumps the estimation stage followed, in I [m] (consumers
     holding positions of their own shift them by its changes); writer: the estimation stage"""

@@ -12,19 +12,21 @@ import asyncio
 import math
 import signal
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import structlog
 
+from uavdrop import clock
+from uavdrop.app.realtime import ControlTiming, apply_scheduling
 from uavdrop.app.service import sd_notify, watchdog_interval_s
 from uavdrop.app.supervisor import Supervisor
 from uavdrop.config import Config
 from uavdrop.control.failure import ControllerError
 from uavdrop.links.autopilot import AutopilotLink, CommandError
 from uavdrop.perception.camera import Frame, FrameSource
-from uavdrop.state import Phase, Setpoint, SharedState, Vec
+from uavdrop.state import FrameStamp, Phase, Setpoint, SharedState, Vec
 
 log = structlog.get_logger("uavdrop.app")
 
@@ -143,8 +145,17 @@ class Application:
         """camera frames that reached the application (writer: the camera task)"""
         self.fast = fast
         """whether a virtual clock drives the loop (simulation only)"""
-        self.control_charge_s = cfg.sim.fast_control_ms / 1e3 if fast else 0.0
-        """virtual time a control step costs in fast mode, where computing takes none [s]"""
+        measured = fast and cfg.sim.fast_charge == "measured"
+        self.cpu_scale: float | None = cfg.sim.cpu_scale if measured else None
+        """fast mode with measured charges: CPU time of the application's tasks × this is
+        virtual time (None: real time, or fixed charges)"""
+        self.control_charge_s = cfg.sim.fast_control_ms / 1e3 if fast and not measured else 0.0
+        """virtual time a control step costs in fast mode with fixed charges [s]"""
+        self.timing = ControlTiming()
+        """deadlines, compute times and frame latencies of the control task"""
+        self._newest_frame: Frame | None = None
+        self._frame_arrived = asyncio.Event()
+        self._frame_used: FrameStamp | None = None
         self.streaming = False
         """whether the control task sends setpoints (set by the mission)"""
         self.failsafe_reason = ""
@@ -189,31 +200,51 @@ class Application:
 
     # -- tasks -------------------------------------------------------------------------------
     async def _control_task(self) -> None:
+        """Steps on the loop's monotonic clock, on a fixed grid of ticks: a step that starts a
+        whole period late skips the ticks it missed instead of catching up in a burst (what is
+        late or missed while setpoints stream is counted in :attr:`timing`)."""
         period = 1.0 / self.cfg.control.rate_hz
         loop = asyncio.get_running_loop()
+        timing = self.timing
         next_t = loop.time()
         while True:
             self.supervisor.beat("control")
             now = loop.time()
+            late = now - next_t
+            if late >= period:
+                missed = int(late // period)
+                timing.missed_periods += missed if self.streaming else 0
+                next_t += missed * period
+                late -= missed * period
             if self.streaming:
+                timing.lateness_s.append(late)
                 vehicle = self.state.vehicle
                 if vehicle.mode != "GUIDED" and now - vehicle.t < self.cfg.safety.link_timeout_s:
                     # A pilot (or the autopilot's own failsafe) took over: never fight it.
                     self.streaming = False
                     self.trigger_failsafe(f"mode changed to {vehicle.mode}: pilot took over")
                 else:
-                    await self._control_step(now)
+                    await self._control_step(now, deadline=next_t + period)
             next_t += period
             await asyncio.sleep(max(0.0, next_t - loop.time()))
 
-    async def _control_step(self, now: float) -> None:
-        """One setpoint: compute, pay its time (virtual in fast mode), check overruns, send."""
-        start = time.perf_counter()
+    async def _control_step(self, now: float, deadline: float) -> None:
+        """One setpoint: compute, pay its time (virtual in fast mode), send, check overruns.
+
+        An overrun is a step whose compute is over ``[nmpc] time_limit_ms`` (the controller's
+        own CPU time, so a preempted step on a busy CPU is not one; in fast mode the charged
+        time) or whose setpoint went out after ``deadline``, the next tick.
+        """
+        stamp = self.state.perceived_frame
+        start, start_cpu = time.perf_counter(), time.thread_time()
         try:
             sp = self.controller.update(now, self.state)
         except ControllerError as exc:
             self.trigger_failsafe(f"controller failed: {exc}")
             return
+        cpu_s = time.thread_time() - start_cpu
+        self.timing.update_wall_ms.append((time.perf_counter() - start) * 1e3)
+        self.timing.update_cpu_ms.append(cpu_s * 1e3)
         if not all(math.isfinite(x) for x in (sp.roll, sp.pitch, sp.yaw, sp.climb_mps)):
             # never send it (the link would refuse it anyway): a controller failure, not a crash
             self.trigger_failsafe(
@@ -224,21 +255,28 @@ class Application:
         extra = self.fault_delay_s(now) if self.fault_delay_s is not None else 0.0
         if self.control_charge_s or extra:
             await asyncio.sleep(self.control_charge_s + extra)
-        # fast mode judges the charged (virtual) time only, so results do not depend on the
-        # machine's load; real time judges what the step really took
-        compute_s = 0.0 if self.fast else time.perf_counter() - start
+        self.state.setpoint = sp
+        self.autopilot.send_setpoint(sp)
+        t_wire = self.now()
+        if stamp is not None and stamp is not self._frame_used:
+            self._frame_used = stamp
+            self.timing.frame_to_setpoint.append((stamp, t_wire))
+        # fixed charges judge the charged time only, so results do not depend on the machine
+        fixed = self.fast and self.cpu_scale is None
+        compute_s = 0.0 if fixed else cpu_s * (self.cpu_scale or 1.0)
         step_ms = (compute_s + self.control_charge_s + extra) * 1e3
-        if step_ms > self.cfg.nmpc.time_limit_ms:
+        late_ms = (t_wire - deadline) * 1e3
+        if step_ms > self.cfg.nmpc.time_limit_ms or late_ms > 0.0:
             self.overruns += 1
+            self.timing.overruns += 1
             if self.overruns >= self.cfg.safety.max_consecutive_overruns:
+                why = f"last {step_ms:.1f} ms" if late_ms <= 0 else f"last {late_ms:.1f} ms late"
                 self.trigger_failsafe(
-                    f"controller overran its {self.cfg.nmpc.time_limit_ms} ms budget "
-                    f"{self.overruns} steps in a row (last {step_ms:.1f} ms)"
+                    f"controller overran its {self.cfg.nmpc.time_limit_ms} ms budget or its "
+                    f"period {self.overruns} steps in a row ({why})"
                 )
         else:
             self.overruns = 0
-        self.state.setpoint = sp
-        self.autopilot.send_setpoint(sp)
 
     @property
     def controller(self) -> Controller:
@@ -252,11 +290,24 @@ class Application:
         )
 
     async def _camera_task(self, camera: FrameSource) -> None:
+        """Take every frame as it arrives; keep only the newest for perception (never a queue:
+        a frame that waited behind a slow one is stale, and is dropped, counted)."""
         while True:
             frame = await camera.next_frame()
             self.frames_received += 1
-            if self.on_frame is not None:
-                await self.on_frame(frame)
+            if self._newest_frame is not None:
+                self.timing.frames_dropped += 1
+            self._newest_frame = frame
+            self._frame_arrived.set()
+
+    async def _perception_task(self, on_frame: Callable[[Frame], Awaitable[None]]) -> None:
+        """Process the newest frame, then wait for the next one to arrive."""
+        while True:
+            await self._frame_arrived.wait()
+            self._frame_arrived.clear()
+            frame, self._newest_frame = self._newest_frame, None
+            if frame is not None:
+                await on_frame(frame)
 
     async def _link_watch_task(self) -> None:
         """MAVLink link loss while flying becomes a failsafe."""
@@ -289,19 +340,24 @@ class Application:
     async def run(self, mission: Mission) -> FlightSummary:
         """Start the tasks, fly ``mission``, stop the tasks and summarise."""
         loop = asyncio.get_running_loop()
+        if not self.fast:
+            self.timing.scheduling = apply_scheduling(self.cfg.control, loop)
         self.t0 = loop.time()
         wall0 = time.perf_counter()
         sup = self.supervisor
-        sup.spawn("autopilot_link", self.autopilot.run())
+        charged = self._charged
+        sup.spawn("autopilot_link", charged(self.autopilot.run()))
         if self.arduino is not None:
-            sup.spawn("arduino_link", self.arduino.run())
-        sup.spawn("control", self._control_task(), watched=True)
-        sup.spawn("link_watch", self._link_watch_task(), watched=True)
+            sup.spawn("arduino_link", charged(self.arduino.run()))
+        sup.spawn("control", charged(self._control_task()), watched=True)
+        sup.spawn("link_watch", charged(self._link_watch_task()), watched=True)
         sup.spawn("supervisor", sup.watch())
         if self.camera is not None:
-            sup.spawn("camera", self._camera_task(self.camera))
+            sup.spawn("camera", charged(self._camera_task(self.camera)))
+            if self.on_frame is not None:  # it charges its own work (image work is off-loop)
+                sup.spawn("perception", self._perception_task(self.on_frame))
         for name, factory in self.extra_tasks:
-            sup.spawn(name, factory())
+            sup.spawn(name, charged(factory()))
         for name, factory in self.one_shot_tasks:
             sup.spawn(name, factory(), forever=False)
         interval = watchdog_interval_s()
@@ -309,7 +365,7 @@ class Application:
             sup.spawn("systemd_watchdog", self._systemd_watchdog_task(interval))
         self._install_signal_handlers()
         sd_notify("READY=1")
-        fly = loop.create_task(mission.fly(self), name="mission")
+        fly = loop.create_task(charged(mission.fly(self)), name="mission")
         stop = loop.create_task(self.stop_event.wait(), name="stop")
         try:
             done, _ = await asyncio.wait({fly, stop}, return_when=asyncio.FIRST_COMPLETED)
@@ -346,10 +402,18 @@ class Application:
             failsafe_reason=self.failsafe_reason,
             extra={
                 "frames_received": self.frames_received,
+                "frames_dropped_stale": self.timing.frames_dropped,
+                "control_missed_periods": self.timing.missed_periods,
+                "control_overruns": self.timing.overruns,
+                **({"scheduling": self.timing.scheduling} if self.timing.scheduling else {}),
                 "nmpc_fallbacks": health.nmpc_fallbacks,
                 "nmpc_limit_hits": health.nmpc_limit_hits,
             },
         )
+
+    def _charged(self, coro: Coroutine[Any, Any, Any]) -> Coroutine[Any, Any, Any]:
+        """``coro`` with its CPU time × ``cpu_scale`` charged (measured fast mode), else as is."""
+        return coro if self.cpu_scale is None else clock.charged(coro, self.cpu_scale)
 
     async def wait_until(
         self, condition: Callable[[], bool], timeout: float, poll_s: float = 0.05

@@ -142,6 +142,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     bench_fuzz.add_argument("--seed", type=int, default=0, help="hypothesis seed")
     bench_fuzz.add_argument("--json", action="store_true", help="print JSON instead of lines")
+    bench_rt = bench_sub.add_parser(
+        "realtime", help="one real-time --sim flight: control jitter, frame latency, telemetry gaps"
+    )
+    bench_rt.add_argument("--hog", type=int, default=0, help="busy processes beside the flight")
+    bench_rt.add_argument("--seed", type=int, default=0, help="seed of the simulated world")
+    bench_rt.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
+    bench_rt.add_argument("--json", action="store_true", help="print JSON instead of lines")
     bench_kill = bench_sub.add_parser(
         "durability", help="SIGKILL simulated flights at random moments; what the log kept"
     )
@@ -227,6 +234,12 @@ def _bench(args: argparse.Namespace) -> int:
             return EXIT_BAD_INPUT
         return bench_prediction_main(
             as_json=args.json, drives=args.drives, seed=args.seed, config_path=args.config
+        )
+    if args.bench_command == "realtime":
+        from uavdrop.lab.realtime_bench import main as realtime_main
+
+        return realtime_main(
+            seed=args.seed, hog=args.hog, config_path=args.config, as_json=args.json
         )
     if args.bench_command == "durability":
         from uavdrop.lab.durability import main as durability_main

@@ -121,6 +121,27 @@ class ControlConfig:
 
     kind: Literal["nmpc", "pid"] = spec("controller that produces the setpoints")
     rate_hz: float = spec("control and setpoint rate [Hz]", gt=0, le=400)
+    sched_policy: Literal["fifo", "rr", "other"] = spec(
+        "scheduling policy the loop thread (control, MAVLink I/O) asks for in real time: fifo or "
+        "rr (real-time, where permitted; else it stays at normal priority and says so) or other"
+    )
+    sched_priority: int = spec(
+        "real-time priority of the loop thread with fifo or rr (within systemd's LimitRTPRIO) [-]",
+        ge=1,
+        le=99,
+    )
+    image_priority: int = spec(
+        "real-time priority of the image-work threads, below sched_priority (0: normal "
+        "SCHED_OTHER; used only while the loop thread holds its real-time class) [-]",
+        ge=0,
+        le=98,
+    )
+    gil_switch_ms: float = spec(
+        "in real time, how long a thread holding the GIL may keep it while the loop thread "
+        "waits for it (sys.setswitchinterval; Python's default is 5) [ms]",
+        gt=0,
+        le=50,
+    )
     pid: PidConfig = spec("cascaded PID baseline")
 
 

@@ -4,6 +4,7 @@ doc each, with the unit and the allowed range."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from uavdrop.config.base import Vec3, spec
 
@@ -154,6 +155,17 @@ class SimConfig:
     )
     fast_perception_ms: float = spec(
         "in fast mode, virtual time charged per frame for perception [ms]", ge=0, le=500
+    )
+    fast_charge: Literal["fixed", "measured"] = spec(
+        "what fast mode charges for computing: fast_control_ms and fast_perception_ms (fixed: "
+        "bit-for-bit the same on any machine), or each piece of work's measured CPU time times "
+        "cpu_scale (measured: deadlines missed and frames skipped as on the vehicle)"
+    )
+    cpu_scale: float = spec(
+        "with fast_charge = measured: how much slower the companion computer is than this "
+        "machine (1 = this machine, a Raspberry Pi 4 about 3) [-]",
+        gt=0,
+        le=100,
     )
     autopilot: SimAutopilotConfig = spec("simulated autopilot")
     wind: SimWindConfig = spec("simulated wind")

@@ -6,9 +6,12 @@ gives the box centre and p_T on the plane z = h, which goes to the Bézier windo
 (tension, vehicle acceleration) are fed as they arrive. Single writer of ``state.load``,
 ``state.target`` and ``state.prediction`` when ``[estimation] source = "camera"``.
 
-Image work runs in a worker thread in real time and inline in fast mode, where it is charged
-``[sim] fast_perception_ms`` of virtual time instead (work in another thread would not be waited
-for). Timings per stage are kept for ``uavdrop bench estimation``.
+Image work runs in a worker thread in real time (the loop's default executor, below the loop
+thread's priority: ``app/realtime.py``) and inline in fast mode (work in another thread would not
+be waited for), where it is charged as virtual time: ``[sim] fast_perception_ms`` per frame
+(``fast_charge = "fixed"``), or its measured CPU time × ``cpu_scale`` (``"measured"``) as time
+the worker was busy while the loop ran on, then the loop's own part of the frame (UKF, Bézier)
+as time the loop was busy. Timings per stage are kept for ``uavdrop bench estimation``.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import structlog
 
+from uavdrop import clock
 from uavdrop.config import Config
 from uavdrop.estimation.frame_log import FrameLog, perceived
 from uavdrop.estimation.load_ukf import LoadUKF
@@ -33,7 +37,7 @@ from uavdrop.perception.cnn import make_detectors
 from uavdrop.perception.detection import NotFound
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.prediction.bezier import BezierPredictor
-from uavdrop.state import SharedState, TargetTrack, Vec, VehicleState
+from uavdrop.state import FrameStamp, SharedState, TargetTrack, Vec, VehicleState
 
 _log = structlog.get_logger(__name__)
 
@@ -48,6 +52,7 @@ class FrameResult:
     """What one frame gave (computed off the loop)."""
 
     t_capture: float
+    seq: int
     n_I: Vec | None
     p_T_I: Vec | None
     confidence: float
@@ -66,6 +71,10 @@ class EstimationPipeline:
         self.cfg = cfg
         self.state = state
         self.fast = fast
+        self.cpu_scale: float | None = (
+            cfg.sim.cpu_scale if fast and cfg.sim.fast_charge == "measured" else None
+        )
+        """measured fast mode: CPU time × this is charged (None: real time or fixed charges)"""
         camera = CameraModel.from_config(cfg.camera)
         self.loads, self.tracker = make_detectors(cfg, camera)
         self.ukf = LoadUKF(cfg.load, cfg.estimation.ukf)
@@ -88,12 +97,19 @@ class EstimationPipeline:
         if pose is None:
             self.no_pose += 1
             return
-        if self.fast:
-            result = self._process(frame, *pose)
+        if not self.fast:
+            self._publish(await asyncio.to_thread(self._process, frame, *pose))
+            return
+        start = time.thread_time()
+        result = self._process(frame, *pose)
+        if self.cpu_scale is None:
             await asyncio.sleep(self.cfg.sim.fast_perception_ms / 1e3)
-        else:
-            result = await asyncio.to_thread(self._process, frame, *pose)
+            self._publish(result)
+            return
+        await asyncio.sleep((time.thread_time() - start) * self.cpu_scale)
+        start = time.thread_time()
         self._publish(result)
+        clock.charge((time.thread_time() - start) * self.cpu_scale)
 
     def _process(self, frame: Frame, p_I: Vec, R_I_B: Vec) -> FrameResult:
         t0 = time.perf_counter()
@@ -103,6 +119,7 @@ class EstimationPipeline:
         t2 = time.perf_counter()
         return FrameResult(
             t_capture=frame.t_capture,
+            seq=frame.seq,
             n_I=None if isinstance(load, NotFound) else load.n_I,
             p_T_I=None if isinstance(target, NotFound) else target.p_T_I,
             confidence=0.0 if isinstance(target, NotFound) else target.confidence,
@@ -134,6 +151,13 @@ class EstimationPipeline:
                 )
                 self.state.prediction = self.predictor.predict(times)
             self.timings_ms["bezier_solve"].append((time.perf_counter() - t0) * 1e3)
+        loop = asyncio.get_running_loop()
+        self.state.perceived_frame = FrameStamp(
+            seq=r.seq,
+            t_capture=r.t_capture,
+            t_arrival=r.t_capture + self.cfg.camera.latency_s,
+            t_published=loop.time(),
+        )
 
     async def run(self) -> None:
         """Feed the UKF's inputs and the pose history as samples arrive; publish the load."""

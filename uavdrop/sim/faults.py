@@ -5,8 +5,9 @@ Faults act where a real one would: on the MAVLink bytes between autopilot and co
 line (:class:`FaultySerialStream`: garbage, an unplugged load cell), on the camera
 (:class:`FaultyCamera`: frozen, lost; the session hides the target), on the controller
 (:class:`FaultyController`: NMPC failure and, through ``overrun_at``, overrun), and on the
-autopilot itself (a pilot switching modes, :func:`pilot_mode_command`). Times are seconds after
-the mission starts, on the loop clock; every random choice is seeded.
+autopilot itself (a pilot switching modes, :func:`pilot_mode_command`), and on the computer
+(:class:`CpuHog`: other processes busy on the CPU). Times are seconds after the mission starts,
+on the loop clock; every random choice is seeded.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from __future__ import annotations
 import asyncio
 import math
 import random
+import subprocess
+import sys
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -206,6 +209,44 @@ class FaultyController:
         """Extra compute time of a control step at ``t`` under ``nmpc_overrun`` [s]."""
         fault = clock.active("nmpc_overrun", t)
         return 0.0 if fault is None else float(fault.params.get("extra_ms", 20.0)) / 1e3
+
+
+_HOG = """
+import os, time
+try:  # a child inherits a real-time parent's class: a hog runs at normal priority
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    os.setpriority(os.PRIO_PROCESS, 0, 0)
+except OSError:
+    pass
+end = time.monotonic() + {duration_s!r}
+while time.monotonic() < end:
+    pass
+"""
+
+
+class CpuHog:
+    """``cpu_hog``: busy processes at normal priority (SCHED_OTHER, nice 0), as other programs
+    on a shared companion computer (the camera driver, logging, a second application) would be.
+    Each ends by itself after the fault's duration; :meth:`stop` ends them sooner."""
+
+    def __init__(self, processes: int, duration_s: float) -> None:
+        code = _HOG.format(duration_s=float(duration_s))
+        self.procs = [
+            subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL)  # noqa: S603
+            for _ in range(processes)
+        ]
+
+    @classmethod
+    def of(cls, fault: Fault) -> CpuHog:
+        """The hog of a ``cpu_hog`` fault (``processes``, default 1, for its ``duration_s``)."""
+        return cls(int(fault.params.get("processes", 1)), fault.duration_s)
+
+    def stop(self) -> None:
+        """End the processes still running and reap them."""
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
 
 
 def garbage(rng: random.Random) -> bytes:

@@ -31,6 +31,8 @@ FAULT_KINDS: dict[str, str] = {
     "gust": "a wind gust of `speed_mps` along `direction_deg` (ENU) for duration_s",
     "position_jump": "the autopilot's position estimate jumps by `offset_m` (east, north)",
     "pilot_takeover": "the pilot switches the autopilot out of GUIDED (to `mode`)",
+    "cpu_hog": "`processes` busy processes at normal priority share the CPU for duration_s "
+    "(real time only; fast mode's measured charges emulate a slower CPU with cpu_scale)",
 }
 """the fault catalogue: kind → what it does (parameters in backquotes)"""
 
@@ -44,6 +46,7 @@ _FAULT_KEYS = {
     "direction_deg",
     "offset_m",
     "mode",
+    "processes",
 }
 _TOP_KEYS = {"name", "description", "duration_s", "seed", "config", "faults"}
 
@@ -59,7 +62,8 @@ class Fault:
     duration_s: float = 0.0
     """how long it lasts [s] (0 for instantaneous faults)"""
     params: Mapping[str, Any] = field(default_factory=dict)
-    """kind-specific parameters (rate, extra_ms, speed_mps, direction_deg, offset_m, mode)"""
+    """kind-specific parameters (rate, extra_ms, speed_mps, direction_deg, offset_m, mode,
+    processes)"""
 
 
 @dataclass(frozen=True)
@@ -166,6 +170,11 @@ def _parse_faults(raw: object, errors: list[str]) -> list[Fault]:
             continue
         if not isinstance(duration, int | float) or isinstance(duration, bool) or duration < 0:
             errors.append(f"{where} duration_s = {duration!r}: must be >= 0 [s]")
+            continue
+        processes = item.get("processes", 1)
+        whole = isinstance(processes, int) and not isinstance(processes, bool)
+        if kind == "cpu_hog" and not (whole and 1 <= processes <= 64):
+            errors.append(f"{where} processes = {processes!r}: must be an integer in [1, 64]")
             continue
         params = {k: v for k, v in item.items() if k not in {"t_s", "kind", "duration_s"}}
         out.append(Fault(float(t_s), str(kind), float(duration), params))

@@ -31,6 +31,7 @@ from uavdrop.sim.arduino import SimArduino
 from uavdrop.sim.autopilot import SimAutopilot
 from uavdrop.sim.camera_source import SimCameraSource
 from uavdrop.sim.faults import (
+    CpuHog,
     FaultClock,
     FaultyCamera,
     FaultyController,
@@ -121,6 +122,7 @@ class SimSession:
     _tasks: list[asyncio.Task[Any]] = field(default_factory=list)
     _streams: list[ByteStream] = field(default_factory=list)
     _tmp: tempfile.TemporaryDirectory[str] | None = None
+    _hogs: list[CpuHog] = field(default_factory=list)
 
     async def start(self, state: SharedState) -> tuple[ByteStream, ArduinoLink]:
         """Start the world; returns the application's MAVLink stream and its Arduino link.
@@ -249,6 +251,9 @@ class SimSession:
                     mode = str(fault.params.get("mode", "LOITER"))
                     log.warning("fault: pilot takes over", mode=mode)
                     self.autopilot.handle_bytes(pilot_mode_command(mode), None)
+                elif fault.kind == "cpu_hog" and not self.fast:
+                    log.warning("fault: CPU hog", processes=fault.params.get("processes", 1))
+                    self._hogs.append(CpuHog.of(fault))
                 elif fault.kind == "loadcell_unplug" and not self.fast:
                     self.arduino.unplug()
                     unplugged_until = now + fault.duration_s
@@ -351,6 +356,8 @@ class SimSession:
         """Stop the simulated components and release sockets, pipes and the pty."""
         if self.camera is not None:
             self.camera.close()
+        for hog in self._hogs:
+            hog.stop()
         for task in self._tasks:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
