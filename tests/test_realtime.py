@@ -17,6 +17,7 @@ from uavdrop import clock
 from uavdrop.app.application import Application
 from uavdrop.app.realtime import apply_scheduling
 from uavdrop.config import ConfigError, load_config
+from uavdrop.control.tracking import NmpcTracker, make_tracker
 from uavdrop.perception.camera import Frame
 from uavdrop.sim.faults import CpuHog
 from uavdrop.sim.scenario import load_scenario
@@ -237,3 +238,15 @@ def test_cpu_hog_fault_is_validated(tmp_path: Path, processes: object, ok: bool)
     else:
         with pytest.raises(ConfigError, match="processes"):
             load_scenario(path)
+
+
+def test_fast_mode_nmpc_limit_holds_on_charged_cpu_time_only_when_measured() -> None:
+    fixed = make_tracker(load_config(), wall_clock_limits=False)
+    assert isinstance(fixed, NmpcTracker) and fixed.nmpc.time_limit_ms == math.inf
+    cfg = load_config(overrides={"sim": {"fast_charge": "measured", "cpu_scale": 3.0}})
+    measured = make_tracker(cfg, wall_clock_limits=False)
+    assert isinstance(measured, NmpcTracker)
+    assert measured.nmpc.time_limit_ms == cfg.nmpc.time_limit_ms
+    start = measured.nmpc.compute_clock()
+    burnt = _spin_cpu(0.01)
+    assert measured.nmpc.compute_clock() - start == pytest.approx(3.0 * burnt, abs=1e-3)

@@ -18,8 +18,10 @@ than one iteration allowed, no further iteration starts past the limit.
 Yaw: the problem does not wrap angles, so x0's yaw is taken within pi of psi_des and the plan
 keeps that branch; the returned input's yaw is wrapped to [-pi, pi).
 
-Timing uses ``time.perf_counter`` on purpose: it measures compute, which is real even when a
-virtual clock drives the loop.
+Timing uses :attr:`NmpcController.compute_clock`, ``time.perf_counter`` by default: it measures
+compute, which is real even when a virtual clock drives the loop (the deadline is the setpoint's:
+wall time, so a step preempted on a busy CPU stops iterating and returns its best iterate). Fast
+mode with measured charges sets it to the thread's CPU time × ``[sim] cpu_scale``.
 
 :func:`recording_solves` collects every step's inputs and result within a context (the closed-loop
 benchmark uses it on a whole simulated flight).
@@ -31,7 +33,7 @@ import contextlib
 import contextvars
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Literal
@@ -177,6 +179,8 @@ class NmpcController:
         self.spec = OcpSpec.from_config(cfg, stages)
         self.max_iterations = cfg.nmpc.max_iterations
         self.time_limit_ms = cfg.nmpc.time_limit_ms
+        self.compute_clock: Callable[[], float] = time.perf_counter
+        """the clock the time limit is judged on [s]"""
         self.cold_start_iterations = max(cfg.nmpc.cold_start_iterations, self.max_iterations)
         self._backend = _make_backend(self.spec, backend)
         self._lo, self._hi = self.spec.u_lower, self.spec.u_upper
@@ -255,7 +259,7 @@ class NmpcController:
     def _solve(
         self, x0: Vec, p_T: Vec, v_T: Vec, shift_s: float | None, u_prev: Vec | None
     ) -> NmpcResult:
-        start = time.perf_counter()
+        start = self.compute_clock()
         n = self.spec.stages
         x0 = _checked(x0, (NX,), "x0")
         par = stage_parameters(
@@ -301,13 +305,13 @@ class NmpcController:
             xbar += alpha * step.dx
             ubar = np.clip(ubar + alpha * step.du, self._lo, self._hi)
             converged = max(np.abs(step.dx).max(), np.abs(step.du).max()) < CONVERGED_STEP
-            if converged or (time.perf_counter() - start) * 1e3 > self.time_limit_ms:
+            if converged or (self.compute_clock() - start) * 1e3 > self.time_limit_ms:
                 break
         self._plan = (xbar, ubar)
         self._plan_age = 0.0
         self._warm = True
         self._failures = 0
-        solve_ms = (time.perf_counter() - start) * 1e3
+        solve_ms = (self.compute_clock() - start) * 1e3
         return NmpcResult(
             u=_output(ubar[0]),
             x_plan=xbar.copy(),
@@ -350,7 +354,7 @@ class NmpcController:
             u_plan = np.tile([0.0, 0.0, yaw, 0.0], (n, 1))
             x_plan = np.full((n + 1, NX), np.nan)
             status = NmpcStatus.FALLBACK_HOLD
-        solve_ms = (time.perf_counter() - start) * 1e3
+        solve_ms = (self.compute_clock() - start) * 1e3
         return NmpcResult(
             u=_output(u_plan[0]),
             x_plan=x_plan.copy(),

@@ -7,6 +7,7 @@ target prediction (or, before one exists, the newest target measurement).
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -134,11 +135,17 @@ def make_tracker(cfg: Config, *, wall_clock_limits: bool = True) -> Tracker:
     """The tracking controller of ``cfg.control.kind``.
 
     Without ``wall_clock_limits`` (fast mode) the NMPC stops iterating on its iteration caps
-    only, never on the machine's time, so a simulated flight is the same on any machine.
+    only, never on the machine's time, so a simulated flight is the same on any machine; with
+    ``[sim] fast_charge = "measured"`` its time limit holds on the CPU time charged instead.
     """
     if cfg.control.kind != "nmpc":
         return PidTracker(cfg)
     tracker = NmpcTracker(cfg)
-    if not wall_clock_limits:
+    if wall_clock_limits:
+        return tracker
+    if cfg.sim.fast_charge == "measured":  # the limit holds on the CPU time fast mode charges
+        scale = cfg.sim.cpu_scale
+        tracker.nmpc.compute_clock = lambda: time.thread_time() * scale
+    else:
         tracker.nmpc.time_limit_ms = math.inf
     return tracker
