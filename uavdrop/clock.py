@@ -50,6 +50,8 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         self._jumping = _JumpingSelector()
         self._busy: tuple[float, float] | None = None
         """(thread CPU time at the start of a charged step [s], its scale [-]) while one runs"""
+        self.charged_s: dict[str, float] = {}
+        """virtual time charged so far per task name [s]"""
         super().__init__(self._jumping)
 
     def time(self) -> float:
@@ -64,6 +66,12 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         """Move the clock on by ``seconds`` of work done on the loop (timers due meanwhile fire
         late, as they would behind real work)."""
         self._jumping.now += max(0.0, seconds)
+        self._account(max(0.0, seconds))
+
+    def _account(self, seconds: float) -> None:
+        task = asyncio.current_task(self)
+        name = task.get_name() if task is not None else "-"
+        self.charged_s[name] = self.charged_s.get(name, 0.0) + seconds
 
     def begin_work(self, cpu_scale: float) -> None:
         """From now until :meth:`end_work`, this thread's CPU time × ``cpu_scale`` is charged."""
@@ -71,7 +79,9 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
 
     def end_work(self) -> None:
         """Charge the CPU time since :meth:`begin_work`."""
-        self._jumping.now = self.time()
+        now = self.time()
+        self._account(now - self._jumping.now)
+        self._jumping.now = now
         self._busy = None
 
 

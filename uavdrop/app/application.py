@@ -406,10 +406,17 @@ class Application:
                 "control_missed_periods": self.timing.missed_periods,
                 "control_overruns": self.timing.overruns,
                 **({"scheduling": self.timing.scheduling} if self.timing.scheduling else {}),
+                **self._charged_summary(loop),
                 "nmpc_fallbacks": health.nmpc_fallbacks,
                 "nmpc_limit_hits": health.nmpc_limit_hits,
             },
         )
+
+    def _charged_summary(self, loop: asyncio.AbstractEventLoop) -> dict[str, Any]:
+        """Measured fast mode: the virtual time each task was charged [s], for summary.json."""
+        if self.cpu_scale is None or not isinstance(loop, clock.VirtualTimeLoop):
+            return {}
+        return {"charged_s": {k: round(v, 4) for k, v in sorted(loop.charged_s.items())}}
 
     def _charged(self, coro: Coroutine[Any, Any, Any]) -> Coroutine[Any, Any, Any]:
         """``coro`` with its CPU time × ``cpu_scale`` charged (measured fast mode), else as is."""

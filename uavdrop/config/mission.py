@@ -29,7 +29,8 @@ class SafetyConfig:
         "load or vehicle estimate older than this, or non-finite, counts as lost [s]", gt=0, le=10
     )
     max_consecutive_overruns: int = spec(
-        "control steps in a row over [nmpc] time_limit_ms before the failsafe [-]", ge=1
+        "control steps in a row over [nmpc] time_limit_ms of compute or past their period "
+        "before the failsafe [-]", ge=1
     )
     stall_timeout_s: float = spec("a task silent this long is treated as failed [s]", gt=0, le=30)
 

@@ -15,6 +15,7 @@ as ``uavdrop fly mission --sim`` flies them, optionally beside ``--hog N`` busy 
   one before perception took them (never queued) or refused for lack of a pose;
 - ``telemetry_gap_max_ms``: the longest time between two reads of telemetry by the app;
 - ``nmpc_ms`` {p50, p99}: wall time of the controller's update (``nmpc_cpu_ms``: its CPU time);
+  ``stage_ms``: wall time of each perception and estimation stage per call {median, p99};
 - ``released``, ``miss_m``, ``outcome``, ``failsafe``; and ``load_avg`` (1 min, at the start)
   since the machine is shared.
 """
@@ -117,6 +118,7 @@ async def _fly(scenario: Scenario) -> dict[str, Any]:
         "telemetry_gap_max_ms": round(float(gaps.max()), 3) if gaps.size else None,
         "nmpc_ms": _pct(list(timing.update_wall_ms), 50, 99),
         "nmpc_cpu_ms": _pct(list(timing.update_cpu_ms), 50, 99),
+        "stage_ms": pipeline.stats()["timing_ms"] if pipeline is not None else {},
         "released": data.get("released"),
         "miss_m": data.get("miss_distance_m"),
         "outcome": summary.outcome,
