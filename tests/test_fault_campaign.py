@@ -136,7 +136,8 @@ def test_the_fleeing_target_times_from_its_first_loss() -> None:
 
 def test_the_catalogue_covers_every_fault_kind_but_the_pilot() -> None:
     kinds = {f["kind"] for c in CATALOGUE for f in c.faults}
-    assert kinds == set(FAULT_KINDS) - {"pilot_takeover"}
+    # cpu_hog acts in real time only (the fault campaign flies fast mode): bench realtime --hog
+    assert kinds == set(FAULT_KINDS) - {"pilot_takeover", "cpu_hog"}
     assert len({c.name for c in CATALOGUE}) == len(CATALOGUE)
 
 

@@ -21,7 +21,7 @@ from uavdrop.control.tracking import NmpcTracker, make_tracker
 from uavdrop.perception.camera import Frame
 from uavdrop.sim.faults import CpuHog
 from uavdrop.sim.scenario import load_scenario
-from uavdrop.state import Setpoint, SharedState
+from uavdrop.state import FrameStamp, Setpoint, SharedState
 
 
 def _spin_cpu(seconds: float) -> float:
@@ -250,3 +250,28 @@ def test_fast_mode_nmpc_limit_holds_on_charged_cpu_time_only_when_measured() -> 
     start = measured.nmpc.compute_clock()
     burnt = _spin_cpu(0.01)
     assert measured.nmpc.compute_clock() - start == pytest.approx(3.0 * burnt, abs=1e-3)
+
+
+def test_each_frame_is_stamped_on_the_first_setpoint_after_its_estimates() -> None:
+    app, autopilot = _app()
+    published = (0.105, 0.333)
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        app.streaming = True
+        app.supervisor.spawn("control", app._control_task(), watched=True)
+        for i, t in enumerate(published):
+            await asyncio.sleep(t0 + t - loop.time())
+            now = loop.time()
+            app.state.perceived_frame = FrameStamp(i, now - 0.04, now - 0.01, now)
+        await asyncio.sleep(0.2)
+        await app.supervisor.stop()
+
+    clock.run(main(), virtual=True)
+    assert [f.seq for f, _ in app.timing.frame_to_setpoint] == [0, 1]
+    period = 1.0 / app.cfg.control.rate_hz
+    for frame, t_wire in app.timing.frame_to_setpoint:
+        # the next tick, plus the fixed 2 ms charge of the step
+        assert 0.0 < t_wire - frame.t_published <= period + app.control_charge_s + 1e-9
+    assert len(autopilot.sent) > 10
