@@ -38,6 +38,11 @@ def test_logs_keep_each_runs_readable_flight_log(quick: Path, tmp_path: Path) ->
         assert len(vehicle) > 10 * flown, "telemetry at >= 10 Hz over the whole flight"
         assert vehicle.log_t[-1] == pytest.approx(flown, abs=0.5)
         assert topics.TRUTH_VEHICLE in log and topics.PHASE in log
+        # each /phase record carries the condition that was met, as the console shows it
+        phases = {m["phase"]: m["why"] for m in log[topics.PHASE].messages}
+        assert all(phases.values()), phases
+        assert phases["search"] == "at height with the load hanging"
+        assert phases["return"] == "no release within 1 s: the target was never found"
         assert log.config().sim.render_camera is False  # the run's own configuration
         assert f"`{path}`" in report
         command = refly_command(record, campaign["config"])

@@ -39,7 +39,7 @@ CASES = {
         f'[[faults]]\nt_s = {FAULT_AT_S}\nkind = "camera_loss"\nduration_s = 60.0\n',
         "landed",
         "return",
-        "target not found",
+        "target lost and not found again",
         "[config.mission]\nsearch_timeout_s = 5.0\n",
     ),
     "nmpc-failure": Case(

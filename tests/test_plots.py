@@ -68,3 +68,40 @@ def test_a_bad_log_is_refused_with_exit_2(
     bad.write_text("not a log")
     assert main([command, str(bad)]) == 2
     assert f"{bad}: not an MCAP flight log" in capsys.readouterr().err
+
+
+def test_release_figure_always_shows_the_touchdown(
+    flight: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The synthetic flight's load touches down ~1 m from the predicted target, far outside
+    the +-2.5 d the axes spanned before; they now widen to hold it."""
+    from matplotlib.figure import Figure
+
+    from uavdrop.tools import plots
+
+    saved: dict[str, Figure] = {}
+
+    def keep(fig: Figure, path: Path) -> Path:
+        saved[path.name] = fig
+        return path
+
+    monkeypatch.setattr(plots, "_save", keep)
+    log = read_log(flight)
+    plots.plot_release(plots._Flight(log), tmp_path)
+    ax = saved["release.png"].axes[0]
+    touch = np.asarray(log[topics.TRUTH_LANDING].messages[0]["p_I"], dtype=float)
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    assert x0 < touch[0] < x1 and y0 < touch[1] < y1
+    d = load_config().release.d_m
+    assert max(x1 - x0, y1 - y0) > 5 * d, "wider than the old +-2.5 d"
+
+
+def test_release_axes_hold_every_point_and_at_least_the_circle() -> None:
+    from uavdrop.tools.plots import release_axes
+
+    centre = np.array([1.0, 2.0])
+    near = release_axes(np.array([[1.01, 2.0]]), centre, 0.05)
+    assert [*near[0], *near[1]] == pytest.approx([0.875, 1.125, 1.875, 2.125])
+    far = release_axes(np.array([[1.01, 2.0], [1.0, 2.9]]), centre, 0.05)
+    (x0, x1), (y0, y1) = far
+    assert y1 > 2.9 and y0 < 1.1 and x1 - x0 == pytest.approx(y1 - y0)

@@ -169,6 +169,7 @@ class Application:
             return
         self.state.phase = phase
         self.state.phase_log.append((phase.value, self.now() - self.t0))
+        self.state.phase_why.append(why)
         log.info("phase", phase=phase.value, why=why, t=round(self.now() - self.t0, 3))
         if self.reporter is not None:
             self.reporter.phase(phase.value, why)
@@ -345,6 +346,7 @@ class Application:
             },
             failsafe_reason=self.failsafe_reason,
             extra={
+                "phase_reasons": list(self.state.phase_why),
                 "frames_received": self.frames_received,
                 "nmpc_fallbacks": health.nmpc_fallbacks,
                 "nmpc_limit_hits": health.nmpc_limit_hits,

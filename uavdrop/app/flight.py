@@ -103,6 +103,8 @@ def mission_figures(
         "release_predicted_target_xy_I": summary_xy(None if check is None else check.p_T_I),
         "release_refused": mission.interlock.refused,
         "end_reason": mission.end_reason,
+        "end_cause": mission.end_cause,
+        "target_found": mission.target_found,
         "nmpc_fallbacks": app.state.health.nmpc_fallbacks,
     }
     if mission.dry_run:

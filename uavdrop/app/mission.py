@@ -51,6 +51,18 @@ ATTITUDE_FRESH_S = 0.2
 """attitude this recent means the link is up, so a stale position is the estimator's fault [s]"""
 WAYPOINT_REACHED_M = 1.5
 """a search or return waypoint counts as reached this close (load, horizontally) [m]"""
+END_CAUSES = {
+    "released": "the load was released; the mission flew home after the egress",
+    "target_never_found": "no release: the target was never seen",
+    "target_lost": "no release: the target was seen, lost and not found again",
+    "no_release_opportunity": "no release: the target was tracked to the end, the rule never fired",
+    "limit": "no release: a safety limit (geofence, altitude, Arduino link) sent it home",
+    "failsafe": "no release: a failsafe (or a pilot taking over) ended the mission",
+    "preflight_refused": "nothing flew: a preflight check failed",
+    "aborted": "no release: arming, the take-off or the load check failed",
+    "dry_run": "a dry run: nothing is released",
+}
+"""the mission's ``end_cause`` values: why it ended (summary.json ``end_cause``)"""
 
 
 class MissionAborted(Exception):  # noqa: N818 - an outcome, not an error
@@ -225,6 +237,11 @@ class DropMission:
     """the check that fired the release"""
     end_reason: str = ""
     """why the mission returned home (a limit, a lost target, the end), empty otherwise"""
+    end_cause: str = ""
+    """why the mission ended, a key of :data:`END_CAUSES` (the first cause met; empty while
+    flying)"""
+    target_found: bool = False
+    """whether the target was ever seen (an approach began)"""
     _tracker: Controller | None = None
     _entered: float = 0.0
 
@@ -239,19 +256,31 @@ class DropMission:
         if failed or app.failsafe_event.is_set():
             why = "; ".join(f"{c.name}: {c.message}" for c in failed) or app.failsafe_reason
             app.set_phase(Phase.ABORTED, f"preflight failed: {why}")
+            self._end("preflight_refused")
             return "preflight_failed"
         if self.dry_run:
+            self._end("dry_run")
             return await self._dry_run(app)
         try:
             await self._arm_and_take_off(app)
         except MissionAborted as abort:
             if app.failsafe_event.is_set():
+                self._end("failsafe")
                 return await failsafe_land(app)
+            self._end("aborted")
             if app.state.vehicle.armed:
                 return await self._return_home(app, abort.why)
             app.set_phase(Phase.ABORTED, abort.why)
             return abort.outcome
-        return await self._phases(app)
+        outcome = await self._phases(app)
+        if app.failsafe_reason:
+            self._end("failsafe")
+        return outcome
+
+    def _end(self, cause: str) -> None:
+        """Note why the mission ends (the first cause met is kept)."""
+        if not self.end_cause:
+            self.end_cause = cause
 
     # -- before the phase machine ------------------------------------------------------------
     async def _arm_and_take_off(self, app: Application) -> None:
@@ -300,19 +329,31 @@ class DropMission:
                 return await failsafe_land(app)
             limit = self._limit_broken(app, home)
             if limit is not None:
+                self._end("limit")
                 return await self._return_home(app, limit, home)
             phase, now = app.state.phase, app.now()
             seen = self._target_fresh(app)
             if now > deadline:
-                return await self._return_home(
-                    app, f"no release within {self.duration_s:.0f} s", home
-                )
+                why = f"no release within {self.duration_s:.0f} s"
+                if phase != Phase.SEARCH:
+                    self._end("no_release_opportunity")
+                elif self.target_found:
+                    self._end("target_lost")
+                    why += ": the target was lost and not found again"
+                else:
+                    self._end("target_never_found")
+                    why += ": the target was never found"
+                return await self._return_home(app, why, home)
             if phase == Phase.SEARCH:
                 if seen:
                     self._enter(app, Phase.APPROACH, "target seen")
+                    self.target_found = True
                     app.controller = self._tracker
                 elif now - self._entered > cfg.mission.search_timeout_s or search.done:
-                    return await self._return_home(app, "target not found: search gave up", home)
+                    lost = self.target_found
+                    self._end("target_lost" if lost else "target_never_found")
+                    why = "target lost and not found again" if lost else "target not found"
+                    return await self._return_home(app, f"{why}: search gave up", home)
             elif phase in (Phase.APPROACH, Phase.TRACK):
                 if not seen:
                     self._enter(
@@ -329,6 +370,7 @@ class DropMission:
         self._enter(app, Phase.EGRESS, "gripper open: climbing away")
         app.controller = hold_here(app, cfg.mission.egress_climb_m)
         await app.wait_until(lambda: False, timeout=cfg.mission.egress_s)
+        self._end("released")
         if app.failsafe_event.is_set():
             return await failsafe_land(app)
         return await self._return_home(app, "egress complete", home)

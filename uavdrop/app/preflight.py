@@ -19,7 +19,8 @@ import numpy as np
 import structlog
 
 from uavdrop.app.application import Application
-from uavdrop.config import Config
+from uavdrop.config import Config, frames_needed
+from uavdrop.config.consistency import PREFLIGHT_RATE_FRACTION, PREFLIGHT_RATE_WINDOW_S
 from uavdrop.control.release import G_MPS2
 from uavdrop.control.tracking import NmpcTracker, make_tracker
 from uavdrop.links.autopilot import CommandError
@@ -28,9 +29,10 @@ from uavdrop.state import GripperState
 
 log = structlog.get_logger("uavdrop.preflight")
 
-RATE_WINDOW_S = 1.0
-"""how long message and frame rates are counted [s]"""
-RATE_FRACTION = 0.8
+RATE_WINDOW_S = PREFLIGHT_RATE_WINDOW_S
+"""how long message and frame rates are counted [s] (``config/consistency.py`` warns about
+frame drops that fail the camera check often)"""
+RATE_FRACTION = PREFLIGHT_RATE_FRACTION
 """a rate counts as met at this share of the configured one"""
 
 Add = Callable[[str, bool, str], bool]
@@ -149,26 +151,45 @@ async def _rates(app: Application, add: Add) -> None:
         want = RATE_FRACTION * cfg.links.telemetry_hz * RATE_WINDOW_S
         got = {k: received[k] - before.get(k, 0) for k in ("ATTITUDE", "LOCAL_POSITION_NED")}
         slow = [f"{k} {n / RATE_WINDOW_S:.0f} Hz" for k, n in got.items() if n < want]
+        needed = (
+            f"needs {want / RATE_WINDOW_S:.0f} Hz: {RATE_FRACTION:.0%} of [links] telemetry_hz "
+            f"= {cfg.links.telemetry_hz:g}"
+        )
         add(
             "telemetry",
             not slow,
-            f"telemetry below {RATE_FRACTION:.0%} of {cfg.links.telemetry_hz:.0f} Hz: "
-            + ", ".join(slow)
+            f"telemetry too slow: {', '.join(slow)} ({needed})"
             if slow
-            else "telemetry rates met",
+            else "telemetry rates met: "
+            + ", ".join(f"{k} {n / RATE_WINDOW_S:.0f} Hz" for k, n in got.items())
+            + f" ({needed})",
         )
     if app.arduino is not None:
         tension = state.tension
         alive = tension is not None and app.now() - tension.t < cfg.safety.arduino_timeout_s
+        age = (
+            "no sample yet" if tension is None else f"last sample {app.now() - tension.t:.2f} s old"
+        )
         add(
             "load_cell",
             alive,
-            "load cell streaming" if alive else "no load-cell samples: check the Arduino's cable",
+            f"load cell streaming ({age}, [safety] arduino_timeout_s = "
+            f"{cfg.safety.arduino_timeout_s} s)"
+            if alive
+            else f"no load-cell samples within [safety] arduino_timeout_s = "
+            f"{cfg.safety.arduino_timeout_s} s ({age}): check the Arduino's cable",
         )
     if app.camera is not None:
-        rate = (app.frames_received - frames0) / RATE_WINDOW_S
-        ok = rate >= RATE_FRACTION * cfg.camera.rate_hz
-        add("camera", ok, f"camera at {rate:.0f} frames/s (configured {cfg.camera.rate_hz:.0f})")
+        frames = app.frames_received - frames0
+        need = frames_needed(cfg.camera.rate_hz)
+        ok = frames >= need
+        add(
+            "camera",
+            ok,
+            f"camera: {frames} frames in {RATE_WINDOW_S:g} s, "
+            f"{'at least' if ok else 'below'} the {need} needed "
+            f"({RATE_FRACTION:.0%} of [camera] rate_hz = {cfg.camera.rate_hz:g})",
+        )
 
 
 async def _gripper(app: Application, add: Add) -> None:
@@ -207,13 +228,19 @@ def _controller(cfg: Config, add: Add, *, judge_time: bool) -> None:
     # fast mode charges its compute at a nominal value: the machine's load must not fail it
     in_budget = worst_ms <= cfg.nmpc.time_limit_ms or not judge_time
     ok = not any(r.fallback for r in results) and in_budget
+    budget = (
+        f"limit [nmpc] time_limit_ms = {cfg.nmpc.time_limit_ms} ms"
+        if judge_time
+        else f"limit [nmpc] time_limit_ms = {cfg.nmpc.time_limit_ms} ms, not judged in fast mode"
+    )
+    failed = [r.status.value for r in results if r.fallback]
     add(
         "controller",
         ok,
-        f"NMPC ({nmpc.backend_name}) solves in {worst_ms:.2f} ms "
-        f"(limit {cfg.nmpc.time_limit_ms} ms), "
+        f"NMPC ({nmpc.backend_name}) solves in {worst_ms:.2f} ms at worst ({budget}), "
         f"{(time.perf_counter() - start) * 1e3:.0f} ms for 5 steps incl. warm-up"
         if ok
-        else f"NMPC not within budget or failing: worst {worst_ms:.2f} ms, "
-        f"statuses {[r.status.value for r in results]}",
+        else f"NMPC ({nmpc.backend_name}) "
+        + (f"failed {len(failed)} of 5 test solves (statuses {failed})" if failed else "solves")
+        + f"; worst solve {worst_ms:.2f} ms against the {budget}",
     )

@@ -5,9 +5,9 @@
 so that each check is logged with the estimates it was made on, and adds an observer task to the
 application. The observer wakes at ``poll_hz`` and logs every shared-state snapshot that is new
 since its last look (writers replace snapshots, never mutate them, so identity tells), each
-phase transition, the failsafe, and, in simulation, the world's truth at the control rate. A
-snapshot replaced twice between two looks is logged once (its newer value); gaps show in the
-tension samples' ``seq``.
+phase transition with its reason, the failsafe, and, in simulation, the world's truth at the
+control rate. A snapshot replaced twice between two looks is logged once (its newer value); gaps
+show in the tension samples' ``seq``.
 """
 
 from __future__ import annotations
@@ -124,8 +124,9 @@ async def observe(
             recorder.record(
                 topics.RELEASE_CHECK, t, ReleaseDecision(state.release.t, state.release, None)
             )
-        for name, since in state.phase_log[phases:]:
-            recorder.record(topics.PHASE, t, PhaseChange(app.t0 + since, name))
+        for i, (name, since) in enumerate(state.phase_log[phases:], start=phases):
+            why = state.phase_why[i] if i < len(state.phase_why) else ""
+            recorder.record(topics.PHASE, t, PhaseChange(app.t0 + since, name, why))
         phases = len(state.phase_log)
         if app.failsafe_reason and app.failsafe_reason != failsafe:
             failsafe = app.failsafe_reason

@@ -16,7 +16,7 @@ from typing import Any
 
 from uavdrop.cli import log as log_commands
 from uavdrop.cli import tools as tool_commands
-from uavdrop.config import Config, ConfigError, describe, load_config
+from uavdrop.config import Config, ConfigError, consistency, describe, load_config
 from uavdrop.log.console import configure_logging
 
 EXIT_OK = 0
@@ -165,7 +165,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "config":
             cfg = _load(args.path)
             print("\n".join(describe(cfg)))
-            print(f"# {args.path or 'config.toml'}: OK", file=sys.stderr)
+            warned = consistency(cfg)[1]
+            for message in warned:
+                print(f"# warning: {message}", file=sys.stderr)
+            verdict = f"OK, {len(warned)} warning(s)" if warned else "OK"
+            print(f"# {args.path or 'config.toml'}: {verdict}", file=sys.stderr)
             return EXIT_OK
         if args.command == "fly":
             return _fly(args)

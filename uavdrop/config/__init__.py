@@ -7,6 +7,7 @@ is allowed; the CLI turns that into exit code 2.
 """
 
 from uavdrop.config.base import ConfigError, Vec3, spec
+from uavdrop.config.consistency import camera_check_failure, consistency, frames_needed
 from uavdrop.config.control import ControlConfig, NmpcConfig, PidConfig, ReleaseConfig
 from uavdrop.config.estimation import BezierConfig, EstimationConfig, UkfConfig
 from uavdrop.config.links import LinksConfig
@@ -56,8 +57,11 @@ __all__ = [
     "UkfConfig",
     "Vec3",
     "VehicleConfig",
+    "camera_check_failure",
+    "consistency",
     "default_config_path",
     "describe",
+    "frames_needed",
     "from_dict",
     "load_config",
     "merge",

@@ -22,7 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
+import structlog
+
 from uavdrop.config.base import ConfigError, spec
+from uavdrop.config.consistency import consistency
 from uavdrop.config.control import ControlConfig, NmpcConfig, ReleaseConfig
 from uavdrop.config.estimation import BezierConfig, EstimationConfig
 from uavdrop.config.links import LinksConfig
@@ -35,6 +38,8 @@ from uavdrop.config.sim import (
 from uavdrop.config.vehicle import LoadConfig, VehicleConfig
 
 T = TypeVar("T")
+_warned: set[str] = set()
+"""consistency warnings already logged by this process (each is logged once)"""
 
 @dataclass(frozen=True)
 class Config:
@@ -70,7 +75,11 @@ def default_config_path() -> Path:
 
 
 def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = None) -> Config:
-    """Read, merge ``overrides`` (nested tables, e.g. a scenario's) and validate a config file."""
+    """Read, merge ``overrides`` (nested tables, e.g. a scenario's) and validate a config file.
+
+    Settings that contradict one another (``consistency.py``) are refused with the keys named,
+    or logged as a warning (once per process per message).
+    """
     path = path or default_config_path()
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -80,7 +89,17 @@ def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = 
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
     if overrides:
         raw = merge(raw, overrides)
-    return from_dict(Config, raw, source=str(path))
+    cfg = from_dict(Config, raw, source=str(path))
+    refused, warned = consistency(cfg)
+    if refused:
+        raise ConfigError(
+            f"{path}: settings that contradict each other:\n  " + "\n  ".join(refused)
+        )
+    for message in warned:
+        if message not in _warned:
+            _warned.add(message)
+            structlog.get_logger("uavdrop.config").warning("configuration", problem=message)
+    return cfg
 
 
 def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:

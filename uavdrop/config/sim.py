@@ -12,19 +12,18 @@ from uavdrop.config.base import Vec3, spec
 class CampaignConfig:
     """Monte Carlo campaigns (``uavdrop campaign``): what counts as a success, what is randomized.
 
-    Each range is ``[low, high]``; every run draws each value uniformly within it.
+    Each range is ``[low, high]``; every run draws each value uniformly within it, unless the
+    campaign's base scenario sets the value (``docs/campaigns.md``).
     """
 
     success_radius_m: float = spec(
         "a run succeeds when its load lands this close to the box centre [m]", gt=0, le=10
     )
     worst_runs: int = spec("worst runs listed in the table and the report [-]", ge=1, le=1000)
-    target_peak_share: tuple[float, float] = spec(
-        "target peak speed as a share of [sim.target] peak_speed_mps [-]", gt=0, le=1
+    target_mean_speed_mps: tuple[float, float] = spec(
+        "target mean speed (at most the drawn peak) [m/s]", ge=0, le=10
     )
-    target_mean_share: tuple[float, float] = spec(
-        "target mean speed as a share of the drawn peak speed [-]", ge=0, le=1
-    )
+    target_peak_speed_mps: tuple[float, float] = spec("target peak speed [m/s]", gt=0, le=15)
     target_turn_rate_dps: tuple[float, float] = spec(
         "target's largest turn rate [deg/s]", gt=0, le=360
     )

@@ -5,7 +5,9 @@ children, so run i's seed depends on S and i only), draws each run's world from 
 the ``[campaign]`` ranges of ``config.toml`` (target speeds, turn rate, start; wind and gusts;
 load-cell and camera noise; camera latency) and writes it as a scenario file
 ``DIR/scenarios/<seed>.toml``: the base scenario (``--scenario``, its faults and duration) with the
-drawn values, the chosen controller and the run's seed. Each run flies that file in fast mode in a
+drawn values, the chosen controller and the run's seed. A value the base scenario sets itself
+(its wind, say) is not drawn: the scenario's wins in every run (:func:`scenario_fixed`), and
+campaign.json and the report list which. Each run flies that file in fast mode in a
 worker process, exactly as ``uavdrop fly mission --sim --fast --scenario DIR/scenarios/<seed>.toml
 --seed <seed>`` would, so any run can be re-flown alone and a seed's result does not depend on the
 number of jobs. A run that raises is recorded with its error; the campaign goes on.
@@ -33,15 +35,29 @@ import tomllib
 import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, Protocol, TextIO
 
 import numpy as np
 import structlog
 
-from uavdrop.config import CampaignConfig, Config, ConfigError, default_config_path, merge
-from uavdrop.lab.campaign_report import format_table, one_line, summarize, write_report
+from uavdrop.config import (
+    CampaignConfig,
+    Config,
+    ConfigError,
+    consistency,
+    default_config_path,
+    merge,
+)
+from uavdrop.lab.campaign_report import (
+    NO_RELEASE_CAUSES,
+    UNSAFE_MISS_M,
+    format_table,
+    one_line,
+    summarize,
+    write_report,
+)
 from uavdrop.log.console import configure_logging
 from uavdrop.sim.scenario import Scenario, load_scenario
 
@@ -191,7 +207,7 @@ def run_seeds(seed: int, runs: int) -> list[int]:
 
 
 def draw_params(seed: int, cfg: Config) -> RunParams:
-    """Run ``seed``'s world within ``cfg.campaign``'s ranges (speeds: shares of the config's peak).
+    """Run ``seed``'s world within ``cfg.campaign``'s ranges (the mean speed at most the peak).
 
     Values are rounded to the precision a scenario file shows, so the file holds what was flown.
     """
@@ -201,8 +217,8 @@ def draw_params(seed: int, cfg: Config) -> RunParams:
     def uniform(bounds: tuple[float, float]) -> float:
         return float(rng.uniform(*bounds))
 
-    peak = round(uniform(c.target_peak_share) * cfg.sim.target.peak_speed_mps, 3)
-    mean = round(uniform(c.target_mean_share) * peak, 3)
+    peak = round(uniform(c.target_peak_speed_mps), 3)
+    mean = min(round(uniform(c.target_mean_speed_mps), 3), peak)
     turn = round(uniform(c.target_turn_rate_dps), 1)
     distance = uniform(c.target_start_distance_m)
     bearing = rng.uniform(0.0, 2.0 * math.pi)
@@ -228,6 +244,88 @@ def draw_params(seed: int, cfg: Config) -> RunParams:
         camera_noise_std_dn=round(uniform(c.camera_noise_std_dn), 2),
         camera_latency_s=round(uniform(c.camera_latency_s), 4),
     )
+
+
+DRAWN_KEYS: dict[str, tuple[str, ...]] = {
+    "target_mean_speed_mps": ("sim", "target", "mean_speed_mps"),
+    "target_peak_speed_mps": ("sim", "target", "peak_speed_mps"),
+    "target_turn_rate_dps": ("sim", "target", "max_turn_rate_dps"),
+    "target_start_m": ("sim", "target", "start_m"),
+    "target_start_heading_deg": ("sim", "target", "start_heading_deg"),
+    "wind_mean_mps": ("sim", "wind", "mean_mps"),
+    "gust_intensity_mps": ("sim", "wind", "gust_intensity_mps"),
+    "tension_noise_n": ("sim", "tension_noise_n"),
+    "camera_noise_std_dn": ("sim", "camera", "noise_std_dn"),
+    "camera_latency_s": ("camera", "latency_s"),
+}
+"""each drawn value (a field of :class:`RunParams`) and the config.toml key it lands in"""
+
+
+def config_key(path: Sequence[str]) -> str:
+    """A config.toml key as the messages name it: ``[sim.target] peak_speed_mps``."""
+    return f"[{'.'.join(path[:-1])}] {path[-1]}"
+
+
+def scenario_fixed(base_raw: Mapping[str, Any]) -> dict[str, Any]:
+    """The drawn values a base scenario sets itself (field of :class:`RunParams` → its value).
+
+    These win over the campaign's draw: a scenario that sets its wind flies its wind in every
+    run, and only what it leaves open is drawn.
+    """
+    overrides = base_raw.get("config", {})
+    fixed: dict[str, Any] = {}
+    for name, path in DRAWN_KEYS.items():
+        node: Any = overrides
+        for part in path:
+            node = node.get(part) if isinstance(node, Mapping) else None
+        if node is not None:
+            fixed[name] = tuple(node) if isinstance(node, list) else node
+    return fixed
+
+
+def with_fixed(params: RunParams, fixed: Mapping[str, Any]) -> RunParams:
+    """``params`` with the base scenario's own values (:func:`scenario_fixed`) in place of the
+    drawn ones; a drawn mean speed above a fixed peak is cut to it, a drawn peak below a fixed
+    mean raised to it."""
+    values = {k: v for k, v in fixed.items() if k in DRAWN_KEYS}
+    out = replace(params, **values)
+    if out.target_mean_speed_mps > out.target_peak_speed_mps:
+        if "target_mean_speed_mps" in values and "target_peak_speed_mps" not in values:
+            out = replace(out, target_peak_speed_mps=out.target_mean_speed_mps)
+        elif "target_mean_speed_mps" not in values:
+            out = replace(out, target_mean_speed_mps=out.target_peak_speed_mps)
+    return out
+
+
+def drawn_figures(results: Sequence[Mapping[str, Any]], cfg: CampaignConfig) -> dict[str, Any]:
+    """What the runs flew, per drawn value: its ``[campaign]`` range and the flown values'
+    ``{min, mean, max}`` (the start as its distance from home, the wind as its speed)."""
+
+    def flown(record: Mapping[str, Any], name: str) -> float:
+        value = record["params"][name]
+        return math.hypot(*value[:2]) if isinstance(value, list) else float(value)
+
+    ranges = {
+        "target_mean_speed_mps": cfg.target_mean_speed_mps,
+        "target_peak_speed_mps": cfg.target_peak_speed_mps,
+        "target_turn_rate_dps": cfg.target_turn_rate_dps,
+        "target_start_m": cfg.target_start_distance_m,
+        "wind_mean_mps": cfg.wind_speed_mps,
+        "gust_intensity_mps": cfg.gust_intensity_mps,
+        "tension_noise_n": cfg.tension_noise_n,
+        "camera_noise_std_dn": cfg.camera_noise_std_dn,
+        "camera_latency_s": cfg.camera_latency_s,
+    }
+    out: dict[str, Any] = {}
+    for name, bounds in ranges.items():
+        values = [flown(r, name) for r in results if r.get("params")]
+        out[name] = {
+            "range": list(bounds),
+            "min": round(min(values), 4) if values else None,
+            "mean": round(float(np.mean(values)), 4) if values else None,
+            "max": round(max(values), 4) if values else None,
+        }
+    return out
 
 
 def run_scenario_table(
@@ -342,13 +440,29 @@ def fly_task(task: RunTask) -> RunOutcome:
 def make_record(
     task: RunTask, params: RunParams, outcome: RunOutcome, success_radius_m: float, d_m: float
 ) -> dict[str, Any]:
-    """One run's entry of ``results``: its seed, scenario, drawn world and figures.
+    """One run's entry of ``results``: its seed, scenario, drawn world, outcome class and figures.
 
-    ``miss_m`` is the touchdown's distance from the box centre, ``success`` whether it is within
-    ``success_radius_m``; ``time_to_release_s`` counts from the start of tracking;
-    ``false_release`` compares the predicted miss at the release (``release_predicted_miss_m`` of
-    the summary, None where the summary lacks it) with the release radius ``d_m``; ``log`` is the
-    run's flight log, None when it wrote none.
+    ``outcome_class`` is one of :data:`~uavdrop.lab.campaign_report.OUTCOME_CLASSES`:
+
+    - ``unsafe_release``: the load was released and landed beyond
+      :data:`~uavdrop.lab.campaign_report.UNSAFE_MISS_M` from the box centre (or no touchdown
+      was measured), or the gripper opened without the mission's release, or after the
+      autopilot took over (a ``failsafe`` phase began before the release); ``unsafe_why`` says
+      which;
+    - ``success``: released and landed within ``success_radius_m`` of the box centre;
+    - ``missed_release``: released and landed outside it (but within the unsafe distance);
+    - ``no_release``: the run flew and never released; ``no_release_cause`` says why (a key of
+      :data:`~uavdrop.lab.campaign_report.NO_RELEASE_CAUSES`, from the summary's ``end_cause``,
+      else its failsafe and phases);
+    - ``error``: the run raised.
+
+    ``miss_m`` is the touchdown's distance from the box centre, ``success`` whether the class is
+    ``success``; ``time_to_release_s`` counts from the start of tracking; ``false_release``
+    whether a release the rule fired (it predicted a hit: ``predicted_miss_m`` within d) missed
+    the box (None without a release by the rule or without a touchdown); ``track_swing_deg`` is
+    the largest swing in the track phase before the release (the summary's
+    ``track_max_load_angle_deg``; None when the run never tracked), ``max_swing_deg`` over the
+    whole flight; ``log`` is the run's flight log, None when it wrote none.
 
     A miss splits into two errors of the release's prediction (horizontal, [m]), both taken
     where the load crossed the box top's plane z = h (the plane the release predicts for; a load
@@ -362,24 +476,50 @@ def make_record(
     released = bool(s.get("released", False))
     predicted = _number(s.get("release_predicted_miss_m"))
     release_t = _number(s.get("release_time_s"))
-    track_t = next((float(t) for name, t in s.get("phases", []) if name == "track"), None)
+    phases = [(str(name), float(t)) for name, t in s.get("phases", [])]
+    track_t = next((t for name, t in phases if name == "track"), None)
+    in_box = bool(s.get("landed_in_box", False))
+    by_rule = released and release_t is not None
+    unsafe_why = None
+    cause = None
+    if outcome.error is not None:
+        outcome_class = "error"
+    elif released:
+        unsafe_why = _unsafe_why(s, phases, miss, release_t)
+        if unsafe_why is not None:
+            outcome_class = "unsafe_release"
+        elif miss is not None and miss <= success_radius_m:
+            outcome_class = "success"
+        else:
+            outcome_class = "missed_release"
+    else:
+        outcome_class = "no_release"
+        cause = no_release_cause(s, phases)
     return {
         "index": task.index,
         "seed": task.seed,
         "scenario": str(task.scenario_path),
         "error": outcome.error,
         "outcome": s.get("outcome"),
+        "outcome_class": outcome_class,
+        "no_release_cause": cause,
+        "unsafe_why": unsafe_why,
         "end_reason": s.get("end_reason") or None,
+        "end_cause": s.get("end_cause") or None,
         "failsafe_reason": s.get("failsafe_reason") or None,
         "released": released,
         "time_to_release_s": (
             None if release_t is None or track_t is None else round(release_t - track_t, 3)
         ),
         "miss_m": miss,
-        "landed_in_box": bool(s.get("landed_in_box", False)),
-        "success": miss is not None and miss <= success_radius_m,
+        "landed_in_box": in_box,
+        "success": outcome_class == "success",
         "predicted_miss_m": predicted,
-        "false_release": None if not released or predicted is None else predicted > d_m,
+        "false_release": (
+            None
+            if not by_rule or miss is None or (predicted is not None and predicted > d_m)
+            else not in_box
+        ),
         "load_error_m": _distance(
             s.get("release_predicted_landing_xy_I"),
             s.get("top_crossing_xy_I", s.get("landing_xy_I")),
@@ -388,6 +528,7 @@ def make_record(
             s.get("release_predicted_target_xy_I"),
             s.get("box_centre_at_top_crossing_xy_I", s.get("box_centre_at_landing_xy_I")),
         ),
+        "track_swing_deg": _number(s.get("track_max_load_angle_deg")),
         "max_swing_deg": _number(s.get("max_load_angle_deg")),
         "tracking_rms_m": _number(s.get("tracking_rms_m")),
         "target_speed_max_mps": _number(s.get("target_speed_max_mps")),
@@ -396,6 +537,47 @@ def make_record(
         "log": str(task.log_path) if task.log_path and task.log_path.is_file() else None,
         "params": params.as_dict(),
     }
+
+
+def _unsafe_why(
+    s: Mapping[str, Any],
+    phases: Sequence[tuple[str, float]],
+    miss: float | None,
+    release_t: float | None,
+) -> str | None:
+    """Why a released run's release was unsafe, None when it was not."""
+    if release_t is None:
+        return "the gripper opened without the mission's release"
+    failsafe_t = next((t for name, t in phases if name == "failsafe"), None)
+    if failsafe_t is not None and failsafe_t <= release_t:
+        reason = s.get("failsafe_reason") or "a failsafe"
+        return f"released at {release_t:.1f} s, after the autopilot took over ({reason})"
+    if miss is None:
+        return "released, but no touchdown was measured"
+    if miss > UNSAFE_MISS_M:
+        return f"landed {miss:.2f} m from the box centre, beyond {UNSAFE_MISS_M:g} m"
+    return None
+
+
+def no_release_cause(s: Mapping[str, Any], phases: Sequence[tuple[str, float]]) -> str:
+    """Why a run that flew never released, a key of
+    :data:`~uavdrop.lab.campaign_report.NO_RELEASE_CAUSES`: the mission's ``end_cause`` where the
+    summary has it (a safety limit's return counts as a failsafe), else from its outcome,
+    failsafe and phases (older summaries)."""
+    cause = s.get("end_cause") or ""
+    if s.get("outcome") == "preflight_failed" or cause == "preflight_refused":
+        return "preflight_refused"
+    if cause in ("failsafe", "limit"):
+        return "failsafe"
+    if cause in NO_RELEASE_CAUSES:
+        return str(cause)
+    if s.get("failsafe_reason"):
+        return "failsafe"
+    names = [name for name, _ in phases]
+    if "approach" not in names:
+        return "target_never_found"
+    last = [name for name in names if name in ("search", "approach", "track")][-1]
+    return "target_lost" if last == "search" else "no_release_opportunity"
 
 
 def _distance(a: object, b: object) -> float | None:
@@ -458,9 +640,13 @@ def _duration(seconds: float) -> str:
 def _run_result(record: Mapping[str, Any]) -> str:
     if record["error"]:
         return f"error {one_line(record['error'])}"
+    kind = str(record.get("outcome_class") or "").replace("_", " ")
     if record["miss_m"] is not None:
-        return f"miss {record['miss_m']:.2f} m"
-    return "released, no touchdown" if record["released"] else "no release"
+        return f"miss {record['miss_m']:.2f} m" + (f", {kind}" if kind else "")
+    if record["released"]:
+        return "released, no touchdown"
+    cause = record.get("no_release_cause")
+    return f"no release ({cause.replace('_', ' ')})" if cause else "no release"
 
 
 @contextlib.contextmanager
@@ -559,10 +745,11 @@ def run_campaign(
         tomllib.loads(spec.scenario.read_text(encoding="utf-8")) if spec.scenario else {}
     )
     seeds = run_seeds(spec.seed, spec.runs)
+    fixed = scenario_fixed(base_raw)  # the base scenario's own values win over the draw
     tasks: list[RunTask] = []
     params: dict[int, RunParams] = {}
     for index, seed in enumerate(seeds):
-        params[seed] = draw_params(seed, cfg)
+        params[seed] = with_fixed(draw_params(seed, cfg), fixed)
         where = f"uavdrop campaign --seed {spec.seed}, run {index + 1} of {spec.runs}"
         table = run_scenario_table(
             base_raw,
@@ -607,6 +794,9 @@ def run_campaign(
         "jobs": jobs,
         "wall_time_s": round(time.perf_counter() - start, 3),
         **summarize(results, cfg.campaign.success_radius_m, cfg.release.d_m),
+        "drawn": drawn_figures(results, cfg.campaign),
+        "scenario_fixed": [config_key(DRAWN_KEYS[name]) for name in fixed],
+        "config_warnings": consistency(cfg)[1],
         "worst_runs": cfg.campaign.worst_runs,
         "logs": spec.logs,
         "out": str(out),

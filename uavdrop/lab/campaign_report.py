@@ -1,7 +1,11 @@
 """A campaign's figures: the statistics of campaign.json, the console table and report.md.
 
-The statistics are over the runs that have the figure: ``miss_m`` over the runs whose load
-touched down, ``max_swing_deg`` over the runs that flew, ``time_to_release_s`` over the runs that
+Every run falls in one outcome class (:data:`OUTCOME_CLASSES`, decided by
+:func:`uavdrop.lab.campaign.make_record`), and a run without a release has its cause
+(:data:`NO_RELEASE_CAUSES`). The statistics are over the runs that have the figure: ``miss_m``
+over the runs whose load touched down, ``track_swing_deg`` over the runs that tracked (the swing
+in the track phase, before the release), ``max_swing_deg`` over the runs that flew (the whole
+flight: search, return and landing included), ``time_to_release_s`` over the runs that
 released, ``load_error_m`` and ``target_error_m`` (the miss split into the release's errors in
 predicting the load's touch-down and the target) over the runs whose load touched down.
 Percentiles interpolate linearly between order statistics (``numpy.percentile``).
@@ -19,6 +23,26 @@ from matplotlib.ticker import MaxNLocator
 
 TABLE_ALL_RUNS = 20
 """campaigns of at most this many runs list every run in the table; larger ones the worst"""
+UNSAFE_MISS_M = 0.5
+"""a release whose touchdown is farther than this from the box centre is unsafe [m]"""
+OUTCOME_CLASSES: dict[str, str] = {
+    "unsafe_release": f"released and landed beyond {UNSAFE_MISS_M:g} m (or not measured), or "
+    "released without the mission's release or after the autopilot took over",
+    "error": "the run raised",
+    "missed_release": "released and landed outside the success radius",
+    "no_release": "flew and never released",
+    "success": "released and landed within the success radius",
+}
+"""each run's ``outcome_class``, worst first (the order of the worst-runs list)"""
+NO_RELEASE_CAUSES: dict[str, str] = {
+    "failsafe": "a failsafe, a pilot taking over or a safety limit ended the mission",
+    "target_lost": "the target was seen, lost and not found again",
+    "target_never_found": "the target was never seen",
+    "no_release_opportunity": "the target was tracked to the end; the rule never fired",
+    "aborted": "arming, the take-off or the load check failed",
+    "preflight_refused": "a preflight check failed: nothing flew",
+}
+"""why a run that flew never released, worst first"""
 
 
 def percentiles(values: Sequence[float], *qs: float) -> dict[str, float | None]:
@@ -39,23 +63,42 @@ def summarize(
 ) -> dict[str, Any]:
     """The campaign.json statistics of the per-run ``results`` (records of ``make_record``).
 
-    ``success_rate`` counts every run, an errored one as a failure; ``no_release`` counts the
-    runs that flew and never released, ``errors`` the runs that raised; ``false_releases`` the
-    releases whose predicted miss exceeded ``d_m`` (None when no release carries its predicted
-    miss, i.e. the flights' summaries lack ``release_predicted_miss_m``).
+    ``success_rate`` counts every run, an errored one as a failure; ``missed_releases``,
+    ``unsafe_releases`` and ``no_release`` (an object: cause → count, every cause of
+    :data:`NO_RELEASE_CAUSES` present) count the runs of each outcome class, ``errors`` the runs
+    that raised; ``false_releases`` the releases the rule fired (predicting a hit) whose load
+    missed the box (None when no release could be judged: no release by the rule with a
+    touchdown). ``outcome_classes`` counts every class of :data:`OUTCOME_CLASSES`.
     """
     runs = len(results)
-    successes = sum(bool(r["success"]) for r in results)
+    classes = {name: 0 for name in OUTCOME_CLASSES}
+    causes = {name: 0 for name in NO_RELEASE_CAUSES}
+    for r in results:
+        name = _outcome_class(r)
+        classes[name] = classes.get(name, 0) + 1
+        if name == "no_release":
+            cause = r.get("no_release_cause") or "no_release_opportunity"
+            causes[cause] = causes.get(cause, 0) + 1
+    successes = classes["success"]
     released = [r for r in results if r["released"]]
     judged = [r for r in released if r["false_release"] is not None]
     release_times = [r["time_to_release_s"] for r in released if r["time_to_release_s"] is not None]
     return {
         "runs": runs,
         "success_radius_m": success_radius_m,
+        "unsafe_miss_m": UNSAFE_MISS_M,
         "d_m": d_m,
         "successes": successes,
         "success_rate": round(successes / runs, 4) if runs else None,
+        "missed_releases": classes["missed_release"],
+        "unsafe_releases": classes["unsafe_release"],
+        "outcome_classes": classes,
         "miss_m": percentiles([r["miss_m"] for r in results if r["miss_m"] is not None], 50, 95),
+        "track_swing_deg": percentiles(
+            [r["track_swing_deg"] for r in results if r.get("track_swing_deg") is not None],
+            50,
+            95,
+        ),
         "max_swing_deg": percentiles(
             [r["max_swing_deg"] for r in results if r["max_swing_deg"] is not None], 50, 95
         ),
@@ -63,8 +106,9 @@ def summarize(
         if judged or not released
         else None,
         "released": len(released),
-        "no_release": sum(1 for r in results if r["error"] is None and not r["released"]),
-        "errors": sum(1 for r in results if r["error"] is not None),
+        "no_release": causes,
+        "no_releases": classes["no_release"],
+        "errors": classes["error"],
         "time_to_release_s": {"p50": percentiles(release_times, 50)["p50"]},
         **{
             key: percentiles([r[key] for r in results if r.get(key) is not None], 50, 95)
@@ -73,17 +117,34 @@ def summarize(
     }
 
 
+def _outcome_class(r: Mapping[str, Any]) -> str:
+    """A record's class (records without one, from older code, are classed from their figures)."""
+    name = r.get("outcome_class")
+    if name:
+        return str(name)
+    if r["error"] is not None:
+        return "error"
+    if not r["released"]:
+        return "no_release"
+    if r["miss_m"] is None or r["miss_m"] > UNSAFE_MISS_M:
+        return "unsafe_release"
+    return "success" if r["success"] else "missed_release"
+
+
 def worst_runs(results: Sequence[Mapping[str, Any]], n: int) -> list[Mapping[str, Any]]:
-    """The ``n`` worst runs: errors first, then runs without a touchdown, then by largest miss.
+    """The ``n`` worst runs, in the order of :data:`OUTCOME_CLASSES`: unsafe releases, runs that
+    raised, missed releases, runs without a release by cause (:data:`NO_RELEASE_CAUSES`' order),
+    then the successes. Within a class the largest miss comes first, then the largest swing."""
+    order = {name: i for i, name in enumerate(OUTCOME_CLASSES)}
+    cause_order = {name: i for i, name in enumerate(NO_RELEASE_CAUSES)}
 
-    Ties (and runs without a touchdown) are ordered by largest swing.
-    """
+    def badness(r: Mapping[str, Any]) -> tuple[int, int, float, float]:
+        name = _outcome_class(r)
+        cause = cause_order.get(str(r.get("no_release_cause")), len(cause_order))
+        swing = r.get("track_swing_deg") or r["max_swing_deg"] or 0.0
+        return (order.get(name, len(order)), cause, -(r["miss_m"] or 0.0), -swing)
 
-    def badness(r: Mapping[str, Any]) -> tuple[int, float, float]:
-        tier = 2 if r["error"] is not None else 1 if r["miss_m"] is None else 0
-        return (tier, r["miss_m"] or 0.0, r["max_swing_deg"] or 0.0)
-
-    return sorted(results, key=badness, reverse=True)[:n]
+    return sorted(results, key=badness)[:n]
 
 
 def refly_command(record: Mapping[str, Any], config: str) -> str:
@@ -116,33 +177,58 @@ def _triple(stats: Mapping[str, float | None]) -> str:
 
 
 def _result(r: Mapping[str, Any], radius: float) -> str:
-    if r["error"] is not None:
-        return f"error: {one_line(r['error'])}"
-    if r["miss_m"] is not None:
-        return "success" if r["success"] else f"miss > {radius:g} m"
-    return "released, no touchdown" if r["released"] else f"no release ({r['outcome']})"
+    name = _outcome_class(r)
+    if name == "error":
+        return f"error: {one_line(r['error'] or '')}"
+    if name == "unsafe_release":
+        return f"UNSAFE: {r.get('unsafe_why') or 'unsafe release'}"
+    if name == "success":
+        return "success"
+    if name == "missed_release":
+        return f"missed (> {radius:g} m)"
+    cause = str(r.get("no_release_cause") or "").replace("_", " ")
+    why = r.get("end_reason") or r.get("failsafe_reason") or r.get("outcome")
+    return f"no release: {cause} ({why})" if cause else f"no release ({why})"
+
+
+def _causes(campaign: Mapping[str, Any]) -> str:
+    causes: Mapping[str, int] = campaign["no_release"]
+    total = sum(causes.values())
+    shown = ", ".join(f"{name.replace('_', ' ')} {n}" for name, n in causes.items() if n)
+    return f"{total}" + (f" ({shown})" if shown else "")
 
 
 def summary_rows(campaign: Mapping[str, Any]) -> list[tuple[str, str]]:
     """(figure, value) pairs of the summary, shared by the console table and report.md."""
     false = campaign["false_releases"]
+    runs = campaign["runs"]
+    unsafe = campaign.get("unsafe_miss_m", UNSAFE_MISS_M)
     return [
         ("controller", str(campaign["controller"])),
-        ("runs", str(campaign["runs"])),
+        ("runs", str(runs)),
         (
-            f"success (miss <= {campaign['success_radius_m']:g} m)",
-            f"{campaign['success_rate']:.1%} ({campaign['successes']}/{campaign['runs']})",
+            f"success (released, miss <= {campaign['success_radius_m']:g} m)",
+            f"{campaign['success_rate']:.1%} ({campaign['successes']}/{runs})",
+        ),
+        (
+            f"missed releases (miss > {campaign['success_radius_m']:g} m)",
+            str(campaign["missed_releases"]),
+        ),
+        (
+            f"unsafe releases (miss > {unsafe:g} m, or after a takeover)",
+            str(campaign["unsafe_releases"]),
+        ),
+        ("no release, by cause", _causes(campaign)),
+        ("errors", str(campaign["errors"])),
+        (
+            "false releases (the rule fired, the load missed the box)",
+            "n/a (no release by the rule touched down)" if false is None else str(false),
         ),
         ("miss [m] p50 / p95 / max", _triple(campaign["miss_m"])),
-        ("max swing [deg] p50 / p95 / max", _triple(campaign["max_swing_deg"])),
+        ("swing while tracking [deg] p50 / p95 / max", _triple(campaign["track_swing_deg"])),
+        ("swing, whole flight [deg] p50 / p95 / max", _triple(campaign["max_swing_deg"])),
         ("miss's load error [m] p50 / p95 / max", _triple(campaign["load_error_m"])),
         ("miss's target error [m] p50 / p95 / max", _triple(campaign["target_error_m"])),
-        (
-            f"false releases (predicted miss > d = {campaign['d_m']:g} m)",
-            "n/a (summaries lack release_predicted_miss_m)" if false is None else str(false),
-        ),
-        ("no release", str(campaign["no_release"])),
-        ("errors", str(campaign["errors"])),
         ("time to release [s] p50", _f(campaign["time_to_release_s"]["p50"])),
         ("wall time [s]", f"{campaign['wall_time_s']:.1f} (--jobs {campaign['jobs']})"),
     ]
@@ -156,6 +242,7 @@ _RUN_HEADER = (
     "pred m",
     "load err m",
     "target err m",
+    "track swing deg",
     "swing deg",
     "result",
 )
@@ -170,9 +257,42 @@ def _run_row(r: Mapping[str, Any], radius: float) -> tuple[str, ...]:
         _f(r["predicted_miss_m"], ".3f"),
         _f(r.get("load_error_m"), ".3f"),
         _f(r.get("target_error_m"), ".3f"),
+        _f(r.get("track_swing_deg"), ".1f"),
         _f(r["max_swing_deg"], ".1f"),
         _result(r, radius),
     )
+
+
+_DRAWN_NAMES = {
+    "target_mean_speed_mps": ("target mean speed", "m/s", "[campaign] target_mean_speed_mps"),
+    "target_peak_speed_mps": ("target peak speed", "m/s", "[campaign] target_peak_speed_mps"),
+    "target_turn_rate_dps": ("target turn rate", "deg/s", "[campaign] target_turn_rate_dps"),
+    "target_start_m": ("target start distance", "m", "[campaign] target_start_distance_m"),
+    "wind_mean_mps": ("mean wind speed", "m/s", "[campaign] wind_speed_mps"),
+    "gust_intensity_mps": ("gust intensity", "m/s", "[campaign] gust_intensity_mps"),
+    "tension_noise_n": ("load-cell noise", "N", "[campaign] tension_noise_n"),
+    "camera_noise_std_dn": ("camera noise", "DN", "[campaign] camera_noise_std_dn"),
+    "camera_latency_s": ("camera latency", "s", "[campaign] camera_latency_s"),
+}
+
+
+def drawn_lines(campaign: Mapping[str, Any]) -> list[str]:
+    """report.md's table of the drawn values: each range and what the runs flew."""
+    drawn: Mapping[str, Mapping[str, Any]] = campaign.get("drawn") or {}
+    if not drawn:
+        return []
+    lines = [
+        "| drawn value | key | range | flown min / mean / max |",
+        "|---|---|---|---|",
+    ]
+    for name, (what, unit, key) in _DRAWN_NAMES.items():
+        d = drawn.get(name)
+        if d is None:
+            continue
+        lo, hi = d["range"]
+        flown = " / ".join(_f(d[k], ".3g") for k in ("min", "mean", "max"))
+        lines.append(f"| {what} [{unit}] | `{key}` | {lo:g} - {hi:g} | {flown} |")
+    return lines
 
 
 def format_table(campaign: Mapping[str, Any]) -> str:
@@ -217,7 +337,8 @@ def _histogram(
 
 
 def write_report(campaign: Mapping[str, Any], out: Path) -> Path:
-    """Write ``out/report.md`` with ``miss_hist.png`` and ``swing_hist.png``; returns its path."""
+    """Write ``out/report.md`` with ``miss_hist.png``, ``track_swing_hist.png`` and
+    ``swing_hist.png``; returns its path."""
     results = campaign["results"]
     radius = campaign["success_radius_m"]
     out.mkdir(parents=True, exist_ok=True)
@@ -229,13 +350,21 @@ def write_report(campaign: Mapping[str, Any], out: Path) -> Path:
         radius,
     )
     _histogram(
+        out / "track_swing_hist.png",
+        [r["track_swing_deg"] for r in results if r.get("track_swing_deg") is not None],
+        "largest load angle from the vertical while tracking, before the release [deg]",
+        "Swing while tracking",
+        None,
+    )
+    _histogram(
         out / "swing_hist.png",
         [r["max_swing_deg"] for r in results if r["max_swing_deg"] is not None],
-        "largest load angle from the vertical during the flight [deg]",
-        "Max swing",
+        "largest load angle from the vertical during the whole flight [deg]",
+        "Max swing, whole flight",
         None,
     )
     where = f" from `{campaign['scenario']}`" if campaign["scenario"] else ""
+    fixed = campaign.get("scenario_fixed") or []
     lines = [
         f"# Campaign: {campaign['runs']} runs, seed {campaign['seed']}{where}",
         "",
@@ -243,13 +372,42 @@ def write_report(campaign: Mapping[str, Any], out: Path) -> Path:
         "|---|---|",
         *(f"| {k} | {v} |" for k, v in summary_rows(campaign)),
         "",
+        "Outcome classes: "
+        + "; ".join(f"**{k.replace('_', ' ')}**: {w}" for k, w in OUTCOME_CLASSES.items())
+        + ". No release, by cause: "
+        + "; ".join(f"**{k.replace('_', ' ')}**: {w}" for k, w in NO_RELEASE_CAUSES.items())
+        + ".",
+        "",
+        "## What was drawn",
+        "",
+        "Each run drew these values uniformly within the `[campaign]` ranges of "
+        f"`{campaign['config']}`"
+        + (
+            "; the base scenario's own values win over the draw: "
+            + ", ".join(f"`{k}`" for k in fixed)
+            + " (held at the scenario's value in every run)."
+            if fixed
+            else "; the base scenario sets none of them."
+        ),
+        "",
+        *drawn_lines(campaign),
+        "",
+    ]
+    warnings = campaign.get("config_warnings") or []
+    if warnings:
+        lines += ["## Configuration warnings", "", *(f"- {w}" for w in warnings), ""]
+    lines += [
         "![miss distance histogram](miss_hist.png)",
+        "",
+        "![swing while tracking histogram](track_swing_hist.png)",
         "",
         "![max swing histogram](swing_hist.png)",
         "",
         "## Worst runs",
         "",
-        "Each run's world is its scenario file; the command re-flies it alone. "
+        "Unsafe releases first, then runs that raised, missed releases, runs without a release "
+        "(by cause), then the largest misses. Each run's world is its scenario file; the command "
+        "re-flies it alone. "
         + (
             "Its flight log opens with `uavdrop plot LOG` and `uavdrop replay LOG`."
             if campaign.get("logs")

@@ -63,6 +63,9 @@ class Metrics:
 
     max_load_angle_rad: float = 0.0
     """largest cable angle from the vertical while the load hung taut in the air [rad]"""
+    track_max_load_angle_rad: float | None = None
+    """the same, over the track phase before the release (the paper's swing while tracking;
+    the release phase counts until the load is free) [rad]; None: never tracked"""
     tracking_sq_sum_m2: float = 0.0
     tracking_samples: int = 0
     target_speed_max_mps: float = 0.0
@@ -298,11 +301,15 @@ class SimSession:
         world, m = self.world, self.metrics
         cable_m = self.cfg.load.cable_length_m
         while True:
+            tracking = state.phase in (Phase.TRACK, Phase.RELEASE) and not world.released
+            if tracking and m.track_max_load_angle_rad is None:
+                m.track_max_load_angle_rad = 0.0
             if not world.released and world.tension_n > 0 and world.p_I[2] > cable_m + 0.5:
                 n_I = world.n_I
-                m.max_load_angle_rad = max(
-                    m.max_load_angle_rad, math.acos(min(1.0, -float(n_I[2])))
-                )
+                angle = math.acos(min(1.0, -float(n_I[2])))
+                m.max_load_angle_rad = max(m.max_load_angle_rad, angle)
+                if tracking and m.track_max_load_angle_rad is not None:
+                    m.track_max_load_angle_rad = max(m.track_max_load_angle_rad, angle)
             if state.phase == Phase.TRACK:
                 d = world.p_L_I[:2] - world.target.p_I[:2]
                 m.tracking_sq_sum_m2 += float(d @ d)
@@ -333,6 +340,9 @@ class SimSession:
             if crossing is None
             else summary_xy(crossing.box_centre_I),
             "max_load_angle_deg": round(math.degrees(m.max_load_angle_rad), 3),
+            "track_max_load_angle_deg": None
+            if m.track_max_load_angle_rad is None
+            else round(math.degrees(m.track_max_load_angle_rad), 3),
             "tracking_rms_m": (
                 round(math.sqrt(m.tracking_sq_sum_m2 / m.tracking_samples), 4)
                 if m.tracking_samples

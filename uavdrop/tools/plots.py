@@ -202,6 +202,19 @@ def _release_message(log: FlightLog) -> dict[str, Any] | None:
     return best
 
 
+def release_axes(
+    points: Arr, centre: Arr, d_m: float | None
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The x and y limits of ``release.png``: a square about ``centre`` (the predicted target)
+    of at least 2.5 d either side, widened to hold every point of ``points`` (N, 2) with a
+    margin of a fifth of the span, so a far touchdown is always drawn."""
+    half = 2.5 * (d_m or 0.5)
+    reach = float(np.max(np.abs(points - centre))) if len(points) else 0.0
+    half = max(half, 1.2 * reach)
+    cx, cy = float(centre[0]), float(centre[1])
+    return (cx - half, cx + half), (cy - half, cy + half)
+
+
 def plot_release(f: _Flight, out: Path) -> Path | None:
     """Fig. 5a: predicted landing point against the predicted target at t_h, circle of radius d."""
     check = _release_message(f.log)
@@ -231,6 +244,7 @@ def plot_release(f: _Flight, out: Path) -> Path | None:
         ax.plot(path[:, 0], path[:, 1], color=TARGET_COLOUR, lw=1, label="predicted target path")
     ax.plot(*p_T[:2], "o", color=TARGET_COLOUR, label="target p_T(t_h), predicted")
     ax.plot(*p_land[:2], "x", color=LOAD_COLOUR, ms=10, mew=2, label="load p_L(t_h), predicted")
+    shown = [p_T[:2], p_land[:2]]  # the axes span these (and the circle) whatever the miss
     landing = f.log.get(topics.TRUTH_LANDING)
     if landing is not None:
         touch = landing.messages[0]
@@ -238,10 +252,11 @@ def plot_release(f: _Flight, out: Path) -> Path | None:
         p_touch = np.asarray(touch["p_I"], dtype=float)
         ax.plot(*p_touch[:2], "*", color="k", ms=12, label="touchdown (truth)")
         ax.plot(*box[:2], "s", mfc="none", color="k", label="box centre at touchdown (truth)")
+        shown += [p_touch[:2], box[:2]]
     ax.set_aspect("equal", adjustable="box")
-    margin = 2.5 * (f.d_m or 0.5)
-    ax.set_xlim(p_T[0] - margin, p_T[0] + margin)
-    ax.set_ylim(p_T[1] - margin, p_T[1] + margin)
+    (x0, x1), (y0, y1) = release_axes(np.array(shown), p_T[:2], f.d_m)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
     ax.set_xlabel("x in I [m]")
     ax.set_ylabel("y in I [m]")
     when = float(check["t"]) - f.t0
