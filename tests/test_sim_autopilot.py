@@ -20,9 +20,9 @@ from uavdrop.sim.airframe import G, PointMassAirframe
 from uavdrop.sim.autopilot import Guidance, SimAutopilot
 
 DT = 1.0 / 400.0
-# ArduCopter SITL step responses (shared/notes/ardupilot-and-px4.md), not the config's values.
-SITL_TAU_TILT_S, SITL_DELAY_TILT_S = 0.145, 0.045
-SITL_TAU_CLIMB_S, SITL_DELAY_CLIMB_S = 0.35, 0.35
+SITL_T63_CLIMB_S = 0.80
+"""ArduCopter SITL: 63 % of a +1 m/s climb-rate step after 0.80 s (tests/data/sitl/ardupilot/
+climb_steps.csv, step at 0.52 s, 0.632 m/s crossed at 1.32 s), not the config's values"""
 
 
 class Recorder:
@@ -238,7 +238,10 @@ def test_takeoff_climbs_to_the_height_at_most_wpnav_speed_up(cfg: Config) -> Non
     assert np.hypot(*sim.airframe.p_I[:2]) < 0.01
 
 
-def test_roll_step_is_a_lag_after_dead_time(cfg: Config) -> None:
+def test_unshaped_roll_step_is_a_lag_after_dead_time() -> None:
+    """ATC_RATE_FF_ENAB off: the target jumps, so the roll is the vehicle's first-order lag."""
+    ap = {"ekf_ready_s": 0.5, "rate_ff_enab": False, "tau_tilt_s": 0.145, "delay_tilt_s": 0.045}
+    cfg = load_config(overrides={"sim": {"autopilot": ap, "physics_hz": 400.0}})
     sim, gcs, _ = airborne(cfg)
     yaw = sim.rpy[2]
     run_for(sim, 0.5, lambda: gcs.attitude(0.0, 0.0, yaw, 0.5))
@@ -251,7 +254,7 @@ def test_roll_step_is_a_lag_after_dead_time(cfg: Config) -> None:
         sim.step(DT)
         t.append(sim.time_s - t_step)
         roll.append(sim.rpy[0])
-    tau, delay = SITL_TAU_TILT_S, SITL_DELAY_TILT_S
+    tau, delay = cfg.sim.autopilot.tau_tilt_s, cfg.sim.autopilot.delay_tilt_s
     expected = step * (1.0 - np.exp(-np.clip(np.array(t) - delay, 0.0, None) / tau))
     assert np.max(np.abs(np.array(roll) - expected)) < math.radians(0.2)
     assert roll[-1] == pytest.approx(step, abs=math.radians(0.1))
@@ -271,8 +274,12 @@ def test_yaw_zero_ned_turns_north_at_a_bounded_rate(cfg: Config) -> None:
         sim.step(DT)
         yaws.append(sim.rpy[2])
     assert yaws[-1] == pytest.approx(math.pi / 2, abs=1e-3)
-    rate_max = math.radians(cfg.sim.autopilot.yaw_rate_max_dps)
-    assert np.max(np.abs(np.diff(yaws))) / DT <= rate_max * (1 + 1e-9)
+    # The target turns at most ATC_RATE_Y_MAX; the yaw follows it through a second-order lag,
+    # whose rate overshoots the target's by at most its step overshoot exp(-zeta pi/sqrt(1-z^2)).
+    ap = cfg.sim.autopilot
+    overshoot = math.exp(-ap.yaw_zeta * math.pi / math.sqrt(1.0 - ap.yaw_zeta**2))
+    rate_max = math.radians(ap.yaw_rate_max_dps)
+    assert np.max(np.abs(np.diff(yaws))) / DT <= rate_max * (1 + overshoot)
 
 
 @pytest.mark.parametrize("load_kg", [0.0, 0.5], ids=["alone", "with-load-weight"])
@@ -291,7 +298,7 @@ def test_climb_rate_step_follows_with_lag(cfg: Config, load_kg: float) -> None:
         sim.step(DT)
         vz.append(sim.airframe.v_I[2])
     t63 = np.argmax(np.array(vz) >= 0.632) * DT
-    assert t63 == pytest.approx(SITL_DELAY_CLIMB_S + SITL_TAU_CLIMB_S, abs=0.1)
+    assert t63 == pytest.approx(SITL_T63_CLIMB_S, abs=0.1)
     assert vz[-1] == pytest.approx(1.0, abs=0.03)
     assert 1.02 < max(vz) < 1.12  # a little overshoot: SITL showed 7 %
 
@@ -301,7 +308,8 @@ def test_climb_rate_step_follows_with_lag(cfg: Config, load_kg: float) -> None:
 )
 def test_thrust_is_read_as_a_climb_rate(cfg: Config, thrust: float) -> None:
     sim, gcs, _ = airborne(cfg, height=5.0)
-    run_for(sim, 3.0, lambda: gcs.attitude(0.0, 0.0, sim.rpy[2], thrust))
+    # 2 m/s at WPNAV_ACCEL_Z = 1 m/s^2 takes over 2 s, plus the jerk-limited ends
+    run_for(sim, 4.0, lambda: gcs.attitude(0.0, 0.0, sim.rpy[2], thrust))
     v = cfg.vehicle
     speed = v.wpnav_speed_up_mps if thrust > 0.5 else v.wpnav_speed_dn_mps
     assert sim.airframe.v_I[2] == pytest.approx((thrust - 0.5) * 2 * speed, abs=0.01)
@@ -341,6 +349,9 @@ def test_bad_setpoint_is_dropped_and_vehicle_holds(cfg: Config, mask: int, q_sca
     run_for(sim, 1.5, lambda: gcs.attitude(math.radians(-10.0), 0.0, yaw, 0.7, mask, q_scale))
     assert sim.rejected_setpoints == 75
     assert abs(sim.rpy[0]) < math.radians(0.1)
+    # The climb stops at WPNAV_ACCEL_Z with PSC_JERK_Z and undershoots, as SITL's did (-0.1 m/s
+    # 1.5 s after a 1 m/s climb stopped, -0.04 m/s after 2.5 s: climb_steps.csv).
+    run_for(sim, 1.0)
     assert abs(sim.airframe.v_I[2]) < 0.05
     assert sim.rpy[2] == pytest.approx(yaw, abs=1e-3)
 

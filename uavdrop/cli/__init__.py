@@ -146,6 +146,11 @@ def _parser() -> argparse.ArgumentParser:
     bench_pred.add_argument("--drives", type=int, default=60, help="random drives of 40 s")
     bench_pred.add_argument("--seed", type=int, default=0, help="seed of the drives and noise")
     bench_pred.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
+    bench_ap = bench_sub.add_parser(
+        "autopilot", help="emulators' and the NMPC model's fit to the recorded SITL traces"
+    )
+    bench_ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    bench_ap.add_argument("--config", type=Path, help="config.toml (default: ./config.toml)")
     bench_fuzz = bench_sub.add_parser(
         "fuzz", help="fuzz the Arduino line parser and the MAVLink intake (hypothesis)"
     )
@@ -276,6 +281,10 @@ def _bench(args: argparse.Namespace) -> int:
 
         print_sim(bench_sim(args.scenario, args.seed), args.json)
         return EXIT_OK
+    if args.bench_command == "autopilot":
+        from uavdrop.lab.autopilot_bench import main as bench_autopilot_main
+
+        return bench_autopilot_main(as_json=args.json, config_path=args.config)
     if args.bench_command == "durability":
         from uavdrop.lab.durability import main as durability_main
 

@@ -25,6 +25,8 @@ from uavdrop.config.sim import (
     SimAutopilotConfig,
     SimCameraConfig,
     SimConfig,
+    SimPx4Config,
+    SimSitlConfig,
     SimTargetConfig,
     SimWindConfig,
 )
@@ -50,6 +52,7 @@ __all__ = [
     "SimAutopilotConfig",
     "SimCameraConfig",
     "SimConfig",
+    "SimPx4Config",
     "SimSitlConfig",
     "SimTargetConfig",
     "SimWindConfig",

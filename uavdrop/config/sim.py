@@ -51,27 +51,90 @@ class CampaignConfig:
     )
 
 
-
 @dataclass(frozen=True)
 class SimAutopilotConfig:
-    """The simulated ArduPilot's true inner loops (measured on ArduCopter SITL), not the model's."""
+    """The emulated ArduCopter's true inner loops (AC_AttitudeControl's input shaping, fitted to
+    ArduCopter SITL's recordings in ``tests/data/sitl/ardupilot``), not the controller's model."""
 
-    tau_tilt_s: float = spec("roll/pitch first-order time constant [s]", gt=0, le=2)
-    delay_tilt_s: float = spec("roll/pitch dead time [s]", ge=0, le=1)
-    tau_climb_s: float = spec("climb-rate time constant [s]", gt=0, le=5)
-    delay_climb_s: float = spec("climb-rate dead time [s]", ge=0, le=2)
-    yaw_rate_max_dps: float = spec("largest yaw rate while turning to a yaw setpoint [deg/s]", gt=0)
+    loop_rate_hz: float = spec(
+        "SCHED_LOOP_RATE: rate of the attitude and climb shaping, sub-stepped within physics [Hz]",
+        gt=0,
+        le=2000,
+    )
+    rate_ff_enab: bool = spec(
+        "ATC_RATE_FF_ENAB: shape the attitude target (false: it jumps to the setpoint)"
+    )
+    input_tc_s: float = spec(
+        "ATC_INPUT_TC: time constant of the shaped attitude target [s]", gt=0, le=1
+    )
+    accel_r_max_dps2: float = spec(
+        "ATC_ACCEL_R_MAX: largest roll acceleration of the target, 0 = unlimited [deg/s^2]", ge=0
+    )
+    accel_p_max_dps2: float = spec(
+        "ATC_ACCEL_P_MAX: largest pitch acceleration of the target, 0 = unlimited [deg/s^2]", ge=0
+    )
+    accel_y_max_dps2: float = spec(
+        "ATC_ACCEL_Y_MAX: largest yaw acceleration of the target, 0 = unlimited [deg/s^2]", ge=0
+    )
+    rate_rp_max_dps: float = spec(
+        "ATC_RATE_R_MAX and ATC_RATE_P_MAX: largest roll/pitch target rate, 0 = none [deg/s]", ge=0
+    )
+    yaw_rate_max_dps: float = spec(
+        "ATC_RATE_Y_MAX: largest yaw target rate, 0 = none [deg/s]", ge=0
+    )
+    tau_tilt_s: float = spec(
+        "roll/pitch first-order lag of the vehicle behind the shaped target [s]", gt=0, le=2
+    )
+    delay_tilt_s: float = spec("attitude setpoint dead time before the shaping [s]", ge=0, le=1)
+    yaw_wn_rps: float = spec(
+        "natural frequency of the yaw's second-order lag behind its target [rad/s]", gt=0, le=100
+    )
+    yaw_zeta: float = spec("damping of that yaw lag [-]", gt=0, le=2)
+    accel_z_mps2: float = spec(
+        "WPNAV_ACCEL_Z: climb-rate reference acceleration limit, 0 = unshaped [m/s^2]", ge=0
+    )
+    jerk_z_mps3: float = spec("PSC_JERK_Z: climb-rate reference jerk limit [m/s^3]", ge=0)
+    pos_z_p: float = spec("PSC_POSZ_P: height error to climb rate [1/s]", ge=0, le=10)
+    vel_z_p: float = spec(
+        "climb-rate error to vertical acceleration (effective) [1/s]", gt=0, le=50
+    )
+    thrust_tau_s: float = spec("lag of the thrust behind its command [s]", gt=0, le=1)
+    delay_climb_s: float = spec("climb-rate setpoint dead time before the shaping [s]", ge=0, le=2)
     guid_timeout_s: float = spec(
         "GUID_TIMEOUT: setpoint silence before the vehicle levels [s]", ge=0.1, le=5
     )
-    level_tau_s: float = spec("time constant of levelling after GUID_TIMEOUT [s]", gt=0, le=2)
-    ekf_ready_s: float = spec("time after start before a position estimate exists [s]", ge=0)
+    boot_s: float = spec(
+        "boot time: until then system_status BOOT, and a mode set then reverts to STABILIZE [s]",
+        ge=0,
+        le=60,
+    )
+    ekf_ready_s: float = spec(
+        "time after start before a position estimate exists and arming works (SITL: ~42) [s]", ge=0
+    )
     land_speed_mps: float = spec("LAND descent speed [m/s]", gt=0)
     angle_max_deg: float = spec("ANGLE_MAX: largest lean angle it flies [deg]", gt=0, le=80)
     thrust_to_weight: float = spec(
         "largest thrust over the vehicle's weight (without the load) [-]", gt=1, le=5
     )
 
+
+@dataclass(frozen=True)
+class SimPx4Config:
+    """The emulated PX4's true inner loops (mc_att_control, fitted to PX4 SITL SIH's recordings
+    in ``tests/data/sitl/px4``) and its quirks; the rest is ``[sim.autopilot]``'s."""
+
+    roll_p: float = spec("MC_ROLL_P and MC_PITCH_P: angle error to rate (effective) [1/s]", gt=0)
+    rate_max_dps: float = spec("MC_ROLLRATE_MAX and MC_PITCHRATE_MAX [deg/s]", gt=0, le=2000)
+    tau_rate_s: float = spec("roll/pitch rate loop's first-order lag [s]", gt=0, le=1)
+    yaw_p: float = spec("MC_YAW_P: yaw error to yaw rate (effective) [1/s]", gt=0)
+    yaw_rate_max_dps: float = spec("MC_YAWRATE_MAX [deg/s]", gt=0, le=2000)
+    tau_yaw_rate_s: float = spec("yaw rate loop's first-order lag [s]", gt=0, le=2)
+    delay_s: float = spec("offboard setpoint dead time (attitude and thrust) [s]", ge=0, le=1)
+    ground_z_m: float = spec(
+        "LOCAL_POSITION_NED z on the ground at boot (SITL: -0.26 to -0.56, down positive) [m]",
+        ge=-5,
+        le=5,
+    )
 
 
 @dataclass(frozen=True)
@@ -84,7 +147,6 @@ class SimWindConfig:
     )
     gust_time_constant_s: float = spec("gust correlation time constant [s]", gt=0, le=120)
     seed: int = spec("seed of the gust process [-]", ge=0)
-
 
 
 @dataclass(frozen=True)
@@ -111,7 +173,6 @@ class SimTargetConfig:
     seed: int = spec("seed of the random drive [-]", ge=0)
 
 
-
 @dataclass(frozen=True)
 class SimCameraConfig:
     """How the simulated camera forms its images: noise, exposure, blur, drops, what it sees."""
@@ -131,7 +192,6 @@ class SimCameraConfig:
         "colour of the box on the target, blue green red [0-255]", ge=0, le=255
     )
     seed: int = spec("seed of the ground texture, noise, exposure and drops [-]", ge=0)
-
 
 
 @dataclass(frozen=True)
@@ -177,7 +237,8 @@ class SimConfig:
     fast_perception_ms: float = spec(
         "in fast mode, virtual time charged per frame for perception [ms]", ge=0, le=500
     )
-    autopilot: SimAutopilotConfig = spec("simulated autopilot")
+    autopilot: SimAutopilotConfig = spec("simulated autopilot (ArduCopter)")
+    px4: SimPx4Config = spec("simulated PX4's differences")
     wind: SimWindConfig = spec("simulated wind")
     target: SimTargetConfig = spec("simulated ground target's motion")
     camera: SimCameraConfig = spec("simulated camera's image formation")

@@ -6,14 +6,16 @@ SITL (``shared/notes/ardupilot-and-px4.md``), for the messages the application u
 
 - SET_ATTITUDE_TARGET (GUIDED, GUIDED_NOGPS): type_mask with all or none of the body-rate bits,
   attitude and thrust used, a unit quaternion (within 1e-3), thrust read as a climb rate (0.5
-  holds; (t - 0.5) 2 WPNAV_SPEED_UP above, (t - 0.5) 2 WPNAV_SPEED_DN below). Roll and pitch
-  follow like a first-order lag (``tau_tilt_s``) after ``delay_tilt_s``; yaw turns to the
-  setpoint at most ``yaw_rate_max_dps``; the climb rate follows a lightly underdamped second
-  order (63 % at ``tau_climb_s``, 7 % overshoot, as measured) after
-  ``delay_climb_s``, flown by a vertical-speed loop with a hover-thrust integrator (so a load's
-  weight is learnt). Anything else is dropped and the vehicle levels with zero climb, as after
-  GUID_TIMEOUT without setpoints (level within ``level_tau_s``, yaw kept, drifting, still
-  GUIDED and armed).
+  holds; (t - 0.5) 2 WPNAV_SPEED_UP above, (t - 0.5) 2 WPNAV_SPEED_DN below). After
+  ``delay_tilt_s`` the attitude is shaped as AC_AttitudeControl does (ATC_INPUT_TC,
+  ATC_ACCEL_x_MAX, ATC_RATE_x_MAX at SCHED_LOOP_RATE) and the vehicle follows the shaped target
+  (:class:`~uavdrop.sim.attitude_loops.ArduAttitude`); after ``delay_climb_s`` the climb rate
+  is shaped by WPNAV_ACCEL_Z and PSC_JERK_Z and flown by a vertical-speed loop with a
+  hover-thrust integrator, so a load's weight is learnt
+  (:class:`~uavdrop.sim.attitude_loops.ArduClimb`). Fitted to ArduCopter SITL's recordings
+  (``tests/data/sitl/ardupilot``, ``uavdrop bench autopilot``). Anything else is dropped and
+  the vehicle levels with zero climb, as after GUID_TIMEOUT without setpoints (levelling
+  through the same shaping, yaw kept, drifting, still GUIDED and armed).
 - COMMAND_LONG: DO_SET_MODE (STABILIZE, GUIDED, GUIDED_NOGPS, LOITER, RTL, LAND), arming (needs
   GUIDED, GUIDED_NOGPS or LOITER and the position estimate that exists ``ekf_ready_s`` after
   start; else DENIED with a STATUSTEXT), NAV_TAKEOFF (climb at up to WPNAV_SPEED_UP, holding
@@ -60,9 +62,9 @@ from uavdrop.model.frames import (
     euler_from_quaternion,
     euler_ned_to_enu,
     euler_to_matrix,
-    wrap_pi,
 )
 from uavdrop.sim.airframe import Airframe, G, PointMassAirframe
+from uavdrop.sim.attitude_loops import ArduAttitude, ArduClimb, Px4Attitude
 from uavdrop.state import Vec
 
 log = structlog.get_logger(__name__)
@@ -93,17 +95,7 @@ LANDED_SPEED_MPS = 0.1
 BATTERY_V = 16.8
 """reported battery voltage: a full 4S pack, not drained [V]"""
 
-CLIMB_ZETA = 0.65
-"""damping of the climb-rate reference: 7 % overshoot, as SITL's +1 m/s step showed"""
-CLIMB_T63_WN = 1.6894
-"""63 % rise time of that second-order step times its natural frequency [-]: wn = this / tau"""
-
-# Vertical-speed loop (a = vdot_ref + KP (v_ref - v) + hover integrator) and the position
-# controller of the position-holding modes; design values of this simulation, not ArduPilot's.
-KP_CLIMB = 8.0
-"""[1/s]"""
-KI_CLIMB = 16.0
-"""[1/s^2]"""
+# The position controller of the position-holding modes; design values of this simulation.
 KP_POS = 1.0
 """position error to velocity [1/s]"""
 KP_VEL = 2.0
@@ -188,17 +180,14 @@ class SimAutopilot:
         self._mode = "STABILIZE"
         self._armed = False
         self._guidance = Guidance.IDLE
-        self._rpy = [0.0, 0.0, yaw0_rad]
-        self._rpy_dot = (0.0, 0.0, 0.0)
+        self._loop = self._attitude_loop()
+        self._loop.reset((0.0, 0.0, yaw0_rad))
         self._angle_max = math.radians(self.ap.angle_max_deg)
-        self._yaw_rate_max = math.radians(self.ap.yaw_rate_max_dps)
-        self._alphas: dict[tuple[float, float], float] = {}  # (dt, tau) -> 1 - exp(-dt/tau)
         self._yaw_hold = yaw0_rad
         self._p_target: Vec = np.zeros(3)
         self._setpoints: collections.deque[_Attitude] = collections.deque()
-        self._v_ref = 0.0
-        self._a_ref = 0.0
-        self._hover = G
+        self._climb = ArduClimb(self.ap)
+        self._climb.reset(0.0, 0.0, G)
         self._thrust = 0.0
         self._intervals = dict(DEFAULT_INTERVALS_S)
         self._due = dict.fromkeys(self._intervals, 0.0)
@@ -229,7 +218,7 @@ class SimAutopilot:
     @property
     def rpy(self) -> tuple[float, float, float]:
         """True roll, pitch, yaw, ENU/FLU Z-Y-X [rad]."""
-        return float(self._rpy[0]), float(self._rpy[1]), float(self._rpy[2])
+        return self._loop.rpy
 
     @property
     def R_I_B(self) -> Vec:
@@ -315,27 +304,18 @@ class SimAutopilot:
         """Advance the vehicle ``dt`` [s] and send the telemetry that has come due."""
         af = self._airframe
         landed = self.landed
-        roll_c, pitch_c, yaw_c, climb_c, tau = self._command(landed)
+        roll_c, pitch_c, yaw_c, climb_c = self._command(landed)
         fly = self._armed and not (landed and climb_c <= 0.0)
         if not fly:
             roll_c, pitch_c, climb_c = 0.0, 0.0, 0.0
         lim = self._angle_max
         roll_c, pitch_c = _clamp(roll_c, -lim, lim), _clamp(pitch_c, -lim, lim)
-        alpha = self._alphas.get((dt, tau))
-        if alpha is None:
-            alpha = self._alphas[dt, tau] = 1.0 - math.exp(-dt / tau)
-        roll0, pitch0, yaw0 = self._rpy
-        roll = roll0 + (roll_c - roll0) * alpha
-        pitch = pitch0 + (pitch_c - pitch0) * alpha
-        yaw_max = self._yaw_rate_max
-        yaw_rate = _clamp(wrap_pi(yaw_c - yaw0) / self.ap.tau_tilt_s, -yaw_max, yaw_max)
-        yaw = wrap_pi(yaw0 + yaw_rate * dt)
-        self._rpy = [roll, pitch, yaw]
-        self._rpy_dot = ((roll - roll0) / dt, (pitch - pitch0) / dt, yaw_rate)
-        R_I_B = euler_to_matrix(roll, pitch, yaw)
-        self._thrust = self._vertical(dt, climb_c, R_I_B) if fly else 0.0
-        if not fly:
-            self._v_ref = self._a_ref = 0.0
+        R_I_B = euler_to_matrix(*self._loop.step((roll_c, pitch_c, yaw_c), dt))
+        if fly:
+            self._thrust = self._vertical(dt, climb_c, R_I_B)
+        else:
+            self._thrust = 0.0
+            self._climb.reset(float(af.p_I[2]), 0.0, self._climb.hover)
         af.step(dt, R_I_B, self._thrust)
         self._t += dt
         if self._armed and self._guidance is Guidance.LAND and self.landed:
@@ -344,10 +324,13 @@ class SimAutopilot:
 
     # ------------------------------------------------------------- guidance
 
-    def _command(self, landed: bool) -> tuple[float, float, float, float, float]:
-        """Roll, pitch, yaw [rad, ENU/FLU], climb [m/s] commands and the tilt time constant [s]."""
+    def _attitude_loop(self) -> ArduAttitude | Px4Attitude:
+        """The attitude loop this autopilot flies."""
+        return ArduAttitude(self.ap)
+
+    def _command(self, landed: bool) -> tuple[float, float, float, float]:
+        """Roll, pitch, yaw [rad, ENU/FLU] and climb [m/s] commands."""
         af = self._airframe
-        tau = self.ap.tau_tilt_s
         g = self._guidance
         if g is Guidance.ATTITUDE and self._t - self._setpoints[-1].t > self.ap.guid_timeout_s:
             log.info("sim autopilot: GUID_TIMEOUT, levelling")
@@ -356,24 +339,22 @@ class SimAutopilot:
         if g is Guidance.ATTITUDE:
             tilt = self._delayed(self.ap.delay_tilt_s)
             climb = self._delayed(self.ap.delay_climb_s).climb
-            return tilt.roll, tilt.pitch, tilt.yaw, climb, tau
-        if g is Guidance.LEVEL:
-            return 0.0, 0.0, self._yaw_hold, 0.0, self.ap.level_tau_s
-        if g is Guidance.IDLE:
-            return 0.0, 0.0, self._yaw_hold, 0.0, tau
+            return tilt.roll, tilt.pitch, tilt.yaw, climb
+        if g in (Guidance.LEVEL, Guidance.IDLE):
+            return 0.0, 0.0, self._yaw_hold, 0.0
         px, py, pz = af.p_I.tolist()
         tx, ty, tz = self._p_target.tolist()
         if g is Guidance.RETURN and math.hypot(px - tx, py - ty) < RTL_ARRIVED_M:
             self._guidance = g = Guidance.LAND
         roll, pitch = self._tilt_towards(self._p_target)
         if g is Guidance.LAND:
-            return roll, pitch, self._yaw_hold, -self.ap.land_speed_mps, tau
+            return roll, pitch, self._yaw_hold, -self.ap.land_speed_mps
         climb = _clamp(
             _sqrt_controller(tz - pz, KP_ALT, WPNAV_ACCEL_Z_MPS2),
             -self.cfg.vehicle.wpnav_speed_dn_mps,
             self.cfg.vehicle.wpnav_speed_up_mps,
         )
-        return roll, pitch, self._yaw_hold, climb, tau
+        return roll, pitch, self._yaw_hold, climb
 
     def _delayed(self, delay_s: float) -> _Attitude:
         """The newest setpoint that arrived at least ``delay_s`` ago."""
@@ -397,7 +378,7 @@ class SimAutopilot:
             vx_des *= WPNAV_SPEED_MPS / speed
             vy_des *= WPNAV_SPEED_MPS / speed
         ax, ay = KP_VEL * (vx_des - vx), KP_VEL * (vy_des - vy)
-        c, s = math.cos(self._rpy[2]), math.sin(self._rpy[2])
+        c, s = math.cos(self.rpy[2]), math.sin(self.rpy[2])
         a_fwd = c * ax + s * ay
         a_left = -s * ax + c * ay
         pitch = math.atan2(a_fwd, G)
@@ -406,30 +387,24 @@ class SimAutopilot:
 
     def _vertical(self, dt: float, climb_c: float, R_I_B: Vec) -> float:
         """Thrust per mass [m/s^2] from the vertical-speed loop following ``climb_c`` [m/s]."""
-        wn = CLIMB_T63_WN / self.ap.tau_climb_s
-        self._a_ref += (
-            wn * wn * (climb_c - self._v_ref) - 2.0 * CLIMB_ZETA * wn * self._a_ref
-        ) * dt
-        self._v_ref += self._a_ref * dt
-        err = self._v_ref - float(self._airframe.v_I[2])
-        f_max = self.ap.thrust_to_weight * G
-        self._hover = _clamp(self._hover + KI_CLIMB * err * dt, 0.3 * G, f_max)
+        af = self._airframe
+        thrust = self._climb.step(climb_c, float(af.p_I[2]), float(af.v_I[2]), dt)
         tilt_cos = max(float(R_I_B[2, 2]), 0.5)
-        return _clamp((self._hover + self._a_ref + KP_CLIMB * err) / tilt_cos, 0.0, f_max)
+        return _clamp(thrust / tilt_cos, 0.0, self.ap.thrust_to_weight * G)
 
     def _level(self) -> None:
         self._guidance = Guidance.LEVEL
-        self._yaw_hold = float(self._rpy[2])
+        self._yaw_hold = self.rpy[2]
 
     def _hold_here(self) -> None:
         self._guidance = Guidance.POSITION
         self._p_target = np.array(self._airframe.p_I, dtype=float)
-        self._yaw_hold = float(self._rpy[2])
+        self._yaw_hold = self.rpy[2]
 
     def _disarm(self, why: str) -> None:
         self._armed = False
         self._guidance = Guidance.IDLE
-        self._yaw_hold = float(self._rpy[2])
+        self._yaw_hold = self.rpy[2]
         log.info("sim autopilot: disarmed", why=why)
         self._statustext(mavlink2.MAV_SEVERITY_INFO, "Disarming motors")
 
@@ -494,7 +469,9 @@ class SimAutopilot:
         if self._guidance is not Guidance.ATTITUDE:
             # What it flew until now, as the setpoint still inside the dead time.
             self._setpoints.clear()
-            self._setpoints.append(_Attitude(-math.inf, *self.rpy[:2], self._yaw_hold, self._v_ref))
+            self._setpoints.append(
+                _Attitude(-math.inf, *self.rpy[:2], self._yaw_hold, self._climb.velocity_ref)
+            )
             self._guidance = Guidance.ATTITUDE
         self._setpoints.append(_Attitude(t_rx, roll, pitch, yaw, climb))
         horizon = t_rx - max(self.ap.delay_tilt_s, self.ap.delay_climb_s)
@@ -602,7 +579,7 @@ class SimAutopilot:
             self._hold_here()
         else:
             self._guidance = Guidance.IDLE
-            self._yaw_hold = float(self._rpy[2])
+            self._yaw_hold = self.rpy[2]
         log.info("sim autopilot: mode", mode=name)
         return ACCEPTED
 
@@ -616,8 +593,8 @@ class SimAutopilot:
             self._statustext(mavlink2.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
             return DENIED
         self._armed = True
-        self._hover = G
-        self._yaw_hold = float(self._rpy[2])
+        self._climb.reset(float(self._airframe.p_I[2]), 0.0, G)
+        self._yaw_hold = self.rpy[2]
         log.info("sim autopilot: armed", mode=self._mode)
         return ACCEPTED
 
@@ -676,7 +653,8 @@ class SimAutopilot:
         af = self._airframe
         ms = int(self._t * 1000.0 + 1e-6) % (1 << 32)
         # Euler rates in NED/FRD: roll keeps its sign, pitch and yaw flip (small-tilt rates).
-        rates = (self._rpy_dot[0], -self._rpy_dot[1], -self._rpy_dot[2])
+        roll_rate, pitch_rate, yaw_rate = self._loop.rates
+        rates = (roll_rate, -pitch_rate, -yaw_rate)
         if msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
             return self._mav.attitude_encode(ms, *euler_enu_to_ned(*self.rpy), *rates)
         if msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:

@@ -11,8 +11,10 @@ intervals, gripper, signing) with PX4's behaviour where it differs from ArduPilo
   > 2 Hz (no gap over :data:`SIGNAL_GAP_S`) for more than :data:`SIGNAL_MIN_S`, else
   TEMPORARILY_REJECTED; AUTO.LOITER (hold position), AUTO.LAND, AUTO.RTL. NAV_LAND lands.
   Arming in OFFBOARD, AUTO.LOITER or POSCTL once the position estimate exists.
-- In OFFBOARD roll, pitch and yaw follow the setpoint as the ArduPilot simulation does (first
-  order, ``tau_tilt_s``, after ``delay_tilt_s``) and the thrust acts directly: specific thrust
+- Roll, pitch and yaw follow PX4's attitude loop (:class:`~uavdrop.sim.attitude_loops.Px4Attitude`,
+  ``[sim.px4]``: a P controller with MC_xRATE_MAX behind the rate loop's lag, fitted to PX4
+  SITL's recordings in ``tests/data/sitl/px4``). In OFFBOARD the setpoint reaches it after
+  ``[sim.px4] delay_s`` and the thrust acts directly (after the same delay): specific thrust
   F = thrust * thrust_to_weight * g, so the vehicle alone hovers at thrust 1 / thrust_to_weight
   (:attr:`SimPx4.hover_thrust`). Setpoints silent for ``com_of_loss_t_s`` (COM_OF_LOSS_T) switch
   it to AUTO.LOITER, holding position where it is (COM_OBL_RC_ACT = Hold), with a STATUSTEXT.
@@ -33,6 +35,7 @@ from uavdrop.links.px4 import PX4_MODES, Px4Mode
 from uavdrop.links.transport import ByteStream
 from uavdrop.model.frames import euler_from_quaternion, euler_ned_to_enu
 from uavdrop.sim.airframe import Airframe, G
+from uavdrop.sim.attitude_loops import Px4Attitude
 from uavdrop.sim.autopilot import (
     ACCEPTED,
     DENIED,
@@ -130,7 +133,7 @@ class SimPx4(SimAutopilot):
         self._last_setpoint = t_rx
         roll, pitch, yaw = euler_ned_to_enu(*euler_from_quaternion(q))
         self._offboard.append(_Offboard(t_rx, roll, pitch, yaw, thrust))
-        horizon = t_rx - self.ap.delay_tilt_s
+        horizon = t_rx - self.cfg.sim.px4.delay_s
         while len(self._offboard) > 1 and self._offboard[1].t <= horizon:
             self._offboard.popleft()
 
@@ -182,9 +185,9 @@ class SimPx4(SimAutopilot):
     def _hold_or_idle(self) -> None:
         if self._armed and not self.landed:
             self._hold_here()
-            self._v_ref = float(self.airframe.v_I[2])
-            self._a_ref = 0.0
-            self._hover = self._thrust if self._thrust > 0 else G
+            af = self.airframe
+            hover = self._thrust if self._thrust > 0 else G
+            self._climb.reset(float(af.p_I[2]), float(af.v_I[2]), hover)
         else:
             self._guidance = Guidance.IDLE
             self._yaw_hold = self.rpy[2]
@@ -199,7 +202,7 @@ class SimPx4(SimAutopilot):
             self._statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Arming denied: no position")
             return DENIED
         self._armed = True
-        self._hover = G
+        self._climb.reset(float(self.airframe.p_I[2]), 0.0, G)
         self._yaw_hold = self.rpy[2]
         log.info("sim px4: armed", mode=self._mode)
         return ACCEPTED
@@ -207,7 +210,7 @@ class SimPx4(SimAutopilot):
     # ------------------------------------------------------------- flying
 
     def _delayed_offboard(self) -> _Offboard:
-        t_seen = self.time_s - self.ap.delay_tilt_s
+        t_seen = self.time_s - self.cfg.sim.px4.delay_s
         newest = self._offboard[0]
         for sp in self._offboard:
             if sp.t > t_seen:
@@ -215,7 +218,10 @@ class SimPx4(SimAutopilot):
             newest = sp
         return newest
 
-    def _command(self, landed: bool) -> tuple[float, float, float, float, float]:
+    def _attitude_loop(self) -> Px4Attitude:
+        return Px4Attitude(self.cfg.sim.px4)
+
+    def _command(self, landed: bool) -> tuple[float, float, float, float]:
         """In OFFBOARD the setpoint's attitude; the climb slot carries the net vertical
         acceleration its thrust gives [m/s^2], positive when it lifts the vehicle off."""
         if self._mode == "OFFBOARD" and self.time_s - self._last_setpoint > self.com_of_loss_t_s:
@@ -228,7 +234,7 @@ class SimPx4(SimAutopilot):
             return super()._command(landed)
         sp = self._delayed_offboard()
         lift = sp.thrust * self.ap.thrust_to_weight * G - G
-        return sp.roll, sp.pitch, sp.yaw, lift, self.ap.tau_tilt_s
+        return sp.roll, sp.pitch, sp.yaw, lift
 
     def _vertical(self, dt: float, climb_c: float, R_I_B: Vec) -> float:
         if self._mode != "OFFBOARD":
