@@ -116,7 +116,7 @@ def replay(
     interpolation)."""
     t, sp = trace.t, trace.setpoint()
     dt = 1.0 / rate_hz
-    n = int(math.ceil((float(t[-1]) - float(t[0])) / dt)) + 1
+    n = math.ceil((float(t[-1]) - float(t[0])) / dt) + 1
     times = float(t[0]) + dt * np.arange(n + 1)
     held = sp[np.clip(np.searchsorted(t, times[:-1] + 1e-9, side="right") - 1, 0, len(t) - 1)]
     out = np.empty(n + 1)
