@@ -11,11 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from ident_rig import (
-    CLIMB_TOLERANCE,
     DEAD_TIME_TILT,
-    T63_CLIMB,
-    TAU_YAW,
     TRUE_TILT,
+    check_second_order,
+    expected_fit,
     fly_plan,
     noisy,
     quick_config,
@@ -73,36 +72,37 @@ def flown(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_simulated_flight_recovers_the_true_loops(flown: Path) -> None:
-    fits = identify(read_log(flown))
-    for axis in ("roll", "pitch", "yaw"):  # the simulated yaw turns with the tilt's lag
+    log = read_log(flown)
+    fits, data = identify(log), extract_axes(log)
+    for axis in ("roll", "pitch"):  # first order behind an unshaped target: exact truth
         f = fits[axis]
-        tau = TAU_YAW if axis == "yaw" else TRUE_TILT["tau_tilt_s"]
         assert f.k == pytest.approx(1.0, rel=0.05), axis
-        assert f.tau_s == pytest.approx(tau, rel=0.05), axis
+        assert f.tau_s == pytest.approx(TRUE_TILT["tau_tilt_s"], rel=0.05), axis
         assert f.delay_s == pytest.approx(DEAD_TIME_TILT, rel=0.05), axis
         assert f.fit_percent > 95.0
-    # the simulated climb loop is second order (7 % overshoot, as on SITL): a first-order fit
-    # has no exact truth; its gain and lumped lag land near the 63 % time (delay + tau_climb)
-    climb = fits["climb"]
-    assert climb.k == pytest.approx(1.0, rel=0.05)
-    assert climb.tau_lumped_s == pytest.approx(T63_CLIMB, rel=CLIMB_TOLERANCE)
+    # yaw (critically damped) and climb (the vertical-speed loop, 20 % overshoot) are second
+    # order: the truth is the first-order fit of their closed-form responses to the same inputs
+    for axis in ("yaw", "climb"):
+        check_second_order(fits[axis], expected_fit(axis, data[axis]))
+    assert fits["yaw"].fit_percent > 95.0
 
 
 @pytest.mark.parametrize("seed", [7], ids=["seed7"])
 def test_recovery_with_measurement_noise(flown: Path, seed: int) -> None:
-    """IMU-grade noise (0.3 deg, 0.03 m/s): the 5 % still holds on one repeat of the plan."""
+    """IMU-grade noise (0.3 deg, 0.03 m/s): the 5 % still holds on one repeat of the plan, and
+    the residual is the noise added in quadrature to the noiseless fit's model error."""
     rng = np.random.default_rng(seed)
     data = extract_axes(read_log(flown))
     for axis, sigma in (("roll", math.radians(0.3)), ("yaw", math.radians(0.3)), ("climb", 0.03)):
         f = fit_axis(axis, [noisy(d, sigma, rng) for d in data[axis]])
-        assert f.k == pytest.approx(1.0, rel=0.05), axis
-        assert f.rms == pytest.approx(sigma, rel=0.3), axis  # the noise, not model error
-        if axis == "climb":
-            assert f.tau_lumped_s == pytest.approx(T63_CLIMB, rel=CLIMB_TOLERANCE)
-        else:
-            tau = TAU_YAW if axis == "yaw" else TRUE_TILT["tau_tilt_s"]
-            assert f.tau_s == pytest.approx(tau, rel=0.05), axis
+        model_error = fit_axis(axis, data[axis]).rms
+        assert f.rms == pytest.approx(math.hypot(sigma, model_error), rel=0.3), axis
+        if axis == "roll":
+            assert f.k == pytest.approx(1.0, rel=0.05), axis
+            assert f.tau_s == pytest.approx(TRUE_TILT["tau_tilt_s"], rel=0.05), axis
             assert f.delay_s == pytest.approx(DEAD_TIME_TILT, rel=0.05), axis
+        else:
+            check_second_order(f, expected_fit(axis, data[axis]), lumped_only=axis == "climb")
 
 
 def test_intervals_cover_the_truth_under_heavy_noise(flown: Path) -> None:

@@ -9,11 +9,10 @@ import math
 import numpy as np
 import pytest
 from ident_rig import (
-    CLIMB_TOLERANCE,
     DEAD_TIME_TILT,
-    T63_CLIMB,
-    TAU_YAW,
     TRUE_TILT,
+    check_second_order,
+    expected_fit,
     fly_plan,
     noisy,
     quick_config,
@@ -173,22 +172,22 @@ def chirp_log(tmp_path_factory: pytest.TempPathFactory) -> FlightLog:
     return read_log(path)
 
 
-def _check_fits(fits: dict[str, AxisFit]) -> None:
-    for axis in ("roll", "pitch", "yaw"):
+def _check_fits(
+    fits: dict[str, AxisFit], data: dict[str, list[AxisData]], *, noisy_climb: bool = False
+) -> None:
+    for axis in ("roll", "pitch"):
         f = fits[axis]
-        tau = TAU_YAW if axis == "yaw" else TRUE_TILT["tau_tilt_s"]
         assert f.k == pytest.approx(1.0, rel=0.05), axis
-        assert f.tau_s == pytest.approx(tau, rel=0.05), axis
+        assert f.tau_s == pytest.approx(TRUE_TILT["tau_tilt_s"], rel=0.05), axis
         assert f.delay_s == pytest.approx(DEAD_TIME_TILT, rel=0.05), axis
-    # the simulated climb loop is second order: no first-order truth, only its 63 % time
-    climb = fits["climb"]
-    assert climb.k == pytest.approx(1.0, rel=CLIMB_TOLERANCE)
-    assert climb.tau_lumped_s == pytest.approx(T63_CLIMB, rel=CLIMB_TOLERANCE)
+    # yaw and climb are second order: the truth is the first-order fit of their closed forms
+    check_second_order(fits["yaw"], expected_fit("yaw", data["yaw"]))
+    check_second_order(fits["climb"], expected_fit("climb", data["climb"]), lumped_only=noisy_climb)
 
 
 def test_chirp_flight_recovers_the_true_loops(chirp_log: FlightLog) -> None:
     log = chirp_log
-    _check_fits(identify(log))
+    _check_fits(identify(log), extract_axes(log))
     # the drift brake held the vehicle near its hold point through the sweeps, in the 1.1 m/s
     # mean wind
     vehicle, setpoints = log.get(topics.VEHICLE), log.get(topics.SETPOINT)
@@ -200,12 +199,14 @@ def test_chirp_flight_recovers_the_true_loops(chirp_log: FlightLog) -> None:
 
 
 def test_chirp_recovery_with_measurement_noise(chirp_log: FlightLog) -> None:
-    """IMU-grade noise (0.3 deg, 0.03 m/s) on the chirp-only log: still within 5 %."""
+    """IMU-grade noise (0.3 deg, 0.03 m/s) on the chirp-only log: still within 5 % (the climb's
+    lumped lag: noise blurs the split of its short lag from the dead time)."""
     rng = np.random.default_rng(7)
     data = extract_axes(chirp_log)
     sigma = {"roll": math.radians(0.3), "pitch": math.radians(0.3), "yaw": math.radians(0.3)}
     sigma["climb"] = 0.03
     fits = {a: fit_axis(a, [noisy(d, sigma[a], rng) for d in data[a]]) for a in sigma}
-    for axis, f in fits.items():
-        assert f.rms == pytest.approx(sigma[axis], rel=0.3), axis  # the noise, not model error
-    _check_fits(fits)
+    for axis, f in fits.items():  # the noise in quadrature with the noiseless fit's model error
+        model_error = fit_axis(axis, data[axis]).rms
+        assert f.rms == pytest.approx(math.hypot(sigma[axis], model_error), rel=0.3), axis
+    _check_fits(fits, data, noisy_climb=True)
