@@ -16,9 +16,15 @@ SITL (``shared/notes/ardupilot-and-px4.md``), for the messages the application u
   (``tests/data/sitl/ardupilot``, ``uavdrop bench autopilot``). Anything else is dropped and
   the vehicle levels with zero climb, as after GUID_TIMEOUT without setpoints (levelling
   through the same shaping, yaw kept, drifting, still GUIDED and armed).
+- Boot as on SITL: STABILIZE, HEARTBEAT system_status BOOT until ``boot_s``; a mode set before
+  then is acknowledged and flown, and replaced by STABILIZE when the boot ends (ArduCopter sets
+  INITIAL_MODE then; SITL: ~1 s after a mode set at its first HEARTBEAT). Then STANDBY, ACTIVE
+  while armed off the ground.
 - COMMAND_LONG: DO_SET_MODE (STABILIZE, GUIDED, GUIDED_NOGPS, LOITER, RTL, LAND), arming (needs
-  GUIDED, GUIDED_NOGPS or LOITER and the position estimate that exists ``ekf_ready_s`` after
-  start; else DENIED with a STATUSTEXT), NAV_TAKEOFF (climb at up to WPNAV_SPEED_UP, holding
+  STABILIZE, GUIDED, GUIDED_NOGPS or LOITER and the position estimate that exists
+  ``ekf_ready_s`` after start, never before the boot ends; else DENIED with a STATUSTEXT; SITL
+  armed in STABILIZE once its EKF was ready, the needs of STABILIZE alone are not modelled),
+  NAV_TAKEOFF (climb at up to WPNAV_SPEED_UP, holding
   position), NAV_LAND, SET_MESSAGE_INTERVAL, DO_GRIPPER and DO_SET_SERVO (the gripper wired as
   ``[links] gripper*`` says, see :meth:`SimAutopilot._gripper_command`; opening it calls
   ``on_release``); each answered by a COMMAND_ACK.
@@ -42,9 +48,11 @@ from __future__ import annotations
 import asyncio
 import collections
 import math
-from collections.abc import Callable
+import struct
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import ClassVar
 
 import numpy as np
 import structlog
@@ -86,12 +94,14 @@ DEFAULT_INTERVALS_S: dict[int, float] = {
 QUATERNION_TOLERANCE = 1e-3
 """largest | |q| - 1 | of an accepted SET_ATTITUDE_TARGET quaternion"""
 RATE_BITS = 0b0000_0111
-ARMABLE_MODES = ("GUIDED", "GUIDED_NOGPS", "LOITER")
+ARMABLE_MODES = ("STABILIZE", "GUIDED", "GUIDED_NOGPS", "LOITER")
 SIMULATED_MODES = ("STABILIZE", "GUIDED", "GUIDED_NOGPS", "LOITER", "RTL", "LAND")
 FORCE_DISARM = 21196
 """COMPONENT_ARM_DISARM param2 that disarms in flight"""
 LANDED_HEIGHT_M = 0.02
 LANDED_SPEED_MPS = 0.1
+BOOT_MODE = "STABILIZE"
+"""ArduCopter's INITIAL_MODE default: the mode at boot and when the boot ends"""
 BATTERY_V = 16.8
 """reported battery voltage: a full 4S pack, not drained [V]"""
 
@@ -155,6 +165,9 @@ class _Attitude:
 class SimAutopilot:
     """The simulated ArduCopter on ``stream``, flying ``airframe``; truth exposed read-only."""
 
+    FOREIGN_PERIODS_S: ClassVar[Mapping[int, float]] = {}
+    """ids of messages outside the ``ardupilotmega`` dialect it streams, and their periods [s]"""
+
     def __init__(
         self,
         stream: ByteStream,
@@ -177,7 +190,8 @@ class SimAutopilot:
             enable_signing(self._mav, signing_key)
         self._on_release = on_release
         self._t = 0.0
-        self._mode = "STABILIZE"
+        self._mode = BOOT_MODE
+        self._booted = False
         self._armed = False
         self._guidance = Guidance.IDLE
         self._loop = self._attitude_loop()
@@ -193,7 +207,10 @@ class SimAutopilot:
         self._due = dict.fromkeys(self._intervals, 0.0)
         self._heartbeat_due = 0.0
         self._heartbeat_period = HEARTBEAT_PERIOD_S
+        self._foreign_due = dict.fromkeys(self.FOREIGN_PERIODS_S, 0.0)
         self._next_due = 0.0  # earliest of the dues above (enabled streams only)
+        self._ground_z_ned = 0.0
+        """LOCAL_POSITION_NED z of the ground, down positive [m]"""
         self.rejected_setpoints = 0
         """SET_ATTITUDE_TARGET messages dropped as invalid"""
         self.bad_messages = 0
@@ -246,9 +263,15 @@ class SimAutopilot:
         return self._guidance
 
     @property
+    def booted(self) -> bool:
+        """Whether the boot has ended (``boot_s`` after start)."""
+        return self._booted
+
+    @property
     def ekf_ready(self) -> bool:
-        """Whether the position estimate exists (LOCAL_POSITION_NED is sent, arming possible)."""
-        return self._t >= self.ap.ekf_ready_s
+        """Whether the position estimate exists (LOCAL_POSITION_NED is sent, arming possible):
+        ``ekf_ready_s`` after start, and never before the boot ends."""
+        return self._booted and self._t >= self.ap.ekf_ready_s
 
     @property
     def landed(self) -> bool:
@@ -302,6 +325,9 @@ class SimAutopilot:
 
     def step(self, dt: float) -> None:
         """Advance the vehicle ``dt`` [s] and send the telemetry that has come due."""
+        if not self._booted and self._t >= self.ap.boot_s:
+            self._booted = True
+            self._boot_ended()
         af = self._airframe
         landed = self.landed
         roll_c, pitch_c, yaw_c, climb_c = self._command(landed)
@@ -321,6 +347,13 @@ class SimAutopilot:
         if self._armed and self._guidance is Guidance.LAND and self.landed:
             self._disarm("landed")
         self._emit()
+
+    def _boot_ended(self) -> None:
+        """ArduCopter's end of boot: INITIAL_MODE replaces any mode set meanwhile."""
+        if self._mode != BOOT_MODE:
+            log.info("sim autopilot: boot ended, mode set back", mode=BOOT_MODE, was=self._mode)
+            self._mode = BOOT_MODE
+            self._guidance = Guidance.IDLE  # not armed: arming waits for the boot's end
 
     # ------------------------------------------------------------- guidance
 
@@ -406,7 +439,11 @@ class SimAutopilot:
         self._guidance = Guidance.IDLE
         self._yaw_hold = self.rpy[2]
         log.info("sim autopilot: disarmed", why=why)
-        self._statustext(mavlink2.MAV_SEVERITY_INFO, "Disarming motors")
+        self._statustext(mavlink2.MAV_SEVERITY_INFO, self._disarm_text(why))
+
+    def _disarm_text(self, why: str) -> str:
+        """The STATUSTEXT of a disarm for ``why`` ("landed", "command")."""
+        return "Disarming motors"
 
     # ------------------------------------------------------------- receiving
 
@@ -433,6 +470,11 @@ class SimAutopilot:
                 )
             elif kind == "SET_ATTITUDE_TARGET" and self._for_me(msg):
                 self._set_attitude_target(msg, t)
+            elif kind == "HEARTBEAT":
+                self._heard_heartbeat(msg, t)
+
+    def _heard_heartbeat(self, msg: mavlink2.MAVLink_message, t_rx: float) -> None:
+        """A peer's HEARTBEAT arrived at ``t_rx`` [s]: ArduPilot needs none of them."""
 
     @staticmethod
     def _for_me(msg: mavlink2.MAVLink_message) -> bool:
@@ -626,12 +668,32 @@ class SimAutopilot:
             msg = self._telemetry(msg_id)
             if msg is not None:
                 self._send(msg)
+        for msg_id, period in self.FOREIGN_PERIODS_S.items():
+            if t + 1e-9 >= self._foreign_due[msg_id]:
+                self._foreign_due[msg_id] = max(self._foreign_due[msg_id] + period, t)
+                self._send_foreign(msg_id)
         self._schedule()
+
+    def _send_foreign(self, msg_id: int) -> None:
+        """A well-framed MAVLink 2 message of id ``msg_id``, unknown to ``ardupilotmega``: eight
+        zero bytes of payload, the checksum over them without a CRC_EXTRA (the receiver cannot
+        check it without the definition either)."""
+        payload = bytes(8)
+        header = bytes(
+            [len(payload), 0, 0, self._mav.seq, SYSTEM_ID, AUTOPILOT_COMPONENT]
+        ) + msg_id.to_bytes(3, "little")
+        crc = mavlink2.x25crc(header + payload).crc
+        self._mav.seq = (self._mav.seq + 1) % 256
+        frame = bytes([mavlink2.PROTOCOL_MARKER_V2]) + header + payload + struct.pack("<H", crc)
+        try:
+            self.stream.write(frame)
+        except StreamClosedError:
+            log.debug("sim autopilot: stream closed, message dropped", message=msg_id)
 
     def _schedule(self) -> None:
         """Note when :meth:`_emit` next has something to send."""
         dues = [d for m, d in self._due.items() if self._intervals[m] > 0]
-        self._next_due = min(self._heartbeat_due, *dues)
+        self._next_due = min(self._heartbeat_due, *dues, *self._foreign_due.values())
 
     def _heartbeat(self) -> mavlink2.MAVLink_message:
         base = (
@@ -646,8 +708,16 @@ class SimAutopilot:
             mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
             base,
             COPTER_MODES[self._mode],
-            mavlink2.MAV_STATE_ACTIVE if self._armed else mavlink2.MAV_STATE_STANDBY,
+            self._system_status(),
         )
+
+    def _system_status(self) -> int:
+        """HEARTBEAT system_status: BOOT, then ACTIVE while armed off the ground, else STANDBY."""
+        if not self._booted:
+            return int(mavlink2.MAV_STATE_BOOT)
+        if self._armed and not self.landed:
+            return int(mavlink2.MAV_STATE_ACTIVE)
+        return int(mavlink2.MAV_STATE_STANDBY)
 
     def _telemetry(self, msg_id: int) -> mavlink2.MAVLink_message | None:
         af = self._airframe
@@ -661,6 +731,7 @@ class SimAutopilot:
             if not self.ekf_ready:
                 return None
             p, v = enu_to_ned(af.p_I), enu_to_ned(af.v_I)
+            p[2] += self._ground_z_ned
             return self._mav.local_position_ned_encode(ms, *map(float, p), *map(float, v))
         if msg_id == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
             return self._mav.sys_status_encode(

@@ -18,13 +18,20 @@ intervals, gripper, signing) with PX4's behaviour where it differs from ArduPilo
   F = thrust * thrust_to_weight * g, so the vehicle alone hovers at thrust 1 / thrust_to_weight
   (:attr:`SimPx4.hover_thrust`). Setpoints silent for ``com_of_loss_t_s`` (COM_OF_LOSS_T) switch
   it to AUTO.LOITER, holding position where it is (COM_OBL_RC_ACT = Hold), with a STATUSTEXT.
+- As PX4 SITL does (``tests/data/sitl/px4/meta.json``): HEARTBEAT system_status UNINIT until
+  ``[sim.autopilot] boot_s``, no mode change at the boot's end; SET_MESSAGE_INTERVAL for
+  HEARTBEAT FAILED (its heartbeat stays at 1 Hz); STATUSTEXT only while a MAV_TYPE_GCS
+  heartbeat was heard within :data:`GCS_HEARD_S` ("Armed by external command" and
+  "Disarmed by external command" among them); LOCAL_POSITION_NED z of the ground
+  ``[sim.px4] ground_z_m``, not 0; and the messages of ids 8, 380, 410, 411, 436, outside the
+  ``ardupilotmega`` dialect, at about the periods SITL streamed them.
 """
 
 from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import structlog
@@ -39,6 +46,7 @@ from uavdrop.sim.attitude_loops import Px4Attitude
 from uavdrop.sim.autopilot import (
     ACCEPTED,
     DENIED,
+    FAILED,
     FORCE_DISARM,
     QUATERNION_TOLERANCE,
     UNSUPPORTED,
@@ -56,6 +64,12 @@ SIGNAL_MIN_S = 1.0
 COM_OF_LOSS_T_S = 1.0
 """PX4's default COM_OF_LOSS_T: setpoint silence that ends OFFBOARD [s]"""
 BOOT_MODE = "AUTO.LOITER"
+GCS_HEARD_S = 3.0
+"""how long after a MAV_TYPE_GCS heartbeat PX4 still sends STATUSTEXT on the link [s] (PX4's
+mavlink module times a peer's heartbeat out after a few seconds; this value is not measured)"""
+FOREIGN_PERIODS_S: Mapping[int, float] = {8: 1.0, 380: 2.0, 436: 2.0, 410: 3.5, 411: 3.0}
+"""ids outside ardupilotmega PX4 SITL streamed and their periods (117, 58, 58, 33, 38 of each in
+its 117 s recording) [s]"""
 ARMABLE = ("OFFBOARD", "AUTO.LOITER", "POSCTL")
 TEMPORARILY_REJECTED: int = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
 MODES_BY_PX4_NAME: dict[str, Px4Mode] = {m.px4_name: m for m in PX4_MODES.values()}
@@ -81,6 +95,8 @@ class _Offboard:
 class SimPx4(SimAutopilot):
     """The simulated PX4 on ``stream`` flying ``airframe`` (module doc); truth read-only."""
 
+    FOREIGN_PERIODS_S = FOREIGN_PERIODS_S
+
     def __init__(
         self,
         stream: ByteStream,
@@ -99,6 +115,8 @@ class SimPx4(SimAutopilot):
             raise ValueError(f"com_of_loss_t_s = {com_of_loss_t_s!r}: must be positive [s]")
         self.com_of_loss_t_s = com_of_loss_t_s
         self._mode = BOOT_MODE
+        self._ground_z_ned = cfg.sim.px4.ground_z_m
+        self._gcs_heard = -math.inf
         self._offboard: collections.deque[_Offboard] = collections.deque()
         self._signal_since = -math.inf
         self._last_setpoint = -math.inf
@@ -117,6 +135,13 @@ class SimPx4(SimAutopilot):
         return t - self._last_setpoint <= SIGNAL_GAP_S and t - self._signal_since > SIGNAL_MIN_S
 
     # ------------------------------------------------------------- receiving
+
+    def _heard_heartbeat(self, msg: mavlink2.MAVLink_message, t_rx: float) -> None:
+        if int(msg.type) == mavlink2.MAV_TYPE_GCS:
+            self._gcs_heard = t_rx
+
+    def _boot_ended(self) -> None:
+        """PX4 keeps the mode it has when its boot ends."""
 
     def _set_attitude_target(self, msg: mavlink2.MAVLink_message, t_rx: float) -> None:
         mask = int(msg.type_mask)
@@ -157,6 +182,10 @@ class SimPx4(SimAutopilot):
             if self._armed:
                 self._disarm("command")
             return ACCEPTED
+        if cmd == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and int(msg.param1) == (
+            mavlink2.MAVLINK_MSG_ID_HEARTBEAT
+        ):
+            return FAILED
         if cmd in PASSED_ON:
             return super()._command_long(msg)
         return UNSUPPORTED
@@ -205,6 +234,7 @@ class SimPx4(SimAutopilot):
         self._climb.reset(float(self.airframe.p_I[2]), 0.0, G)
         self._yaw_hold = self.rpy[2]
         log.info("sim px4: armed", mode=self._mode)
+        self._statustext(mavlink2.MAV_SEVERITY_INFO, "Armed by external command")
         return ACCEPTED
 
     # ------------------------------------------------------------- flying
@@ -242,6 +272,18 @@ class SimPx4(SimAutopilot):
         return self._delayed_offboard().thrust * self.ap.thrust_to_weight * G
 
     # --------------------------------------------------------------- sending
+
+    def _disarm_text(self, why: str) -> str:
+        return "Disarmed by external command" if why == "command" else "Disarmed by landing"
+
+    def _statustext(self, severity: int, text: str) -> None:
+        if self.time_s - self._gcs_heard <= GCS_HEARD_S:
+            super()._statustext(severity, text)
+
+    def _system_status(self) -> int:
+        if not self.booted:
+            return int(mavlink2.MAV_STATE_UNINIT)
+        return super()._system_status()
 
     def _heartbeat(self) -> mavlink2.MAVLink_message:
         mode = MODES_BY_PX4_NAME[self._mode]
