@@ -153,6 +153,7 @@ def quick_config() -> Config:
         overrides={
             "sim": {
                 "autopilot": {
+                    "boot_s": 0.0,
                     "ekf_ready_s": 0.5,
                     "land_speed_mps": 1.5,
                     **FIRST_ORDER,

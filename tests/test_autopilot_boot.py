@@ -3,8 +3,9 @@
 absent): what ``../shared/sitl/README.md`` and ``tests/data/sitl/*/meta.json`` recorded.
 
 - ArduCopter: STABILIZE and system_status BOOT at first; GUIDED set during the boot is
-  acknowledged and reported, then replaced by STABILIZE when the boot ends; GUIDED set after
-  it holds; it arms in STABILIZE (once its EKF is ready: ~42 s on SITL).
+  acknowledged and reported, then replaced by STABILIZE when the boot ends (SITL: set at
+  0.05 s, replaced at 2.19 s with "ArduPilot Ready"); GUIDED set a second after that holds,
+  the EKF not ready yet; it arms in STABILIZE (once its EKF is ready: ~42 s on SITL).
 - PX4: AUTO.LOITER; SET_MESSAGE_INTERVAL for HEARTBEAT FAILED; STATUSTEXT only on a link that
   sends MAV_TYPE_GCS heartbeats (arming without one says nothing, with one "Armed by ...");
   messages of ids outside ``ardupilotmega``, well framed.
@@ -143,6 +144,7 @@ async def ardupilot_boot_and_modes(peer: Peer) -> None:
     assert during.system_status == mavlink2.MAV_STATE_BOOT
     after = await peer.until("HEARTBEAT", _mode_is(stabilize), 5.0)  # the boot's end
     assert after.system_status == mavlink2.MAV_STATE_STANDBY
+    await asyncio.sleep(1.0)  # SITL: GUIDED set right at the boot's end was replaced too
     t0 = loop.time()
     assert await peer.command(set_mode, flags, guided) == mavlink2.MAV_RESULT_ACCEPTED
     await peer.until("HEARTBEAT", _mode_is(guided), 3.0, since=t0)

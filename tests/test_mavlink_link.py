@@ -44,7 +44,12 @@ def config() -> Config:
     return load_config(
         overrides={
             "sim": {
-                "autopilot": {"ekf_ready_s": 0.2, "guid_timeout_s": 0.5, "land_speed_mps": 1.5}
+                "autopilot": {
+                    "boot_s": 0.0,
+                    "ekf_ready_s": 0.2,
+                    "guid_timeout_s": 0.5,
+                    "land_speed_mps": 1.5,
+                }
             },
             "links": {"telemetry_hz": 100.0},
         }
@@ -350,9 +355,13 @@ async def test_connects_over_a_serial_port() -> None:
 
 async def test_mode_change_and_arming_refused_before_the_position_estimate() -> None:
     # set_mode waits for a HEARTBEAT (1 Hz here) that reports GUIDED: the EKF is ready later.
-    cfg = load_config(overrides={"sim": {"autopilot": {"ekf_ready_s": 2.5}}})
+    # Booted at start: the boot's mode reversion is tests/test_autopilot_boot.py's.
+    cfg = load_config(overrides={"sim": {"autopilot": {"boot_s": 0.0, "ekf_ready_s": 2.5}}})
     s = await connect_udp(cfg)
     try:
+        with pytest.raises(CommandError, match="Need Position Estimate"):  # STABILIZE arms
+            await s.link.arm(timeout_s=0.1)
+        await s.link.set_mode("LAND")
         with pytest.raises(CommandError, match="Mode not armable"):
             await s.link.arm(timeout_s=0.1)
         with pytest.raises(ValueError, match="unknown; known modes"):

@@ -50,6 +50,7 @@ record_frames_hz = {CAMERA_HZ}
 
 [config.sim.autopilot]
 land_speed_mps = 2.5
+boot_s = 0.0
 ekf_ready_s = 0.5
 
 [config.sim.wind]

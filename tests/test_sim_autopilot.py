@@ -100,7 +100,8 @@ def run_for(sim: SimAutopilot, seconds: float, each_step: Callable[[], None] | N
 
 @pytest.fixture
 def cfg() -> Config:
-    return load_config(overrides={"sim": {"autopilot": {"ekf_ready_s": 0.5}, "physics_hz": 400.0}})
+    ap = {"boot_s": 0.0, "ekf_ready_s": 0.5}
+    return load_config(overrides={"sim": {"autopilot": ap, "physics_hz": 400.0}})
 
 
 def airborne(
@@ -170,14 +171,19 @@ def test_airframe_rejects_bad_parameters(mass: float, drag: float, field: str) -
 def test_arming_needs_an_armable_mode_and_a_position_estimate(cfg: Config) -> None:
     sim, gcs, rec = make_sim(cfg)
     arm = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
-    assert gcs.command(arm, 1) == mavlink2.MAV_RESULT_DENIED  # STABILIZE
+    assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 9) == mavlink2.MAV_RESULT_ACCEPTED
+    assert gcs.command(arm, 1) == mavlink2.MAV_RESULT_DENIED  # LAND
     assert rec.of("STATUSTEXT")[-1].text == "Arm: Mode not armable"
-    assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 4) == mavlink2.MAV_RESULT_ACCEPTED
-    assert gcs.command(arm, 1) == mavlink2.MAV_RESULT_DENIED
+    assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 0) == mavlink2.MAV_RESULT_ACCEPTED
+    assert gcs.command(arm, 1) == mavlink2.MAV_RESULT_DENIED  # STABILIZE, as SITL arms it
     assert rec.of("STATUSTEXT")[-1].text == "PreArm: Need Position Estimate"
     assert not rec.of("LOCAL_POSITION_NED")
     run_for(sim, 0.6)
     assert rec.of("LOCAL_POSITION_NED")
+    assert gcs.command(arm, 1) == mavlink2.MAV_RESULT_ACCEPTED
+    assert sim.armed and sim.mode == "STABILIZE"
+    assert gcs.command(arm, 0) == mavlink2.MAV_RESULT_ACCEPTED
+    assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 4) == mavlink2.MAV_RESULT_ACCEPTED
     assert gcs.command(arm, 1) == mavlink2.MAV_RESULT_ACCEPTED
     assert sim.armed and sim.mode == "GUIDED"
     hb = rec.of("HEARTBEAT")[-1]
@@ -240,7 +246,13 @@ def test_takeoff_climbs_to_the_height_at_most_wpnav_speed_up(cfg: Config) -> Non
 
 def test_unshaped_roll_step_is_a_lag_after_dead_time() -> None:
     """ATC_RATE_FF_ENAB off: the target jumps, so the roll is the vehicle's first-order lag."""
-    ap = {"ekf_ready_s": 0.5, "rate_ff_enab": False, "tau_tilt_s": 0.145, "delay_tilt_s": 0.045}
+    ap = {
+        "boot_s": 0.0,
+        "ekf_ready_s": 0.5,
+        "rate_ff_enab": False,
+        "tau_tilt_s": 0.145,
+        "delay_tilt_s": 0.045,
+    }
     cfg = load_config(overrides={"sim": {"autopilot": ap, "physics_hz": 400.0}})
     sim, gcs, _ = airborne(cfg)
     yaw = sim.rpy[2]

@@ -104,7 +104,8 @@ class SimAutopilotConfig:
         "GUID_TIMEOUT: setpoint silence before the vehicle levels [s]", ge=0.1, le=5
     )
     boot_s: float = spec(
-        "boot time: until then system_status BOOT, and a mode set then reverts to STABILIZE [s]",
+        "boot: system_status BOOT until then, a mode set meanwhile reverts to STABILIZE at its"
+        " end, arming waits for it; 0 = booted at start [s]",
         ge=0,
         le=60,
     )

@@ -191,7 +191,7 @@ class SimAutopilot:
         self._on_release = on_release
         self._t = 0.0
         self._mode = BOOT_MODE
-        self._booted = False
+        self._booted = self.ap.boot_s <= 0.0
         self._armed = False
         self._guidance = Guidance.IDLE
         self._loop = self._attitude_loop()
