@@ -93,8 +93,9 @@ class Peer:
         """The first ``kind`` message from now (or loop time ``since``) on for which ``ok``
         holds; fails after ``timeout_s`` [s]."""
         loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
         t0 = loop.time() if since is None else since
-        while loop.time() < t0 + timeout_s:
+        while loop.time() < deadline:
             for msg in self.since(t0, kind):
                 if ok(msg):
                     return msg
