@@ -58,6 +58,12 @@ mean_mps = [0.0, 0.0, 0.0]
 gust_intensity_mps = 0.0
 
 [config.sim.target]
+# The UGV drives off once the UAV is over it. ArduCopter's take-off climbs at no more than
+# WPNAV_ACCEL_Z = 1 m/s^2 (AC_PosControl's shaping; the unshaped emulator reached 5 m/s^2), so
+# 0.95 of 3 m takes 3.75 s, not 2.75 s, and the search starts at 6.75 s: with the config's 8 s the
+# target would be seen only at 8.6 s, 0.6 s after it drove off, and leave the 3 m-high camera's
+# view within 0.5 s. 9 s keeps the vehicle over the target before it drives off, as before.
+start_delay_s = 9.0
 mean_speed_mps = 1.5
 peak_speed_mps = 1.5
 max_turn_rate_dps = 1.0
