@@ -26,6 +26,8 @@ from uavdrop.config.sim import (
     SimAutopilotConfig,
     SimCameraConfig,
     SimConfig,
+    SimPx4Config,
+    SimSitlConfig,
     SimTargetConfig,
     SimWindConfig,
 )
@@ -51,6 +53,7 @@ __all__ = [
     "SimAutopilotConfig",
     "SimCameraConfig",
     "SimConfig",
+    "SimPx4Config",
     "SimSitlConfig",
     "SimTargetConfig",
     "SimWindConfig",
