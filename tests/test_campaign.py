@@ -719,7 +719,9 @@ _SEARCH_4S = "[config.mission]\nsearch_timeout_s = 4.0\n"
 @pytest.mark.parametrize(
     ("duration_s", "faults", "config", "outcome_class", "cause"),
     [
-        (40.0, "", "", "success", None),
+        # the strict ArduCopter emulator (input shaping) tracked seed 3 for 54 s before the rule
+        # fired: released at 65.9 s
+        (90.0, "", "", "success", None),
         (40.0, _OCCLUDED.format(t=0.0), _SEARCH_4S, "no_release", "target_never_found"),
         (40.0, _OCCLUDED.format(t=12.0), _SEARCH_4S, "no_release", "target_lost"),
         (15.0, "", "[config.release]\nd_m = 0.001\n", "no_release", "no_release_opportunity"),

@@ -269,8 +269,8 @@ def _controller(cfg: Config, add: Add, *, judge_time: bool) -> None:
     add(
         "controller",
         ok,
-        f"NMPC ({nmpc.backend_name}) solves in {worst_ms:.2f} ms of CPU at worst "
-        f"({max(r.solve_ms for r in results[1:]):.2f} ms wall; {budget}), "
+        f"NMPC ({nmpc.backend_name}) solves in {worst_ms:.2f} ms at worst ({budget}; CPU time, "
+        f"{max(r.solve_ms for r in results[1:]):.2f} ms wall), "
         f"{(time.perf_counter() - start) * 1e3:.0f} ms for 5 steps incl. warm-up"
         if ok
         else f"NMPC ({nmpc.backend_name}) "
