@@ -204,3 +204,46 @@ def test_progress_counts_failed_and_running_flights() -> None:
     bar.update(_record(success=True))
     last = out.getvalue().rsplit("\r", 1)[1]
     assert "3/3  failed 1  running 0  success  66.7%" in last and last.endswith("\n")
+
+
+# -- campaigns against a real SITL ---------------------------------------------------------------
+def test_a_sitl_campaign_says_so_refiles_on_the_sitl_and_resumes_only_there(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--sitl`` is recorded (spec.json, campaign.json, the report's title), each worst run's
+    re-fly command starts the same SITL, failsafes and link errors are counted, and a resume
+    without the same ``--sitl`` is refused (it would mix emulator runs into a SITL campaign)."""
+    from uavdrop.lab import sitl_campaign
+
+    def on_px4(scenario: Scenario, log_path: Path | None = None) -> dict[str, Any]:
+        failsafe = scenario.seed == run_seeds(9, 2)[0]
+        return {
+            **fake_summary(scenario),
+            "failsafe_reason": "tilt 36.1 deg beyond [safety] max_tilt_deg" if failsafe else "",
+            "link_errors": {"mavlink": 2, "mavlink_foreign": 40, "arduino": 1},
+        }
+
+    monkeypatch.setitem(sitl_campaign.FLY_ON, "px4", on_px4)
+    out = tmp_path / "c"
+    args = ["campaign", "--sitl", "px4", "--runs", "2", "--seed", "9", "--out", str(out)]
+    assert cli.main([*args, "--scenario", str(write_quick(tmp_path)), "--json"]) == cli.EXIT_OK
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["sitl"] == "px4" and printed["jobs"] == 1
+    assert printed["failsafes"] == 1 and printed["link_errors"] == 6
+    assert json.loads((out / "spec.json").read_text(encoding="utf-8"))["sitl"] == "px4"
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "in real time against the real PX4 SITL (SIH)" in report.splitlines()[0]
+    assert "| runs with a failsafe | 1 |" in report
+    assert f"`uavdrop fly mission --sitl px4 --seed {run_seeds(9, 2)[0]} --scenario " in report
+    assert cli.main(["campaign", "--resume", str(out)]) == cli.EXIT_BAD_INPUT
+    assert "the campaign was started on --sitl px4; resume so" in capsys.readouterr().err
+    assert cli.main(["campaign", "--sitl", "px4", "--resume", str(out)]) == cli.EXIT_OK
+
+
+def test_a_campaign_folder_from_before_sitl_was_recorded_resumes(tmp_path: Path) -> None:
+    spec = CampaignSpec(runs=2, seed=3, scenario=write_quick(tmp_path), jobs=1, out=tmp_path)
+    run_campaign(spec, fly=fake_summary)
+    recorded = json.loads((tmp_path / "spec.json").read_text(encoding="utf-8"))
+    del recorded["sitl"]
+    (tmp_path / "spec.json").write_text(json.dumps(recorded), encoding="utf-8")
+    assert store.load_spec(tmp_path)["sitl"] is None

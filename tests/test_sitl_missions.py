@@ -1,8 +1,8 @@
 """Whole missions against the real autopilots (ArduCopter SITL, PX4 SIH SITL), in real time, as
-``uavdrop campaign --sitl`` flies them: a fresh SITL, the load, target, camera and Arduino
-simulated around it. Skipped, saying why, where the SITLs are absent (a user's machine); CI has
-them. One SITL at a time: each runs in real time (ArduCopter ~45 s to be armable, PX4 ~5 s; a
-mission ~60 s).
+``uavdrop fly mission --sitl ardupilot|px4`` (and each run of ``uavdrop campaign --sitl``) flies
+them: a fresh SITL, the load, target, camera and Arduino simulated around it. Skipped, saying
+why, where the SITLs are absent (a user's machine); CI has them. One SITL at a time: each runs
+in real time (ArduCopter ~45 s to be armable, PX4 ~5 s; a mission ~60 s).
 
 What must hold on both firmwares: the mode the mission needs is confirmed by the autopilot's
 HEARTBEAT before arming, take-off height is measured from where the vehicle armed, the flight
@@ -13,14 +13,14 @@ at their capture time (no frame without a pose once telemetry flows).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 
-from uavdrop.lab.sitl_campaign import fly_on_sitl
+from uavdrop import cli
 from uavdrop.log import topics
 from uavdrop.log.reader import read_log
-from uavdrop.sim.scenario import load_scenario
 from uavdrop.sim.sitl_process import ENV_VAR, SitlKind, sitl_dir
 
 needs_sitl = pytest.mark.skipif(
@@ -34,9 +34,9 @@ FRAMES_BEFORE_TELEMETRY = 5
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("kind", ["ardupilot", "px4"], ids=["arducopter", "px4"])
 def test_a_whole_mission_on_the_real_autopilot(kind: SitlKind, tmp_path: Path) -> None:
-    scenario = load_scenario(None, seed=3)
+    code = cli.main(["fly", "mission", "--sitl", kind, "--seed", "3", "--out", str(tmp_path)])
+    summary = json.loads((tmp_path / "summary.json").read_text(encoding="utf-8"))
     log_path = tmp_path / "flight.mcap"
-    summary = fly_on_sitl(kind, scenario, log_path)
     phases = [name for name, _ in summary["phases"]]
     print(
         kind,
@@ -51,6 +51,7 @@ def test_a_whole_mission_on_the_real_autopilot(kind: SitlKind, tmp_path: Path) -
         phases,
     )
     assert summary["outcome"] == "landed", summary["failsafe_reason"] or summary["end_reason"]
+    assert code == cli.EXIT_OK
     assert not summary["failsafe_reason"]
     assert {"arm", "takeoff", "search", "approach", "track"} <= set(phases)
     assert summary["link_errors"]["mavlink"] == 0

@@ -23,6 +23,9 @@ EXIT_OK = 0
 EXIT_FLIGHT_FAILED = 1
 EXIT_BAD_INPUT = 2
 
+SITL_KINDS = ("ardupilot", "px4")
+"""the real autopilots ``--sitl`` starts (uavdrop/sim/sitl_process.py)"""
+
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uavdrop", description=__doc__)
@@ -41,9 +44,10 @@ def _parser() -> argparse.ArgumentParser:
     mission.add_argument("--sim", action="store_true", help="fly the simulated world")
     mission.add_argument(
         "--sitl",
-        metavar="URL",
-        help="fly an external ArduPilot SITL's vehicle (e.g. tcp:127.0.0.1:5760) with the "
-        "simulated load, target, camera and Arduino (implies --sim, real time)",
+        metavar="KIND|URL",
+        help="fly a real SITL's vehicle with the simulated load, target, camera and Arduino "
+        "(implies --sim, real time): 'ardupilot' or 'px4' starts a fresh one and ends it after "
+        "the flight (docs/sitl.md), a URL (e.g. tcp:127.0.0.1:5760) flies one already running",
     )
     mission.add_argument("--fast", action="store_true", help="with --sim: virtual clock, no wait")
     mission.add_argument("--out", type=Path, help="folder for summary.json (default: [log] dir)")
@@ -83,7 +87,7 @@ def _parser() -> argparse.ArgumentParser:
     campaign.add_argument("--jobs", type=int, help="worker processes (default: all cores)")
     campaign.add_argument(
         "--sitl",
-        choices=("ardupilot", "px4"),
+        choices=SITL_KINDS,
         help="fly each run in real time against a fresh real SITL (docs/sitl.md)",
     )
     campaign.add_argument("--json", action="store_true", help="print campaign.json on stdout")
@@ -344,8 +348,24 @@ def _fly(args: argparse.Namespace) -> int:
     log_path = None if args.no_log else (args.log or out / "flight.mcap")
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
-    summary = (
-        fly_sim(
+    if args.sitl in SITL_KINDS:
+        from uavdrop.lab.sitl_campaign import fresh_sitl
+        from uavdrop.sim.sitl_process import SitlError
+
+        try:
+            with fresh_sitl(args.sitl, scenario) as (on_sitl, url):
+                summary = fly_sim(
+                    on_sitl,
+                    dry_run=args.dry_run,
+                    log_path=log_path,
+                    identify=args.identify,
+                    sitl_url=url,
+                )
+        except SitlError as exc:
+            print(f"uavdrop: --sitl {args.sitl}: {exc}", file=sys.stderr)
+            return EXIT_FLIGHT_FAILED
+    elif args.sim:
+        summary = fly_sim(
             scenario,
             fast=args.fast,
             dry_run=args.dry_run,
@@ -353,9 +373,8 @@ def _fly(args: argparse.Namespace) -> int:
             identify=args.identify,
             sitl_url=args.sitl,
         )
-        if args.sim
-        else fly_real(cfg, dry_run=args.dry_run, log_path=log_path, identify=args.identify)
-    )
+    else:
+        summary = fly_real(cfg, dry_run=args.dry_run, log_path=log_path, identify=args.identify)
     out.mkdir(parents=True, exist_ok=True)
     data = summary.as_dict()
     (out / "summary.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")

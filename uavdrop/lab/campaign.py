@@ -115,6 +115,10 @@ class CampaignSpec:
     """result folder (None: ``[log] dir``/campaign-<controller>-seed<seed>)"""
     logs: bool = False
     """write each run's summary.json and MCAP flight log under ``out/runs/<seed>/``"""
+    sitl: str | None = None
+    """the real autopilot (``ardupilot`` or ``px4``) the runs fly against in real time, as
+    recorded in spec.json and campaign.json (None: the emulator); the ``fly`` function of
+    :func:`run_campaign` flies them so (:mod:`uavdrop.lab.sitl_campaign`)"""
 
     def __post_init__(self) -> None:
         if isinstance(self.runs, bool) or not isinstance(self.runs, int) or self.runs < 1:
@@ -536,6 +540,7 @@ def make_record(
         "end_reason": s.get("end_reason") or None,
         "end_cause": s.get("end_cause") or None,
         "failsafe_reason": s.get("failsafe_reason") or None,
+        "link_errors": _link_errors(s),
         "released": released,
         "time_to_release_s": (
             None if release_t is None or track_t is None else round(release_t - track_t, 3)
@@ -798,6 +803,7 @@ def run_campaign(
                 "scenario": str(spec.scenario.resolve()) if spec.scenario else None,
                 "config": str(source_config.resolve()),
                 "logs": spec.logs,
+                "sitl": spec.sitl,
             },
         )
     cluster, cluster_source = spec.cluster, "--cluster"
@@ -883,6 +889,7 @@ def run_campaign(
         "config": str(config_path),
         "jobs": jobs,
         "cluster": cluster,
+        "sitl": spec.sitl,
         "wall_time_s": round(time.perf_counter() - start, 3),
         **summarize(results, cfg.campaign.success_radius_m, cfg.release.d_m),
         "drawn": drawn_figures(results, cfg.campaign),
@@ -895,6 +902,15 @@ def run_campaign(
     }
     (out / "campaign.json").write_text(json.dumps(campaign, indent=2) + "\n", encoding="utf-8")
     return campaign
+
+
+def _link_errors(summary: Mapping[str, Any]) -> int | None:
+    """The flight's MAVLink and Arduino link errors (frames that failed their checks; foreign
+    MAVLink messages and reconnects are counted apart in its summary); None without a count."""
+    counts = summary.get("link_errors")
+    if not isinstance(counts, Mapping):
+        return None
+    return int(counts.get("mavlink", 0)) + int(counts.get("arduino", 0))
 
 
 def _outcome_json(outcome: RunOutcome) -> dict[str, Any]:
@@ -926,8 +942,11 @@ def main(
     if args.resume is not None:
         out: Path = args.resume
         recorded = store.load_spec(out)
-        given = {key: getattr(args, key) for key in store.SPEC_KEYS}
+        given = {key: getattr(args, key, None) for key in store.SPEC_KEYS}
         store.check_resume_args(out, recorded, given)
+        if recorded["sitl"] != getattr(args, "sitl", None):
+            flown = f"--sitl {recorded['sitl']}" if recorded["sitl"] else "the emulator (no --sitl)"
+            raise ConfigError(f"--resume {out}: the campaign was started on {flown}; resume so")
         if args.out is not None and args.out.resolve() != out.resolve():
             raise ConfigError(f"--out {args.out} with --resume {out}: the campaign lives in {out}")
         scenario = recorded["scenario"]
@@ -941,6 +960,7 @@ def main(
             cluster=args.cluster,
             out=out,
             logs=recorded["logs"],
+            sitl=recorded["sitl"],
         )
     else:
         spec = CampaignSpec(
@@ -953,6 +973,7 @@ def main(
             cluster=args.cluster,
             out=args.out,
             logs=args.logs,
+            sitl=getattr(args, "sitl", None),
         )
     if one_at_a_time:
         spec = dataclasses.replace(spec, jobs=1)

@@ -25,6 +25,8 @@ TABLE_ALL_RUNS = 20
 """campaigns of at most this many runs list every run in the table; larger ones the worst"""
 UNSAFE_MISS_M = 0.5
 """a release whose touchdown is farther than this from the box centre is unsafe [m]"""
+SITL_NAMES = {"ardupilot": "ArduCopter SITL", "px4": "PX4 SITL (SIH)"}
+"""how the report names the real autopilot a ``--sitl`` campaign flew against"""
 OUTCOME_CLASSES: dict[str, str] = {
     "unsafe_release": f"released and landed beyond {UNSAFE_MISS_M:g} m (or not measured), or "
     "released without the mission's release or after the autopilot took over",
@@ -109,6 +111,8 @@ def summarize(
         "no_release": causes,
         "no_releases": classes["no_release"],
         "errors": classes["error"],
+        "failsafes": sum(bool(r.get("failsafe_reason")) for r in results),
+        "link_errors": sum(r.get("link_errors") or 0 for r in results),
         "time_to_release_s": {"p50": percentiles(release_times, 50)["p50"]},
         **{
             key: percentiles([r[key] for r in results if r.get(key) is not None], 50, 95)
@@ -147,15 +151,17 @@ def worst_runs(results: Sequence[Mapping[str, Any]], n: int) -> list[Mapping[str
     return sorted(results, key=badness)[:n]
 
 
-def refly_command(record: Mapping[str, Any], config: str) -> str:
-    """The command that re-flies one run of a campaign alone (its scenario file, seed, config).
+def refly_command(record: Mapping[str, Any], config: str, sitl: str | None = None) -> str:
+    """The command that re-flies one run of a campaign alone (its scenario file, seed, config),
+    in fast mode, or in real time against a fresh ``sitl`` SITL (``ardupilot`` or ``px4``).
 
     It records a flight log (in the run's folder, under ``refly/``) when the campaign recorded
     the run's, and none otherwise: recording moves the flight's task wake-ups a little, so only
     then is the re-flown flight the campaign's.
     """
     command = (
-        f"uavdrop fly mission --sim --fast --seed {record['seed']} "
+        f"uavdrop fly mission {f'--sitl {sitl}' if sitl else '--sim --fast'} "
+        f"--seed {record['seed']} "
         f"--scenario {record['scenario']} --config {config}"
     )
     log = record.get("log")
@@ -220,6 +226,8 @@ def summary_rows(campaign: Mapping[str, Any]) -> list[tuple[str, str]]:
         ),
         ("no release, by cause", _causes(campaign)),
         ("errors", str(campaign["errors"])),
+        ("runs with a failsafe", str(campaign.get("failsafes", "n/a"))),
+        ("link errors (MAVLink and Arduino, all runs)", str(campaign.get("link_errors", "n/a"))),
         (
             "false releases (the rule fired, the load missed the box)",
             "n/a (no release by the rule touched down)" if false is None else str(false),
@@ -364,6 +372,9 @@ def write_report(campaign: Mapping[str, Any], out: Path) -> Path:
         None,
     )
     where = f" from `{campaign['scenario']}`" if campaign["scenario"] else ""
+    if campaign.get("sitl"):
+        name = SITL_NAMES.get(campaign["sitl"], campaign["sitl"])
+        where += f", in real time against the real {name}"
     fixed = campaign.get("scenario_fixed") or []
     lines = [
         f"# Campaign: {campaign['runs']} runs, seed {campaign['seed']}{where}",
@@ -420,7 +431,8 @@ def write_report(campaign: Mapping[str, Any], out: Path) -> Path:
     for r in worst_runs(results, campaign["worst_runs"]):
         cells = " | ".join(_run_row(r, radius))
         log = f"`{r['log']}`" if r.get("log") else "-"
-        lines.append(f"| {cells} | {log} | `{refly_command(r, campaign['config'])}` |")
+        refly = refly_command(r, campaign["config"], campaign.get("sitl"))
+        lines.append(f"| {cells} | {log} | `{refly}` |")
     lines.append("")
     path = out / "report.md"
     path.write_text("\n".join(lines), encoding="utf-8")

@@ -20,8 +20,9 @@ from uavdrop.config import ConfigError
 
 SPEC_FILE = "spec.json"
 RESULTS_DIR = "results"
-SPEC_KEYS = ("runs", "seed", "controller", "scenario", "config", "logs")
-"""what a campaign folder's spec.json records (paths absolute)"""
+SPEC_KEYS = ("runs", "seed", "controller", "scenario", "config", "logs", "sitl")
+"""what a campaign folder's spec.json records (paths absolute; ``sitl``: the real autopilot
+the runs flew against, null for the emulator; folders from before it was recorded lack it)"""
 
 
 def write_json_atomically(path: Path, obj: object) -> None:
@@ -54,6 +55,8 @@ def load_spec(out: Path) -> dict[str, Any]:
         ) from exc
     except json.JSONDecodeError as exc:
         raise ConfigError(f"--resume {out}: {path} is not valid JSON: {exc}") from exc
+    if isinstance(spec, dict):
+        spec.setdefault("sitl", None)
     if not isinstance(spec, dict) or set(spec) != set(SPEC_KEYS):
         raise ConfigError(f"--resume {out}: {path} must hold the keys {', '.join(SPEC_KEYS)}")
     return spec

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -41,16 +42,14 @@ def sitl_scenario(scenario: Scenario, kind: SitlKind) -> Scenario:
     return dataclasses.replace(scenario, config=dataclasses.replace(cfg, links=links))
 
 
-def fly_on_sitl(
-    kind: SitlKind, scenario: Scenario, log_path: Path | None = None
-) -> Mapping[str, Any]:
-    """Fly ``scenario`` in real time against a fresh ``kind`` SITL; its summary.json object.
+@contextmanager
+def fresh_sitl(kind: SitlKind, scenario: Scenario) -> Iterator[tuple[Scenario, str]]:
+    """Start a fresh ``kind`` SITL for ``scenario``; yields the scenario set up for that
+    firmware and the SITL's MAVLink URL, and always ends the SITL on leaving.
 
     Raises :class:`SitlError` when the SITL folder is missing or the SITL does not become
     armable within ``[sim.sitl] ready_timeout_s``.
     """
-    from uavdrop.sim.flight import fly_sim
-
     sitl = scenario.config.sim.sitl
     folder = sitl_dir(sitl.dir or None)
     if folder is None:
@@ -62,9 +61,19 @@ def fly_on_sitl(
         kind, params=SITL_PARAMS[kind], sitl_path=folder, ready_timeout_s=sitl.ready_timeout_s
     ) as process:
         log.info("sitl ready", kind=kind, url=process.url, instance=process.instance)
-        summary = fly_sim(sitl_scenario(scenario, kind), log_path=log_path, sitl_url=process.url)
-        out = summary.as_dict()
-        out["sitl"] = {"kind": kind, "instance": process.instance, "url": process.url}
+        yield sitl_scenario(scenario, kind), process.url
+
+
+def fly_on_sitl(
+    kind: SitlKind, scenario: Scenario, log_path: Path | None = None
+) -> Mapping[str, Any]:
+    """Fly ``scenario`` in real time against a fresh ``kind`` SITL; its summary.json object
+    (with ``sitl``: the firmware and the URL it was flown on). Raises as :func:`fresh_sitl`."""
+    from uavdrop.sim.flight import fly_sim
+
+    with fresh_sitl(kind, scenario) as (on_sitl, url):
+        out = fly_sim(on_sitl, log_path=log_path, sitl_url=url).as_dict()
+        out["sitl"] = {"kind": kind, "url": url}
         return out
 
 
