@@ -167,7 +167,7 @@ def test_a_task_that_raises_becomes_hold_then_land() -> None:
     app, outcome, session = clock.run(go(), virtual=True)
     assert outcome == "failsafe_landed"
     assert "task control raised" in app.failsafe_reason
-    assert [name for name, _ in app.state.phase_log][-3:] == ["failsafe", "land", "landed"]
+    assert [name for name, _, _ in app.state.phase_log][-3:] == ["failsafe", "land", "landed"]
     assert session.autopilot is not None and not session.autopilot.armed
     assert session.world is not None and not session.world.released
 

@@ -276,10 +276,8 @@ class SharedState:
     """the newest release check (Eq. 17-18); writer: the mission task"""
     phase: Phase = Phase.PREFLIGHT
     """writer: the mission task"""
-    phase_log: list[tuple[str, float]] = field(default_factory=list)
-    """(phase, time since start [s]) of each transition; writer: the mission task"""
-    phase_why: list[str] = field(default_factory=list)
-    """the condition met for each transition of ``phase_log`` (same index); writer: the mission
+    phase_log: list[tuple[str, float, str]] = field(default_factory=list)
+    """(phase, time since start [s], the condition met) of each transition; writer: the mission
     task"""
     health: Health = field(default_factory=Health)
     """counters; each counter's doc names its writer"""

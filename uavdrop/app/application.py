@@ -179,8 +179,7 @@ class Application:
         if phase == self.state.phase and self.state.phase_log:
             return
         self.state.phase = phase
-        self.state.phase_log.append((phase.value, self.now() - self.t0))
-        self.state.phase_why.append(why)
+        self.state.phase_log.append((phase.value, self.now() - self.t0, why))
         log.info("phase", phase=phase.value, why=why, t=round(self.now() - self.t0, 3))
         if self.reporter is not None:
             self.reporter.phase(phase.value, why)
@@ -391,7 +390,7 @@ class Application:
         health = self.state.health
         return FlightSummary(
             outcome=outcome,
-            phases=list(self.state.phase_log),
+            phases=[(name, since) for name, since, _ in self.state.phase_log],
             sim_time_s=loop.time() - self.t0,
             wall_time_s=time.perf_counter() - wall0,
             setpoints_sent=health.setpoints_sent,
@@ -403,7 +402,7 @@ class Application:
             },
             failsafe_reason=self.failsafe_reason,
             extra={
-                "phase_reasons": list(self.state.phase_why),
+                "phase_reasons": [why for _, _, why in self.state.phase_log],
                 "frames_received": self.frames_received,
                 "frames_dropped_stale": self.timing.frames_dropped,
                 "control_missed_periods": self.timing.missed_periods,

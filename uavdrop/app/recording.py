@@ -124,8 +124,7 @@ async def observe(
             recorder.record(
                 topics.RELEASE_CHECK, t, ReleaseDecision(state.release.t, state.release, None)
             )
-        for i, (name, since) in enumerate(state.phase_log[phases:], start=phases):
-            why = state.phase_why[i] if i < len(state.phase_why) else ""
+        for name, since, why in state.phase_log[phases:]:
             recorder.record(topics.PHASE, t, PhaseChange(app.t0 + since, name, why))
         phases = len(state.phase_log)
         if app.failsafe_reason and app.failsafe_reason != failsafe:
