@@ -20,7 +20,8 @@ import structlog
 
 from uavdrop.app.application import Application
 from uavdrop.config import Config, frames_needed
-from uavdrop.config.consistency import PREFLIGHT_RATE_FRACTION, PREFLIGHT_RATE_WINDOW_S
+from uavdrop.config.consistency import PREFLIGHT_RATE_FRACTION as RATE_FRACTION
+from uavdrop.config.consistency import PREFLIGHT_RATE_WINDOW_S as RATE_WINDOW_S
 from uavdrop.control.release import G_MPS2
 from uavdrop.control.tracking import NmpcTracker, make_tracker
 from uavdrop.links.autopilot import CommandError
@@ -32,12 +33,6 @@ log = structlog.get_logger("uavdrop.preflight")
 TILT_OVERSHOOT_MARGIN_DEG = 5.0
 """least room between a setpoint's combined tilt and the tilt failsafe [deg]: ArduCopter SITL
 overshot a saturated 35 deg reversal to 36.5 deg (issue 21)"""
-
-RATE_WINDOW_S = PREFLIGHT_RATE_WINDOW_S
-"""how long message and frame rates are counted [s] (``config/consistency.py`` warns about
-frame drops that fail the camera check often)"""
-RATE_FRACTION = PREFLIGHT_RATE_FRACTION
-"""a rate counts as met at this share of the configured one"""
 
 Add = Callable[[str, bool, str], bool]
 """records one check: (name, ok, message) -> ok"""
@@ -174,7 +169,7 @@ async def _rates(app: Application, add: Add) -> None:
     frames0 = app.frames_received
     await asyncio.sleep(RATE_WINDOW_S)
     if received is not None:
-        want = RATE_FRACTION * cfg.links.telemetry_hz * RATE_WINDOW_S
+        want = frames_needed(cfg.links.telemetry_hz)
         got = {k: received[k] - before.get(k, 0) for k in ("ATTITUDE", "LOCAL_POSITION_NED")}
         slow = [f"{k} {n / RATE_WINDOW_S:.0f} Hz" for k, n in got.items() if n < want]
         needed = (
@@ -260,10 +255,8 @@ def _controller(cfg: Config, add: Add, *, judge_time: bool) -> None:
     # fast mode charges its compute at a nominal value: the machine's load must not fail it
     in_budget = worst_ms <= cfg.nmpc.time_limit_ms or not judge_time
     ok = not any(r.fallback for r in results) and in_budget
-    budget = (
-        f"limit [nmpc] time_limit_ms = {cfg.nmpc.time_limit_ms} ms"
-        if judge_time
-        else f"limit [nmpc] time_limit_ms = {cfg.nmpc.time_limit_ms} ms, not judged in fast mode"
+    budget = f"limit [nmpc] time_limit_ms = {cfg.nmpc.time_limit_ms} ms" + (
+        "" if judge_time else ", not judged in fast mode"
     )
     failed = [r.status.value for r in results if r.fallback]
     add(

@@ -62,8 +62,8 @@ class _Checked(Protocol):
 
 
 def frames_needed(rate_hz: float) -> int:
-    """Frames preflight's camera check needs within its window (``PREFLIGHT_RATE_FRACTION`` of
-    ``rate_hz`` over ``PREFLIGHT_RATE_WINDOW_S``)."""
+    """Frames (or telemetry messages) preflight's rate checks need within their window
+    (``PREFLIGHT_RATE_FRACTION`` of ``rate_hz`` over ``PREFLIGHT_RATE_WINDOW_S``)."""
     return math.ceil(PREFLIGHT_RATE_FRACTION * rate_hz * PREFLIGHT_RATE_WINDOW_S - 1e-9)
 
 
