@@ -236,7 +236,8 @@ def test_a_sitl_campaign_says_so_refiles_on_the_sitl_and_resumes_only_there(
     assert "| runs with a failsafe | 1 |" in report
     assert f"`uavdrop fly mission --sitl px4 --seed {run_seeds(9, 2)[0]} --scenario " in report
     assert cli.main(["campaign", "--resume", str(out)]) == cli.EXIT_BAD_INPUT
-    assert "the campaign was started on --sitl px4; resume so" in capsys.readouterr().err
+    assert "no --sitl: the campaign in" in (err := capsys.readouterr().err)
+    assert "was started with --sitl px4" in err
     assert cli.main(["campaign", "--sitl", "px4", "--resume", str(out)]) == cli.EXIT_OK
 
 

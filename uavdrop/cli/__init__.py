@@ -11,13 +11,17 @@ import asyncio
 import json
 import sys
 from collections.abc import Sequence
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from uavdrop.cli import log as log_commands
 from uavdrop.cli import tools as tool_commands
 from uavdrop.config import Config, ConfigError, consistency, describe, load_config
 from uavdrop.log.console import configure_logging
+
+if TYPE_CHECKING:
+    from uavdrop.sim.scenario import Scenario
 
 EXIT_OK = 0
 EXIT_FLIGHT_FAILED = 1
@@ -348,14 +352,22 @@ def _fly(args: argparse.Namespace) -> int:
     log_path = None if args.no_log else (args.log or out / "flight.mcap")
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
-    if args.sitl in SITL_KINDS:
-        from uavdrop.lab.sitl_campaign import fresh_sitl
+    if args.sim:
         from uavdrop.sim.sitl_process import SitlError
 
+        # --sitl ardupilot|px4 starts a fresh SITL for the flight; a URL (or none) flies as given
+        sitl: AbstractContextManager[tuple[Scenario, str | None]] = nullcontext(
+            (scenario, args.sitl)
+        )
+        if args.sitl in SITL_KINDS:
+            from uavdrop.lab.sitl_campaign import fresh_sitl
+
+            sitl = fresh_sitl(args.sitl, scenario)
         try:
-            with fresh_sitl(args.sitl, scenario) as (on_sitl, url):
+            with sitl as (world, url):
                 summary = fly_sim(
-                    on_sitl,
+                    world,
+                    fast=args.fast,
                     dry_run=args.dry_run,
                     log_path=log_path,
                     identify=args.identify,
@@ -364,15 +376,6 @@ def _fly(args: argparse.Namespace) -> int:
         except SitlError as exc:
             print(f"uavdrop: --sitl {args.sitl}: {exc}", file=sys.stderr)
             return EXIT_FLIGHT_FAILED
-    elif args.sim:
-        summary = fly_sim(
-            scenario,
-            fast=args.fast,
-            dry_run=args.dry_run,
-            log_path=log_path,
-            identify=args.identify,
-            sitl_url=args.sitl,
-        )
     else:
         summary = fly_real(cfg, dry_run=args.dry_run, log_path=log_path, identify=args.identify)
     out.mkdir(parents=True, exist_ok=True)

@@ -318,30 +318,34 @@ def with_fixed(params: RunParams, fixed: Mapping[str, Any]) -> RunParams:
     return out
 
 
+RANGE_KEYS: dict[str, str] = {
+    "target_mean_speed_mps": "target_mean_speed_mps",
+    "target_peak_speed_mps": "target_peak_speed_mps",
+    "target_turn_rate_dps": "target_turn_rate_dps",
+    "target_start_m": "target_start_distance_m",
+    "wind_mean_mps": "wind_speed_mps",
+    "gust_intensity_mps": "gust_intensity_mps",
+    "tension_noise_n": "tension_noise_n",
+    "camera_noise_std_dn": "camera_noise_std_dn",
+    "camera_latency_s": "camera_latency_s",
+}
+"""each drawn value with a range (a field of :class:`RunParams`) and its ``[campaign]`` key"""
+
+
 def drawn_figures(results: Sequence[Mapping[str, Any]], cfg: CampaignConfig) -> dict[str, Any]:
-    """What the runs flew, per drawn value: its ``[campaign]`` range and the flown values'
-    ``{min, mean, max}`` (the start as its distance from home, the wind as its speed)."""
+    """What the runs flew, per drawn value: its ``[campaign]`` key and range and the flown
+    values' ``{min, mean, max}`` (the start as its distance from home, the wind as its speed)."""
 
     def flown(record: Mapping[str, Any], name: str) -> float:
         value = record["params"][name]
         return math.hypot(*value[:2]) if isinstance(value, list) else float(value)
 
-    ranges = {
-        "target_mean_speed_mps": cfg.target_mean_speed_mps,
-        "target_peak_speed_mps": cfg.target_peak_speed_mps,
-        "target_turn_rate_dps": cfg.target_turn_rate_dps,
-        "target_start_m": cfg.target_start_distance_m,
-        "wind_mean_mps": cfg.wind_speed_mps,
-        "gust_intensity_mps": cfg.gust_intensity_mps,
-        "tension_noise_n": cfg.tension_noise_n,
-        "camera_noise_std_dn": cfg.camera_noise_std_dn,
-        "camera_latency_s": cfg.camera_latency_s,
-    }
     out: dict[str, Any] = {}
-    for name, bounds in ranges.items():
+    for name, key in RANGE_KEYS.items():
         values = [flown(r, name) for r in results if r.get("params")]
         out[name] = {
-            "range": list(bounds),
+            "key": f"[campaign] {key}",
+            "range": list(getattr(cfg, key)),
             "min": round(min(values), 4) if values else None,
             "mean": round(float(np.mean(values)), 4) if values else None,
             "max": round(max(values), 4) if values else None,
@@ -942,11 +946,8 @@ def main(
     if args.resume is not None:
         out: Path = args.resume
         recorded = store.load_spec(out)
-        given = {key: getattr(args, key, None) for key in store.SPEC_KEYS}
+        given = {key: getattr(args, key) for key in store.SPEC_KEYS}
         store.check_resume_args(out, recorded, given)
-        if recorded["sitl"] != getattr(args, "sitl", None):
-            flown = f"--sitl {recorded['sitl']}" if recorded["sitl"] else "the emulator (no --sitl)"
-            raise ConfigError(f"--resume {out}: the campaign was started on {flown}; resume so")
         if args.out is not None and args.out.resolve() != out.resolve():
             raise ConfigError(f"--out {args.out} with --resume {out}: the campaign lives in {out}")
         scenario = recorded["scenario"]
@@ -973,7 +974,7 @@ def main(
             cluster=args.cluster,
             out=args.out,
             logs=args.logs,
-            sitl=getattr(args, "sitl", None),
+            sitl=args.sitl,
         )
     if one_at_a_time:
         spec = dataclasses.replace(spec, jobs=1)

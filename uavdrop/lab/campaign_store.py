@@ -23,6 +23,9 @@ RESULTS_DIR = "results"
 SPEC_KEYS = ("runs", "seed", "controller", "scenario", "config", "logs", "sitl")
 """what a campaign folder's spec.json records (paths absolute; ``sitl``: the real autopilot
 the runs flew against, null for the emulator; folders from before it was recorded lack it)"""
+CHOSEN_BY_ABSENCE = ("sitl",)
+"""spec keys whose flag left out is a choice of its own (no ``--sitl``: the emulator), so a
+resume compares them whether given or not"""
 
 
 def write_json_atomically(path: Path, obj: object) -> None:
@@ -67,16 +70,18 @@ def check_resume_args(out: Path, recorded: Mapping[str, Any], given: Mapping[str
     ``given`` maps a key of ``SPEC_KEYS`` to the value on the command line (None: not given)."""
     bad = []
     for key, value in given.items():
+        want = recorded[key]
+        if key in CHOSEN_BY_ABSENCE and value is None and want is not None:
+            bad.append(f"no --{key}: the campaign in {out} was started with --{key} {want}")
+            continue
         if value is None or value is False:
             continue
-        want = recorded[key]
         if key in ("scenario", "config"):
             same = want is not None and Path(value).resolve() == Path(want)
         else:
             same = value == want
         if not same:
-            flag = f"--{key}" if key != "logs" else "--logs"
-            bad.append(f"{flag} {value}: the campaign in {out} was started with {want!r}")
+            bad.append(f"--{key} {value}: the campaign in {out} was started with {want!r}")
     if bad:
         raise ConfigError(
             "--resume flies the campaign as it was started; drop the arguments that differ:\n  "
