@@ -272,15 +272,15 @@ def _run_row(r: Mapping[str, Any], radius: float) -> tuple[str, ...]:
 
 
 _DRAWN_NAMES = {
-    "target_mean_speed_mps": ("target mean speed", "m/s", "[campaign] target_mean_speed_mps"),
-    "target_peak_speed_mps": ("target peak speed", "m/s", "[campaign] target_peak_speed_mps"),
-    "target_turn_rate_dps": ("target turn rate", "deg/s", "[campaign] target_turn_rate_dps"),
-    "target_start_m": ("target start distance", "m", "[campaign] target_start_distance_m"),
-    "wind_mean_mps": ("mean wind speed", "m/s", "[campaign] wind_speed_mps"),
-    "gust_intensity_mps": ("gust intensity", "m/s", "[campaign] gust_intensity_mps"),
-    "tension_noise_n": ("load-cell noise", "N", "[campaign] tension_noise_n"),
-    "camera_noise_std_dn": ("camera noise", "DN", "[campaign] camera_noise_std_dn"),
-    "camera_latency_s": ("camera latency", "s", "[campaign] camera_latency_s"),
+    "target_mean_speed_mps": ("target mean speed", "m/s"),
+    "target_peak_speed_mps": ("target peak speed", "m/s"),
+    "target_turn_rate_dps": ("target turn rate", "deg/s"),
+    "target_start_m": ("target start distance", "m"),
+    "wind_mean_mps": ("mean wind speed", "m/s"),
+    "gust_intensity_mps": ("gust intensity", "m/s"),
+    "tension_noise_n": ("load-cell noise", "N"),
+    "camera_noise_std_dn": ("camera noise", "DN"),
+    "camera_latency_s": ("camera latency", "s"),
 }
 
 
@@ -293,13 +293,13 @@ def drawn_lines(campaign: Mapping[str, Any]) -> list[str]:
         "| drawn value | key | range | flown min / mean / max |",
         "|---|---|---|---|",
     ]
-    for name, (what, unit, key) in _DRAWN_NAMES.items():
+    for name, (what, unit) in _DRAWN_NAMES.items():
         d = drawn.get(name)
         if d is None:
             continue
         lo, hi = d["range"]
         flown = " / ".join(_f(d[k], ".3g") for k in ("min", "mean", "max"))
-        lines.append(f"| {what} [{unit}] | `{key}` | {lo:g} - {hi:g} | {flown} |")
+        lines.append(f"| {what} [{unit}] | `{d['key']}` | {lo:g} - {hi:g} | {flown} |")
     return lines
 
 
