@@ -124,20 +124,28 @@ def test_cli_identify_writes_a_valid_fragment(
     assert main(["identify", str(flown), "--json", "--out", str(out)]) == 0
     report = json.loads(capsys.readouterr().out)
     assert set(report["fits"]) == {"roll", "pitch", "yaw", "climb"}
-    fragment = out.read_text()
+    assert report["tilt"]["autopilot"] == "ardupilot"
+    tables = tomllib.loads(out.read_text())["vehicle"]
+    assert set(tables) == {"k_yaw", "tau_yaw_s", "k_climb", "tau_climb_s", "ardupilot"}
     config = Path(__file__).resolve().parent.parent / "config.toml"
     merged = tmp_path / "config.toml"
-    keys = tomllib.loads(fragment)["vehicle"]
-    text = config.read_text()
-    for key, value in keys.items():
-        text = "\n".join(
-            f"{key} = {value}" if line.split("=")[0].strip() == key and "[" not in line else line
-            for line in text.splitlines()
-        )
-    merged.write_text(text)
+    text, table = [], ""
+    for line in config.read_text().splitlines():
+        if line.startswith("["):
+            table = line.split("]")[0].strip("[")
+        key = line.split("=")[0].strip()
+        values = tables if table == "vehicle" else tables["ardupilot"]
+        replace = table in ("vehicle", "vehicle.ardupilot") and "=" in line and key in values
+        text.append(f"{key} = {values[key]}" if replace else line)
+    merged.write_text("\n".join(text))
     cfg = load_config(merged)
-    assert cfg.vehicle.tau_roll_s == pytest.approx(TRUE_TILT["tau_tilt_s"], rel=0.05)
-    assert cfg.vehicle.tilt_delay_s == pytest.approx(DEAD_TIME_TILT, abs=0.01)
+    # shaping off (ident_rig.FIRST_ORDER): a first-order loop, which the tilt loop's two lags
+    # in series (1/p and tau_tilt) explain with any split of their sum: the sum is the lag
+    loop = cfg.vehicle.ardupilot
+    lag_s = 1.0 / loop.tilt_gain_ps + loop.tau_tilt_s
+    assert lag_s == pytest.approx(TRUE_TILT["tau_tilt_s"], rel=0.05)
+    assert cfg.vehicle.ardupilot.tilt_delay_s == pytest.approx(DEAD_TIME_TILT, abs=0.01)
+    assert cfg.vehicle.tau_yaw_s == pytest.approx(report["fits"]["yaw"]["tau_lumped_s"], abs=5e-4)
 
 
 def test_cli_identify_without_setpoints_is_a_clear_error(

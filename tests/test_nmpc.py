@@ -132,7 +132,7 @@ def test_forty_stages_work(cfg: Config, cold_cache: Path) -> None:
     x, log = fly(ctl, hover_at(TARGET_Z + spec.z_des_m + 1.5), (-1.5, 1.0), (0, 0), 5.0)
     p_l = dyn.load_position(x, spec.model)
     assert np.hypot(p_l[0] + 1.5, p_l[1] - 1.0) < 0.1
-    assert log[-1][2].x_plan.shape == (41, 13)
+    assert log[-1][2].x_plan.shape == (41, dyn.NX)
 
 
 def test_rti_cost_is_close_to_the_converged_solve(compiled: NmpcController) -> None:
@@ -168,7 +168,7 @@ def test_warm_start_accumulates_iterations_to_the_optimum(cfg: Config) -> None:
 @pytest.mark.parametrize("stages", [0.0, 1.0, 3.0, 1.5], ids=["none", "one", "three", "half"])
 def test_shift_plan(stages: float) -> None:
     n = 6
-    x_plan = np.arange(n + 1, dtype=float)[:, None] * np.ones((1, 13))
+    x_plan = np.arange(n + 1, dtype=float)[:, None] * np.ones((1, dyn.NX))
     u_plan = np.arange(n, dtype=float)[:, None] * np.ones((1, 4))
     x_new, u_new = shift_plan(x_plan, u_plan, stages)
     expected_x = np.minimum(np.arange(n + 1) + stages, n)
@@ -324,7 +324,7 @@ def test_overrun_is_flagged_but_used(cfg: Config) -> None:
 )
 def test_bad_shapes_are_refused(interpreted: NmpcController, name: str, shape) -> None:
     n = interpreted.stages
-    args = {"x0": np.zeros(13), "p_T": np.zeros((n + 1, 3)), "v_T": np.zeros((n + 1, 3))}
+    args = {"x0": np.zeros(dyn.NX), "p_T": np.zeros((n + 1, 3)), "v_T": np.zeros((n + 1, 3))}
     args[name] = np.zeros(shape)
     with pytest.raises(ValueError, match=name):
         interpreted.solve(args["x0"], args["p_T"], args["v_T"])

@@ -281,7 +281,9 @@ class PointMassPendulum:
     def __init__(self, cfg: Config, p0: tuple[float, float, float], yaw: float) -> None:
         self.l = cfg.load.cable_length_m
         self.m, self.m_L = cfg.vehicle.mass_kg, cfg.load.mass_kg
-        self.tau_att, self.tau_z = cfg.vehicle.tau_roll_s, cfg.vehicle.tau_climb_s
+        # the attitude as a lag of the ArduCopter loop's small-signal time constant 1/p
+        self.tau_att = 1.0 / cfg.vehicle.ardupilot.tilt_gain_ps
+        self.tau_z = cfg.vehicle.tau_climb_s
         self.p, self.v = np.array(p0, float), np.zeros(3)
         self.att = np.array([0.0, 0.0, yaw])
         self.r, self.u = np.array([0.0, 0.0, -self.l]), np.zeros(3)

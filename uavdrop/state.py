@@ -36,6 +36,8 @@ class VehicleState:
     """acceleration in I, gravity removed (v_dot of Eq. 7) [m/s^2]"""
     rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """roll, pitch, yaw of B in I (ENU/FLU, Z-Y-X; yaw 0 = east) [rad]"""
+    rpy_rate: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """their rates, from the autopilot's body rates [rad/s]"""
     t_position: float = -math.inf
     """time of the newest position/velocity [s]"""
     t_attitude: float = -math.inf

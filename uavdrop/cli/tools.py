@@ -23,10 +23,24 @@ COMMANDS = ("identify", "calibrate")
 def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``identify`` and ``calibrate`` to the CLI's subcommands."""
     ident = sub.add_parser(
-        "identify", help="fit the inner loops of Eq. 7-8 (K, tau, dead time) from a flight log"
+        "identify",
+        help="fit the autopilot's loops (the tilt loops, yaw and climb of Eq. 7-8) from a "
+        "flight log or recorded SITL traces",
     )
     ident.add_argument(
         "log", type=Path, nargs="?", help="flight log (.mcap) of the plan's steps or chirps"
+    )
+    ident.add_argument(
+        "--traces",
+        type=Path,
+        metavar="DIR",
+        help="fit the tilt loops to the roll/pitch traces of DIR (e.g. tests/data/sitl/px4) "
+        "instead of a log",
+    )
+    ident.add_argument(
+        "--autopilot",
+        choices=("ardupilot", "px4"),
+        help="the tilt loops' form (default: the name of --traces DIR, else [links] autopilot)",
     )
     ident.add_argument("--plan", action="store_true", help="print the step/chirp plan and exit")
     ident.add_argument(
@@ -113,7 +127,17 @@ def run(args: argparse.Namespace) -> int:
 def _identify(args: argparse.Namespace) -> int:
     from uavdrop.app.ident_mission import identification_plan, plan_lines
     from uavdrop.log.reader import LogError, read_log
-    from uavdrop.tools.identify import IdentifyError, config_fragment, identify, report_lines
+    from uavdrop.tools.identify import (
+        AxisFit,
+        IdentifyError,
+        config_fragment,
+        extract_axes,
+        identify,
+        report_lines,
+    )
+    from uavdrop.tools.identify_tilt import FREE, fit_tilt, log_segments, trace_segments
+    from uavdrop.tools.identify_tilt import fragment_lines as tilt_fragment_lines
+    from uavdrop.tools.identify_tilt import report_lines as tilt_report_lines
 
     if args.plan:
         cfg = load_config(args.config)
@@ -123,22 +147,39 @@ def _identify(args: argparse.Namespace) -> int:
             print(f'to fly it set [mission] identify_inputs = "{inputs}" in config.toml')
         print("fly it with: uavdrop fly mission --identify  (then: uavdrop identify LOG)")
         return EXIT_OK
-    if args.log is None:
-        print("uavdrop: identify needs a flight log (or --plan)", file=sys.stderr)
+    if (args.log is None) == (args.traces is None):
+        print("uavdrop: identify needs a flight log or --traces DIR (or --plan)", file=sys.stderr)
         return EXIT_BAD_INPUT
+    cfg = load_config(args.config)
+    source = args.traces or args.log
+    autopilot = args.autopilot or (
+        args.traces.name if args.traces and args.traces.name in FREE else cfg.links.autopilot
+    )
     try:
-        fits = identify(read_log(args.log))
-    except (LogError, IdentifyError) as exc:
+        if args.traces is not None:
+            fits: dict[str, AxisFit] = {}
+            tilt = fit_tilt(trace_segments(args.traces), autopilot)
+        else:
+            log = read_log(args.log)
+            fits = identify(log)
+            tilt = fit_tilt(log_segments(extract_axes(log)), autopilot)
+    except (LogError, IdentifyError, FileNotFoundError) as exc:
         print(f"uavdrop: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    out = args.out or args.log.with_suffix(".vehicle.toml")
-    out.write_text(config_fragment(fits, str(args.log)), encoding="utf-8")
+    out = args.out or (
+        args.log.with_suffix(".vehicle.toml") if args.log else Path(f"{autopilot}.vehicle.toml")
+    )
+    fragment = config_fragment(fits, str(source)) if fits else ""
+    fragment += "\n".join(tilt_fragment_lines(tilt)) + "\n"
+    out.write_text(fragment, encoding="utf-8")
     if args.json:
         data = {axis: fit.as_dict() for axis, fit in fits.items()}
-        print(json.dumps({"fits": data, "fragment": str(out)}, indent=2))
+        print(json.dumps({"fits": data, "tilt": tilt.as_dict(), "fragment": str(out)}, indent=2))
     else:
-        print("\n".join(report_lines(fits)))
-        print(f"config fragment: {out}  (copy its [vehicle] keys into config.toml)")
+        if fits:
+            print("\n".join(report_lines(fits)))
+        print("\n".join(tilt_report_lines(tilt)))
+        print(f"config fragment: {out}  (copy its tables' keys into config.toml)")
     return EXIT_OK
 
 

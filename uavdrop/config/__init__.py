@@ -31,7 +31,7 @@ from uavdrop.config.sim import (
     SimTargetConfig,
     SimWindConfig,
 )
-from uavdrop.config.vehicle import LoadConfig, VehicleConfig
+from uavdrop.config.vehicle import LoadConfig, TiltLoopConfig, VehicleConfig
 
 __all__ = [
     "BezierConfig",
@@ -58,6 +58,7 @@ __all__ = [
     "SimTargetConfig",
     "SimWindConfig",
     "TargetConfig",
+    "TiltLoopConfig",
     "UkfConfig",
     "Vec3",
     "VehicleConfig",

@@ -79,7 +79,7 @@ class NmpcResult:
     u: Vec
     """first input (4,), yaw wrapped to [-pi, pi)"""
     x_plan: Vec
-    """planned states (N+1, 13) at t_0 + k dt; NaN for a level hold"""
+    """planned states (N+1, 17) at t_0 + k dt; NaN for a level hold"""
     u_plan: Vec
     """planned inputs (N, 4), held over each stage"""
     status: NmpcStatus
@@ -234,7 +234,7 @@ class NmpcController:
         shift_s: float | None = None,
         u_prev: Vec | None = None,
     ) -> NmpcResult:
-        """One control step from state x0 (13,) with target samples p_T, v_T ((N+1, 3), I).
+        """One control step from state x0 (17,) with target samples p_T, v_T ((N+1, 3), I).
 
         ``shift_s`` is the time since the previous call [s] (default dt): the previous plan is
         moved by that much to warm-start this one. ``u_prev`` (4,) is the input in force, from

@@ -33,6 +33,7 @@ from uavdrop.control.nmpc_problem import (
     stage_linearisation,
     terminal_linearisation,
 )
+from uavdrop.model.dynamics import NX
 
 CFLAGS = ("-O2", "-shared", "-fPIC", "-std=c99")
 MODEL_BASENAME = "uavdrop_nmpc_model"
@@ -53,7 +54,7 @@ DRIVER_SOURCE = r"""
 #include "hpipm_d_ocp_qp_sol.h"
 #include "uavdrop_nmpc_model.h"
 
-#define NX 13
+#define NX @NX@
 #define NU 4
 #define NP @NP@
 #define NB @NB@
@@ -302,6 +303,7 @@ def generate_sources(spec: OcpSpec) -> dict[str, str]:
         DRIVER_SOURCE.replace("@NB@", str(len(BOUNDED_INPUTS)))
         .replace("@IDXBU@", ", ".join(map(str, BOUNDED_INPUTS)))
         .replace("@NP@", str(NP))
+        .replace("@NX@", str(NX))
     )
     return {f"{MODEL_BASENAME}.c": model_c, f"{MODEL_BASENAME}.h": model_h, "rti.c": driver}
 

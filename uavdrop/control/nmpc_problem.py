@@ -1,10 +1,11 @@
 """The optimal control problem of Eq. 15-16 as CasADi functions, stage by stage.
 
-Decision variables per stage k = 0..N-1: the state x_k (13) and input u_k (4) of
-:mod:`uavdrop.model.dynamics`, plus x_N; x_{k+1} = F(x_k, u_k) is one RK4 step of Eq. 7 over
-dt. Stage parameters ``ptv_k = [p_T(t_k) (3) m, v_T(t_k) (3) m/s, u_prev (4), rate_on (1)]``
-carry the predicted target in I at ``t_k = t_0 + k dt`` and the input in force with a 0/1 flag
-that switches the input-rate cost on (:func:`stage_parameters` builds them).
+Decision variables per stage k = 0..N-1: the state x_k (17) and input u_k (4) of
+:mod:`uavdrop.model.dynamics`, plus x_N; x_{k+1} = F(x_k, u_k) is one step of the model over
+dt (the tilt loops sub-stepped, Eq. 7 by RK4). Stage parameters
+``ptv_k = [p_T(t_k) (3) m, v_T(t_k) (3) m/s, u_prev (4), rate_on (1)]`` carry the predicted
+target in I at ``t_k = t_0 + k dt`` and the input in force with a 0/1 flag that switches the
+input-rate cost on (:func:`stage_parameters` builds them).
 
 The cost is a sum of squares, which gives the Gauss-Newton Hessian for free:
 
@@ -34,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavdrop.config import Config
-from uavdrop.model.dynamics import NU, NX, ModelParams, load_state_casadi, rhs_casadi, rk4
+from uavdrop.model.dynamics import NU, NX, ModelParams, load_state_casadi, step_casadi
 from uavdrop.model.frames import wrap_pi
 
 Vec = NDArray[np.float64]
@@ -154,9 +155,9 @@ def terminal_residual(spec: OcpSpec, x: ca.SX, ptv: ca.SX) -> ca.SX:
 
 
 def discrete_dynamics(spec: OcpSpec) -> ca.Function:
-    """``F(x, u) -> x_next``: one RK4 step of Eq. 7 over dt."""
+    """``F(x, u) -> x_next``: one step of the model over dt."""
     x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
-    x_next = rk4(lambda a, b: rhs_casadi(a, b, spec.model), x, u, spec.dt_s)
+    x_next = typing.cast(ca.SX, step_casadi(x, u, spec.model, spec.dt_s))
     return ca.Function("uavdrop_F", [x, u], [x_next], ["x", "u"], ["x_next"])
 
 
@@ -168,7 +169,7 @@ def stage_linearisation(spec: OcpSpec) -> ca.Function:
     HPIPM takes them.
     """
     x, u, ptv = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("ptv", NP)
-    x_next = rk4(lambda a, b: rhs_casadi(a, b, spec.model), x, u, spec.dt_s)
+    x_next = typing.cast(ca.SX, step_casadi(x, u, spec.model, spec.dt_s))
     res = stage_residual(spec, x, u, ptv)
     z = ca.vertcat(x, u)
     jr = ca.jacobian(res, z)
@@ -210,7 +211,7 @@ def terminal_linearisation(spec: OcpSpec) -> ca.Function:
 
 
 def trajectory_cost(spec: OcpSpec) -> ca.Function:
-    """``(X (13 x N+1), U (4 x N), P (6 x N+1)) -> cost``: the objective of a whole plan."""
+    """``(X (17 x N+1), U (4 x N), P (6 x N+1)) -> cost``: the objective of a whole plan."""
     n = spec.stages
     xs, us, ps = ca.SX.sym("X", NX, n + 1), ca.SX.sym("U", NU, n), ca.SX.sym("P", NP, n + 1)
     total = ca.sumsqr(terminal_residual(spec, xs[:, n], ps[:, n]))

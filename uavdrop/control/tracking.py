@@ -43,11 +43,12 @@ class PidTracker:
 class NmpcTracker:
     """The NMPC of Eq. 15-16 (``kind = "nmpc"``) reading the shared state.
 
-    Each step builds the 13-state x from the vehicle and load estimates, predicts it forward to
-    the moment the setpoint takes effect (the measurements' age plus ``[nmpc]
-    setpoint_latency_s`` and the tilt loops' dead time ``[vehicle] tilt_delay_s``) under the
-    setpoint already in force, samples the target prediction at
-    the stage times from that moment, offsets it by the approach reference
+    Each step builds the state x from the vehicle and load estimates (the tilt loops' targets
+    and rates from the attitude and its rates, :meth:`TiltLoop.target_at_rest`), predicts it
+    forward to the moment the setpoint takes effect (the measurements' age plus ``[nmpc]
+    setpoint_latency_s`` and the tilt loops' dead time ``[vehicle.<autopilot>]
+    tilt_delay_s``) under the setpoint already in force, samples the target prediction at the
+    stage times from that moment, offsets it by the approach reference
     (:mod:`uavdrop.control.nmpc_approach`) and by the integral action's bias
     (:mod:`uavdrop.control.nmpc_integral`) and sends the first input of the plan. After a pause
     (the mission flew another controller meanwhile) it starts afresh.
@@ -68,7 +69,8 @@ class NmpcTracker:
         self.max_combined_tilt_rad = cfg.vehicle.max_combined_tilt_rad
         """the NMPC's roll and pitch are scaled down together beyond this combined tilt [rad]"""
         self._max_gap_s = _MAX_GAP_PERIODS / cfg.control.rate_hz
-        self._horizon_delay_s = cfg.nmpc.setpoint_latency_s + cfg.vehicle.tilt_delay_s
+        tilt_delay_s = cfg.vehicle.tilt_loop(cfg.links.autopilot).tilt_delay_s
+        self._horizon_delay_s = cfg.nmpc.setpoint_latency_s + tilt_delay_s
         self._u_applied: Vec | None = None
         self._t_prev: float | None = None
         self._shift_seen: Vec | None = None
@@ -98,6 +100,9 @@ class NmpcTracker:
         x[0:3], x[3:6], x[6:9] = v.p_I, v.v_I, v.rpy
         if state.load is not None:
             x[9:11], x[11:13] = state.load.eta_L, state.load.etadot_L
+        tilt = self.nmpc.spec.model.tilt
+        x[dynamics.ITILTRATE] = v.rpy_rate[:2]
+        x[dynamics.ITARGET] = [tilt.target_at_rest(v.rpy[i], v.rpy_rate[i]) for i in (0, 1)]
         t_effect = t + self._horizon_delay_s
         u_now = self._u_applied
         if u_now is None:

@@ -1,8 +1,9 @@
 """``uavdrop bench autopilot``: how well the emulated autopilots and the controller's model
 reproduce the recorded SITL traces (``tests/data/sitl``): for each trace, fit = 1 - NRMSE of the
 emulator's loops (:func:`uavdrop.sim.loop_replay.emulator_fit`) and of the NMPC's model
-(:func:`uavdrop.model.traces.model_response`, ``[vehicle]``), both open loop on the recorded
-setpoints. The model's fit is null where it takes no such input (PX4's thrust steps)."""
+(:func:`uavdrop.model.traces.model_response`, ``[vehicle]`` with each autopilot's tilt loops),
+both open loop on the recorded setpoints. The model's fit is null where it takes no such input
+(PX4's thrust steps)."""
 
 from __future__ import annotations
 
@@ -22,12 +23,13 @@ AUTOPILOTS = ("ardupilot", "px4")
 
 def bench_autopilot(cfg: Config, data: Path = DATA) -> dict[str, Any]:
     """``{autopilot: {"traces": [{name, large, emulator_fit, model_fit}]}}``, fits in [-]."""
-    prm = ModelParams.from_config(cfg)
     out: dict[str, Any] = {}
     for ap in AUTOPILOTS:
+        prm = ModelParams.from_config(cfg, ap)
+        tilt_delay_s = cfg.vehicle.tilt_loop(ap).tilt_delay_s
         rows = []
         for trace in load_traces(data / ap):
-            predicted = model_response(trace, prm, cfg.vehicle.tilt_delay_s)
+            predicted = model_response(trace, prm, tilt_delay_s)
             model = fit_score(trace.response(), predicted)
             rows.append(
                 {

@@ -35,6 +35,7 @@ from uavdrop.model.frames import (
     T_FLU_FRD,
     euler_enu_to_ned,
     euler_ned_to_enu,
+    euler_rates,
     euler_to_matrix,
     ned_to_enu,
     quaternion_from_euler,
@@ -650,7 +651,10 @@ class MavlinkLink:
             t = self._clock.to_local(msg.time_boot_ms / 1000.0, t_rx)
             rpy = euler_ned_to_enu(msg.roll, msg.pitch, msg.yaw)
             self._R_I_B = euler_to_matrix(*rpy)
-            new = dataclasses.replace(v, t=max(v.t, t), rpy=rpy, t_attitude=t)
+            omega_B = T_FLU_FRD @ np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+            new = dataclasses.replace(
+                v, t=max(v.t, t), rpy=rpy, rpy_rate=euler_rates(rpy, omega_B), t_attitude=t
+            )
         elif kind == "LOCAL_POSITION_NED":
             t = self._clock.to_local(msg.time_boot_ms / 1000.0, t_rx)
             self._t_position_rx = t_rx

@@ -91,6 +91,16 @@ def euler_ned_to_enu(roll: float, pitch: float, yaw: float) -> tuple[float, floa
     return matrix_to_euler(R_enu_flu)
 
 
+def euler_rates(rpy: tuple[float, float, float], omega_B: Vec) -> tuple[float, float, float]:
+    """Z-Y-X Euler angle rates [rad/s] of attitude ``rpy`` [rad] turning at body rates
+    ``omega_B`` (3,) [rad/s], in the same frames (ENU/FLU or NED/FRD alike)."""
+    roll, pitch = rpy[0], rpy[1]
+    p, q, r = (float(w) for w in omega_B)
+    sr, cr = math.sin(roll), math.cos(roll)
+    turn = q * sr + r * cr
+    return p + turn * math.tan(pitch), q * cr - r * sr, turn / math.cos(pitch)
+
+
 def quaternion_from_euler(
     roll: float, pitch: float, yaw: float
 ) -> tuple[float, float, float, float]:

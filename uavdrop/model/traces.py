@@ -20,6 +20,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavdrop.model.dynamics import ModelParams
+from uavdrop.model.scalar_ops import FLOAT_OPS, clip
+from uavdrop.model.tilt_loop import response
 
 Vec = NDArray[np.float64]
 
@@ -146,24 +148,35 @@ class Delay:
 
 
 def model_response(trace: Trace, prm: ModelParams, tilt_delay_s: float) -> Vec:
-    """The controller's model (Eq. 8's first-order loops, gains and lags of ``prm``; roll and
-    pitch after ``tilt_delay_s`` [s]) on ``trace``'s setpoints, at its measurement times.
-    PX4's climb trace sets thrust, which the model does not take: NaNs."""
+    """The controller's model on ``trace``'s setpoints, at its measurement times: roll and pitch
+    through the tilt loop of ``prm`` after ``tilt_delay_s`` [s]
+    (:func:`uavdrop.model.tilt_loop.response`); yaw Eq. 8's first-order loop; the climb Eq. 8's
+    with its acceleration limit. PX4's climb trace sets thrust, which the model does not take:
+    NaNs."""
     if trace.axis == "climb" and trace.autopilot == "px4":
         return np.full(len(trace.t), math.nan)
-    gain, tau, delay_s = {
-        "roll": (prm.k_roll, prm.tau_roll_s, tilt_delay_s),
-        "pitch": (prm.k_pitch, prm.tau_pitch_s, tilt_delay_s),
-        "yaw": (prm.k_yaw, prm.tau_yaw_s, 0.0),
-        "climb": (prm.k_climb, prm.tau_climb_s, 0.0),
-    }[trace.axis]
     y0 = float(trace.response()[0])
-    delay = Delay(delay_s, 0.0)
+    if trace.axis in ("roll", "pitch"):
+        gain = prm.k_roll if trace.axis == "roll" else prm.k_pitch
+        return response(
+            trace.t,
+            trace.setpoint(),
+            trace.measured_at,
+            y0,
+            loop=prm.tilt,
+            gain=gain,
+            delay_s=tilt_delay_s,
+        )
     state = [y0]
 
-    def step(sp: float, dt: float) -> float:
-        u = delay.step(sp, dt)
-        state[0] += (gain * u - state[0]) * (1.0 - math.exp(-dt / tau))
+    def first_order(sp: float, dt: float) -> float:
+        if trace.axis == "yaw":
+            state[0] += (prm.k_yaw * sp - state[0]) * (1.0 - math.exp(-dt / prm.tau_yaw_s))
+        else:
+            acc = (prm.k_climb * sp - state[0]) / prm.tau_climb_s
+            if prm.climb_accel_max_mps2 > 0.0:
+                acc = clip(acc, prm.climb_accel_max_mps2, FLOAT_OPS)
+            state[0] += acc * dt
         return state[0]
 
-    return replay(trace, step, MODEL_RATE_HZ, initial=y0)
+    return replay(trace, first_order, MODEL_RATE_HZ, initial=y0)

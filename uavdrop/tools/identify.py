@@ -28,20 +28,18 @@ from scipy.signal import lfilter
 
 from uavdrop.log import topics
 from uavdrop.log.reader import FlightLog
+from uavdrop.model.held_input import cell_average
 
 Array = NDArray[np.float64]
 
 AXES = ("roll", "pitch", "yaw", "climb")
 """identified axes, in the order of Eq. 7-8"""
 CONFIG_KEYS = {
-    "roll": ("k_roll", "tau_roll_s"),
-    "pitch": ("k_pitch", "tau_pitch_s"),
     "yaw": ("k_yaw", "tau_yaw_s"),
     "climb": ("k_climb", "tau_climb_s"),
 }
-"""[vehicle] keys of each axis' gain and time constant"""
-TILT_AXES = ("roll", "pitch")
-"""axes whose dead time the NMPC compensates (``[vehicle] tilt_delay_s``); the others' is lumped"""
+"""[vehicle] keys of the first-order axes' gain and lumped time constant (roll and pitch are the
+tilt loops of :mod:`uavdrop.tools.identify_tilt`)"""
 SEGMENT_GAP_S = 0.25
 """a pause between setpoints longer than this splits the log into segments [s]"""
 MIN_SEGMENT_S = 3.0
@@ -101,8 +99,7 @@ class AxisFit:
     @property
     def tau_lumped_s(self) -> float:
         """Dead time folded into the lag (e^-sL / (tau s + 1) ~ 1 / ((tau + L) s + 1)) [s]:
-        the time constant the controller's Eq. 7-8 uses for yaw and climb (for roll and pitch
-        it uses ``tau_s`` and starts its horizon after the dead time)."""
+        the time constant the controller's Eq. 7-8 uses for yaw and climb."""
         return self.tau_s + self.delay_s
 
     def as_dict(self) -> dict[str, float | int | str]:
@@ -127,21 +124,14 @@ def simulate(data: AxisData, k: float, tau: float, delay: float) -> Array:
     """The model's response at ``data.t_y`` from y(t_y[0]) = data.y[0], the input held
     between setpoints and delayed by ``delay`` [s].
 
-    Solved exactly on a grid of ``GRID_S`` for the input averaged over each grid cell (from the
-    input's running integral, so the result moves smoothly with ``delay``), then interpolated.
+    Solved exactly on a grid of ``GRID_S`` for the input averaged over each grid cell
+    (:func:`~uavdrop.model.held_input.cell_average`), then interpolated.
     """
     t_y = data.t_y
     h = GRID_S
     n = max(1, math.ceil((t_y[-1] - t_y[0]) / h))
     t_g = t_y[0] + h * np.arange(n + 1)
-    knots = data.t_u + delay
-    # running integral of u at each knot, with knots beyond the grid to extend it linearly
-    lo = min(t_g[0], knots[0]) - 1.0
-    hi = max(t_g[-1], knots[-1]) + 1.0
-    widths = np.diff(np.concatenate([[lo], knots, [hi]]))
-    values = np.concatenate([[data.u[0]], data.u])
-    integral = np.concatenate([[0.0], np.cumsum(values * widths)])
-    u_bar = np.diff(np.interp(t_g, np.concatenate([[lo], knots, [hi]]), integral)) / h
+    u_bar = cell_average(data.t_u, data.u, delay, t_g)
     a = math.exp(-h / tau)
     y0 = float(data.y[0])
     w, _ = lfilter([(1.0 - a) * k], [1.0, -a], u_bar, zi=[a * y0])
@@ -288,27 +278,19 @@ def identify(log: FlightLog, *, max_delay_s: float = MAX_DELAY_S) -> dict[str, A
 
 
 def config_fragment(fits: dict[str, AxisFit], source: str) -> str:
-    """A ``[vehicle]`` fragment of config.toml with the fitted gains and time constants.
-
-    Roll and pitch get their lags and, as ``tilt_delay_s``, their mean dead time (the NMPC's
-    horizon starts after it); yaw and climb get lumped time constants (dead time folded in).
-    """
+    """A ``[vehicle]`` fragment of config.toml with the yaw and climb gains and lumped time
+    constants (their dead times folded in: the NMPC's Eq. 8 has none for them)."""
     lines = [f"# identified by `uavdrop identify {source}`", "[vehicle]"]
-    for axis in AXES:
+    for axis, (k_key, tau_key) in CONFIG_KEYS.items():
         fit = fits.get(axis)
         if fit is None:
             continue
-        k_key, tau_key = CONFIG_KEYS[axis]
-        tau = fit.tau_s if axis in TILT_AXES else fit.tau_lumped_s
         lines.append(f"{k_key} = {fit.k:.3f}".ljust(32) + f"# +- {fit.k_ci:.3f} (95 %)")
         lines.append(
-            f"{tau_key} = {tau:.3f}".ljust(32)
+            f"{tau_key} = {fit.tau_lumped_s:.3f}".ljust(32)
             + f"# lag {fit.tau_s:.3f} +- {fit.tau_ci_s:.3f} s + dead time "
             f"{fit.delay_s:.3f} +- {fit.delay_ci_s:.3f} s, fit {fit.fit_percent:.0f} %"
         )
-    tilt = [fits[axis].delay_s for axis in TILT_AXES if axis in fits]
-    if tilt:
-        lines.append(f"tilt_delay_s = {sum(tilt) / len(tilt):.3f}".ljust(32) + "# roll/pitch mean")
     return "\n".join(lines) + "\n"
 
 
