@@ -152,15 +152,19 @@ def test_rti_cost_is_close_to_the_converged_solve(compiled: NmpcController) -> N
 
 
 def test_warm_start_accumulates_iterations_to_the_optimum(cfg: Config) -> None:
-    """Re-solving the same state without shifting continues the SQP: it reaches ipopt's plan."""
+    """Re-solving the same state without shifting continues the SQP: it reaches an optimum,
+    which ipopt started there confirms (its plan stays). The tilt loops' limits make the OCP
+    non-convex: without ``[nmpc] step_damping`` the iterates cycle (roll 0 <-> 0.31 rad), and
+    ipopt from a level guess finds another local optimum, so ipopt starts from the SQP's plan.
+    The damped steps converge linearly: 3e-6 rad after 100 iterations."""
     ctl = NmpcController(single_iteration(cfg), backend="auto")
     spec = ctl.spec
     x0 = hover_at(TARGET_Z + spec.z_des_m + 1.5)
     p_t, v_t = targets(ctl, 0.0, (0.8, 0.0), (0, 0))
     first = ctl.solve(x0, p_t, v_t, shift_s=0.0)
-    for _ in range(15):
+    for _ in range(100):
         last = ctl.solve(x0, p_t, v_t, shift_s=0.0)
-    best = ReferenceSolver(spec).solve(x0, p_t, v_t)
+    best = ReferenceSolver(spec).solve(x0, p_t, v_t, last.x_plan, last.u_plan)
     assert np.abs(last.u_plan - best.u_plan).max() < 1e-5
     assert np.abs(first.u_plan - best.u_plan).max() > 1e-4  # one iteration alone is not there
 

@@ -32,6 +32,11 @@ class NmpcConfig:
         ge=0,
     )
     terminal_scale: float = spec("terminal cost J_t(t_p) as a multiple of the stage cost [-]", ge=0)
+    step_damping: float = spec(
+        "Levenberg-Marquardt term on every input of the Gauss-Newton Hessian: damps the "
+        "iteration's steps, not its optimum [same units as r]",
+        ge=0,
+    )
     max_iterations: int = spec(
         "SQP iterations per control step (1 = real-time iteration) [-]", ge=1, le=100
     )

@@ -64,6 +64,7 @@ class OcpSpec:
     r: tuple[float, float, float, float]
     r_rate: tuple[float, float, float, float]
     terminal_scale: float
+    step_damping: float
     max_tilt_rad: float
     max_climb_mps: float
     max_descent_mps: float
@@ -87,6 +88,7 @@ class OcpSpec:
             r=n.r,
             r_rate=n.r_rate,
             terminal_scale=n.terminal_scale,
+            step_damping=n.step_damping,
             max_tilt_rad=cfg.vehicle.max_tilt_rad,
             max_climb_mps=cfg.vehicle.max_climb_mps,
             max_descent_mps=cfg.vehicle.max_descent_mps,
@@ -165,8 +167,12 @@ def stage_linearisation(spec: OcpSpec) -> ca.Function:
     """``(x, u, ptv) -> (A, B, x_next, Q, S, R, q, r, cost)`` of one stage, all dense.
 
     ``A = dF/dx``, ``B = dF/du``; ``[[Q, S^T], [S, R]] = Jr^T Jr`` (the Gauss-Newton Hessian of
-    the residual r) and ``[q; r] = Jr^T r``; ``cost = ||r||^2``. Matrices are column-major as
-    HPIPM takes them.
+    the residual r) with ``step_damping`` added to R's diagonal (Levenberg-Marquardt) and
+    ``[q; r] = Jr^T r``; ``cost = ||r||^2``. The damping leaves every fixed point where it is
+    (a step of zero has zero gradient either way) and shortens the steps: the tilt loops' limits
+    make the OCP non-convex, and undamped full Gauss-Newton steps from a level hold towards a
+    0.8 m offset cycle between 0 and 0.31 rad of roll instead of converging. Matrices are
+    column-major as HPIPM takes them.
     """
     x, u, ptv = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("ptv", NP)
     x_next = typing.cast(ca.SX, step_casadi(x, u, spec.model, spec.dt_s))
@@ -181,7 +187,7 @@ def stage_linearisation(spec: OcpSpec) -> ca.Function:
         x_next,
         hess[:NX, :NX],
         hess[NX:, :NX],
-        hess[NX:, NX:],
+        hess[NX:, NX:] + spec.step_damping * np.eye(NU),
         grad[:NX],
         grad[NX:],
         ca.sumsqr(res),
