@@ -172,6 +172,12 @@ class SimTargetConfig:
         "the target waits at its start this long (while the UAV takes off) [s]", ge=0, le=600
     )
     seed: int = spec("seed of the random drive [-]", ge=0)
+    circle_turn_rate_dps: float = spec(
+        "0: the random joystick drive; else a steady circle at mean_speed_mps turning this "
+        "fast (ENU yaw rate, + = counter-clockwise), e.g. to measure a steady turn [deg/s]",
+        ge=-360,
+        le=360,
+    )
 
 
 @dataclass(frozen=True)

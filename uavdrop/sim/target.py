@@ -30,6 +30,7 @@ _HEADING_GAIN = 2.0  # [1/s] turn-rate demand per radian of heading error (the d
 _MIN_HOLD_S = 0.5  # a driver does not change the stick faster than this
 _MAX_TURN_RAD = math.radians(120.0)  # largest heading change of one stick move
 _HOME_SPREAD_RAD = math.radians(30.0)  # scatter of the heading back to the start
+_CIRCLE_S = 1e6  # the scripted circle of ``circle_turn_rate_dps`` lasts longer than any flight [s]
 _LATERAL_SHARE = 0.8  # turning may use this much of max_accel, so braking always has 60 %
 
 
@@ -96,7 +97,10 @@ class TargetMotion:
     def from_config(
         cls, cfg: SimTargetConfig, segments: Sequence[DriveSegment] = ()
     ) -> TargetMotion:
-        """The motion of ``[sim.target]``, optionally scripted by ``segments``."""
+        """The motion of ``[sim.target]``, optionally scripted by ``segments``; without them a
+        ``circle_turn_rate_dps`` other than 0 scripts one endless circle at ``mean_speed_mps``."""
+        if not segments and cfg.circle_turn_rate_dps != 0.0:
+            segments = (DriveSegment(_CIRCLE_S, cfg.mean_speed_mps, cfg.circle_turn_rate_dps),)
         return cls(
             mean_speed_mps=cfg.mean_speed_mps,
             peak_speed_mps=cfg.peak_speed_mps,
