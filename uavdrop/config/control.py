@@ -80,9 +80,15 @@ class NmpcConfig:
         ge=0,
         le=10,
     )
+    integral_path_share: float = spec(
+        "integral action: share of the gain whose bias turns with the target's heading (the "
+        "path frame: drag, a turn's centripetal offset); the rest stays fixed in I (wind) [-]",
+        ge=0,
+        le=1,
+    )
     integral_limit_m: float = spec("integral action: largest reference shift [m]", ge=0, le=5)
     integral_band_m: float = spec(
-        "integral action: integrates only while the load is this close to its reference [m]",
+        "integral action: integrates only while the load is this close to the target [m]",
         gt=0,
         le=5,
     )

@@ -49,8 +49,9 @@ class NmpcTracker:
     setpoint already in force, samples the target prediction at
     the stage times from that moment, offsets it by the approach reference
     (:mod:`uavdrop.control.nmpc_approach`) and by the integral action's bias
-    (:mod:`uavdrop.control.nmpc_integral`) and sends the first input of the plan. After a pause
-    (the mission flew another controller meanwhile) it starts afresh.
+    (:mod:`uavdrop.control.nmpc_integral`, learnt on the load's offset from the predicted target
+    at the first stage and turned with that target's heading) and sends the first input of the
+    plan. After a pause (the mission flew another controller meanwhile) it starts afresh.
 
     Health goes to ``state.health`` (``nmpc_*``). A failed step flies the NMPC's fallback; more
     than ``[nmpc] max_consecutive_failures`` in a row raise :class:`ControllerError`, which the
@@ -108,10 +109,14 @@ class NmpcTracker:
         if np.all(np.isfinite(x0)):  # else the step fails below; keep the offset clean
             model = self.nmpc.spec.model
             p_L = dynamics.load_position(x0, model)
+            target_p0, target_v0 = p_T[0].copy(), v_T[0].copy()
             p_T, v_T = self.approach.reference(
                 t_effect, p_L, dynamics.load_velocity(x0, model), p_T, v_T
             )
-            p_T[:, :2] -= self.integral.update(t_effect, p_L, p_T[0], self.approach.offset_m)
+            b = self.integral.update(
+                t_effect, p_L, target_p0, self.approach.offset_m, v_T_I=target_v0
+            )
+            p_T[:, :2] -= b
         shift = None if self._t_prev is None else t - self._t_prev
         result = self.nmpc.solve(x0, p_T, v_T, shift_s=shift, u_prev=self._u_applied)
         self.last, self._t_prev, self._u_applied = result, t, result.u
