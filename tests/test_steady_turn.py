@@ -4,8 +4,8 @@ target, in the target's path frame, stays within BOUND_M.
 
 Measured before the integral action had a part that turns with the target (issue 24; main at
 6ee3f2a with the circle of ``[sim.target] circle_turn_rate_dps``, the same window): the load
-settled 0.25 m outside the curve and 0.03 m ahead (0.17 m outside at 1.2 m/s); after, 0.02 m
-outside and 0.04 m behind."""
+settled 0.251 m outside the curve and 0.034 m ahead (0.168 m outside at 1.2 m/s); after,
+0.015 m outside and 0.030 m behind."""
 
 from __future__ import annotations
 
