@@ -15,7 +15,7 @@ import pytest
 from uavdrop.config import Config, ConfigError, default_config_path, load_config
 from uavdrop.lab.perception_bench import bench_frames
 from uavdrop.perception import cnn
-from uavdrop.perception.detection import NotFound
+from uavdrop.perception.detection import HalfFrame, HsvFrame, NotFound
 from uavdrop.perception.geometry import CameraModel
 from uavdrop.perception.load_detector import ClassicalCableSegmenter, LoadDetector
 from uavdrop.perception.target_detector import ClassicalTargetDetector
@@ -244,7 +244,9 @@ def test_corrupt_model_is_a_clear_error_and_falls_back(
         loads, tracker = cnn.make_detectors(cnn_config(tmp_path), CAMERA)
     assert isinstance(loads.segmenter, ClassicalCableSegmenter)
     assert isinstance(tracker.detector, ClassicalTargetDetector)
-    assert tracker.half_frame is None  # KCF on the frame, as the classical detectors have it
+    # KCF on the frame at half resolution, shared with the classical search, as classical has it
+    assert isinstance(tracker.half_frame, HalfFrame)
+    assert tracker.detector.half_frame is tracker.half_frame
 
 
 def test_cnn_detectors_are_built_from_config() -> None:
@@ -266,6 +268,28 @@ def test_the_half_frame_is_the_nets_input_of_that_frame(
     assert half.shape == (240, 320, 3)
     assert np.array_equal(half, cnn.net_input(first.image))
     assert np.array_equal(net.half_frame(second.image), cnn.net_input(second.image))
+
+
+def test_classical_kcf_tracks_on_a_shared_half_frame(
+    frames: list[tuple[SceneSnapshot, RenderedFrame]],
+) -> None:
+    loads, tracker = cnn.make_detectors(CONFIG, CAMERA)
+    assert isinstance(loads.segmenter, ClassicalCableSegmenter)
+    assert isinstance(tracker.detector, ClassicalTargetDetector)
+    half_frame = tracker.half_frame
+    assert isinstance(half_frame, HalfFrame)
+    assert tracker.detector.half_frame is half_frame  # the search and KCF share it
+    assert isinstance(loads.segmenter.hsv_frame, HsvFrame)
+    assert tracker.detector.hsv_frame is loads.segmenter.hsv_frame  # one HSV per frame
+    (_, first), (_, second) = frames[:2]
+    half = half_frame(first.image)
+    assert half is half_frame(first.image)  # made once per frame
+    assert np.array_equal(half, cnn.net_input(first.image))  # the CNN's input, 2x2 means
+    assert np.array_equal(half_frame(second.image), cnn.net_input(second.image))
+    reused = first.image.copy()
+    assert np.array_equal(half_frame(reused), half)
+    reused[:] = second.image  # new content in the same array is a new frame
+    assert np.array_equal(half_frame(reused), cnn.net_input(second.image))
 
 
 def test_unknown_detector_kind_is_refused(tmp_path: Path) -> None:

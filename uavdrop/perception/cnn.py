@@ -55,6 +55,8 @@ from onnxruntime.capi import onnxruntime_pybind11_state as ort_state
 from uavdrop.config import Config
 from uavdrop.perception.detection import (
     CableSegmentation,
+    HalfFrame,
+    HsvFrame,
     Image,
     Rect,
     ScoreMap,
@@ -62,8 +64,13 @@ from uavdrop.perception.detection import (
     covering_blocks,
 )
 from uavdrop.perception.geometry import CameraModel
-from uavdrop.perception.load_detector import LoadDetector
-from uavdrop.perception.target_detector import MIN_CONFIDENCE_ROI, TargetTracker, fit_box_top
+from uavdrop.perception.load_detector import ClassicalCableSegmenter, LoadDetector
+from uavdrop.perception.target_detector import (
+    MIN_CONFIDENCE_ROI,
+    ClassicalTargetDetector,
+    TargetTracker,
+    fit_box_top,
+)
 
 log = structlog.get_logger(__name__)
 
@@ -444,7 +451,10 @@ def make_detectors(cfg: Config, camera: CameraModel) -> tuple[LoadDetector, Targ
     """The load detector and target tracker that ``[perception] detector`` asks for.
 
     With ``"cnn"`` both share one :class:`CnnNet`, and KCF tracks on the net's half-resolution
-    input (:meth:`CnnNet.half_frame`); a model that cannot be loaded is reported (a
+    input (:meth:`CnnNet.half_frame`); with the classical detectors KCF tracks on a
+    :class:`HalfFrame` that the target detector's whole-frame search shares (the same image:
+    ``cv2.INTER_AREA``, a quarter of KCF's cost on the full frame), and the cable segmenter and
+    the box-top fit share one :class:`HsvFrame`; a model that cannot be loaded is reported (a
     warning naming the file and the fix) and the classical detectors take its place.
     """
     p = cfg.perception
@@ -462,6 +472,14 @@ def make_detectors(cfg: Config, camera: CameraModel) -> tuple[LoadDetector, Targ
         else:
             segmenter, detector = CnnCableSegmenter(net), CnnTargetDetector(net)
             half_frame = net.half_frame
+    if segmenter is None or detector is None:  # classical: each frame halved once, and its HSV
+        half, hsv = HalfFrame(), HsvFrame()
+        loads = LoadDetector(
+            camera, cfg.load.cable_length_m, p, segmenter=ClassicalCableSegmenter(p, hsv)
+        )
+        classical = ClassicalTargetDetector(p, half_frame=half, hsv_frame=hsv)
+        tracker = TargetTracker(camera, cfg.target, p, detector=classical, half_frame=half)
+        return loads, tracker
     loads = LoadDetector(camera, cfg.load.cable_length_m, p, segmenter=segmenter)
     tracker = TargetTracker(camera, cfg.target, p, detector=detector, half_frame=half_frame)
     return loads, tracker

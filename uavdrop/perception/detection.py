@@ -17,9 +17,11 @@ raising: not seeing the load or the target is a normal state of flight, not an e
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, cast
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -67,6 +69,57 @@ def covering_blocks(corners: tuple[int, int, int, int], block_px: int) -> tuple[
     x0, y0, x1, y1 = corners
     b = block_px
     return x0 // b, y0 // b, -(-x1 // b), -(-y1 // b)
+
+
+_SAMPLE = (slice(None, None, 53), slice(None, None, 61))
+"""the pixels :class:`PerFrame` compares to tell a new frame in the same array"""
+
+
+class PerFrame:
+    """``make(frame)``, made once per frame: the stages of one frame that need the same image
+    derived from it (its HSV, its half resolution) share one of these.
+
+    Calling it again with the same frame (the same array with the same content) returns what
+    it made for it."""
+
+    def __init__(self, make: Callable[[Image], Image]) -> None:
+        self.make = make
+        self._last: tuple[Image, Image, Image] | None = None
+
+    def __call__(self, image: Image) -> Image:
+        last = self._last
+        if last is not None and last[0] is image and np.array_equal(last[1], image[_SAMPLE]):
+            return last[2]
+        made = self.make(image)
+        self._last = (image, image[_SAMPLE].copy(), made)
+        return made
+
+
+def half_resolution(image: Image) -> Image:
+    """``image`` at half its resolution, each pixel the mean of a 2x2 block."""
+    h, w = image.shape[:2]
+    return cast(Image, cv2.resize(image, (w // 2, h // 2), interpolation=cv2.INTER_AREA))
+
+
+def to_hsv(image: Image) -> Image:
+    """OpenCV's HSV of a BGR image (H 0-179)."""
+    return cast(Image, cv2.cvtColor(image, cv2.COLOR_BGR2HSV))
+
+
+class HalfFrame(PerFrame):
+    """The frame at half resolution (:func:`half_resolution`), once per frame: the classical
+    target detector's whole-frame search and KCF share it."""
+
+    def __init__(self) -> None:
+        super().__init__(half_resolution)
+
+
+class HsvFrame(PerFrame):
+    """The frame's HSV (:func:`to_hsv`), once per frame: the classical cable segmenter and the
+    box-top fit share it."""
+
+    def __init__(self) -> None:
+        super().__init__(to_hsv)
 
 
 class CableSegmenter(Protocol):

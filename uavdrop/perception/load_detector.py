@@ -34,6 +34,7 @@ pixel found does not depend on the mount.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import cast
 
@@ -51,6 +52,7 @@ from uavdrop.perception.detection import (
     Pixel,
     ScoreMap,
     covering_blocks,
+    to_hsv,
 )
 from uavdrop.perception.geometry import CameraModel, NoIntersection
 
@@ -125,21 +127,42 @@ class ClassicalCableSegmenter:
     Scores are 0 or 255.
     """
 
-    def __init__(self, cfg: PerceptionConfig) -> None:
+    def __init__(
+        self, cfg: PerceptionConfig, hsv_frame: Callable[[Image], Image] | None = None
+    ) -> None:
+        """``hsv_frame`` gives the frame's HSV (an
+        :class:`~uavdrop.perception.detection.HsvFrame` shared with the box-top fit converts
+        each frame once); None: the segmenter converts the frame itself."""
         self.cfg = cfg
+        self.hsv_frame = hsv_frame
         self._load_lo = np.array(cfg.load_hsv_min, dtype=np.uint8)
         self._load_hi = np.array(cfg.load_hsv_max, dtype=np.uint8)
 
     def segment(self, image: Image) -> CableSegmentation:
         """Cable and load masks (0/255) of a BGR image."""
-        hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+        hsv = to_hsv(image) if self.hsv_frame is None else self.hsv_frame(image)
         value = hsv[:, :, 2]
-        blackhat = cv2.morphologyEx(value, cv2.MORPH_BLACKHAT, _BLACKHAT_KERNEL)
-        contrast = cv2.threshold(blackhat, self.cfg.cable_contrast_dn - 1, 255, cv2.THRESH_BINARY)[
-            1
-        ]
         dark = cv2.threshold(value, self.cfg.cable_max_value_dn, 255, cv2.THRESH_BINARY_INV)[1]
-        cable = cast(ScoreMap, cv2.bitwise_and(contrast, dark))
+        cable: ScoreMap = np.zeros(value.shape, dtype=np.uint8)
+        # The cable needs dark pixels, which are few: the black-hat is computed only around
+        # them. It is a closing (a 7x7 dilation, then erosion): a pixel's depends on the pixels
+        # within 2 * 3 of it, which the window keeps, or on none beyond the image's edge, which
+        # the window's edge then is too, so the cable is bit for bit the whole frame's.
+        x, y, w, h = cv2.boundingRect(dark)
+        if w > 0 and h > 0:
+            m = 2 * (_BLACKHAT_KERNEL.shape[0] // 2)
+            h_img, w_img = value.shape
+            x0, y0, x1, y1 = (
+                max(0, x - m),
+                max(0, y - m),
+                min(w_img, x + w + m),
+                min(h_img, y + h + m),
+            )
+            blackhat = cv2.morphologyEx(value[y0:y1, x0:x1], cv2.MORPH_BLACKHAT, _BLACKHAT_KERNEL)
+            contrast = cv2.threshold(
+                blackhat, self.cfg.cable_contrast_dn - 1, 255, cv2.THRESH_BINARY
+            )[1]
+            cv2.bitwise_and(contrast, dark[y0:y1, x0:x1], dst=cable[y0:y1, x0:x1])
         load = cast(ScoreMap, cv2.inRange(hsv, self._load_lo, self._load_hi))
         return CableSegmentation(cable=cable, load=load)
 

@@ -21,9 +21,11 @@ Pipeline (:class:`TargetTracker`), one call per frame with the vehicle pose at c
 The box-top centre pixel (u_T, v_T) meets the plane z = h (``ground_point_from_pixel``) in p_T_I.
 
 KCF tracks the frame itself, or, given a source of the frame at half resolution (the CNN's
-input, already made for the net), that image: its cost is mostly its patch (twice the box,
-in double-precision colour-name features and FFTs), which halving shrinks fourfold (on the
-held-out frames 1.8 -> 1.05 ms per update). KCF only carries the ROI between detections.
+input, already made for the net; with the classical detectors a ``HalfFrame`` that their
+whole-frame search, which works at half resolution, shares), that image: its cost is mostly its
+patch (twice the box, in double-precision colour-name features and FFTs), which halving shrinks
+fourfold (on the held-out frames 1.8 -> 1.05 ms per update). KCF only carries the ROI between
+detections.
 
 The classical model (:class:`ClassicalTargetDetector`) finds the box top by its colour in HSV,
 then fits a rectangle of the expected size (from the pose, the camera and ``[target]``) to the
@@ -51,6 +53,8 @@ from uavdrop.perception.detection import (
     TargetDetection,
     TargetDetectorModel,
     covering_blocks,
+    half_resolution,
+    to_hsv,
 )
 from uavdrop.perception.geometry import CameraModel, NoIntersection
 
@@ -75,8 +79,20 @@ class ClassicalTargetDetector:
     the same hue, shaded darker). Occluders: load-coloured pixels and dark (cable) pixels.
     """
 
-    def __init__(self, cfg: PerceptionConfig) -> None:
+    def __init__(
+        self,
+        cfg: PerceptionConfig,
+        half_frame: Callable[[Image], Image] | None = None,
+        hsv_frame: Callable[[Image], Image] | None = None,
+    ) -> None:
+        """``half_frame`` gives the frame at half resolution for the whole-frame search (a
+        :class:`~uavdrop.perception.detection.HalfFrame` shared with KCF makes it once per
+        frame); None: the search halves the frame itself, the same way. ``hsv_frame`` gives
+        the whole frame's HSV (an :class:`~uavdrop.perception.detection.HsvFrame` shared with
+        the cable segmenter); None: the fit converts its window itself."""
         self.cfg = cfg
+        self.half_frame = half_frame
+        self.hsv_frame = hsv_frame
         self._lo = np.array(cfg.target_hsv_min, dtype=np.uint8)
         self._hi = np.array(cfg.target_hsv_max, dtype=np.uint8)
         self._load_lo = np.array(cfg.load_hsv_min, dtype=np.uint8)
@@ -91,9 +107,7 @@ class ClassicalTargetDetector:
         area = length * width
         if roi is None:
             # candidates on a half-size image: the box is tens of pixels, a quarter of the work
-            small = cast(
-                Image, cv2.resize(image, (w_img // 2, h_img // 2), interpolation=cv2.INTER_AREA)
-            )
+            small = half_resolution(image) if self.half_frame is None else self.half_frame(image)
             blobs = self._blobs(small, 0.25 * area, scale=2.0)
         else:
             x, y, w, h = _clip(roi, w_img, h_img)
@@ -134,7 +148,10 @@ class ClassicalTargetDetector:
         cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(w_img, x1), min(h_img, y1)
         if cx1 - cx0 < 4 or cy1 - cy0 < 4:
             return None
-        hsv = cv2.cvtColor(image[cy0:cy1, cx0:cx1], cv2.COLOR_BGR2HSV)
+        if self.hsv_frame is None:
+            hsv = to_hsv(image[cy0:cy1, cx0:cx1])
+        else:  # HSV is per pixel: the window of the frame's is the window's
+            hsv = self.hsv_frame(image)[cy0:cy1, cx0:cx1]
         blue = cv2.inRange(hsv, self._lo, self._hi)
         value = hsv[:, :, 2]
         blue_values = value[blue > 0]
