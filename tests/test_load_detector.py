@@ -13,7 +13,13 @@ from uavdrop.config import load_config
 from uavdrop.model.frames import euler_to_matrix
 from uavdrop.perception.detection import CableSegmentation, Image, NotFound
 from uavdrop.perception.geometry import CameraModel
-from uavdrop.perception.load_detector import LoadDetection, LoadDetector, _image_window
+from uavdrop.perception.load_detector import (
+    TRACK_WINDOW_PX,
+    ClassicalCableSegmenter,
+    LoadDetection,
+    LoadDetector,
+    _image_window,
+)
 from uavdrop.sim.renderer import RenderedFrame, Renderer, SceneSnapshot, Segment
 
 CONFIG = load_config()
@@ -107,6 +113,71 @@ def test_load_pixel_and_cable_vector_match_the_truth(
     iou = np.count_nonzero(truth & found.cable_mask) / np.count_nonzero(truth | found.cable_mask)
     assert iou >= 0.7
     assert 0.0 < found.confidence <= 1.0
+
+
+def test_a_windows_segmentation_is_the_frames_inside_it(
+    renderer: Renderer, detector: LoadDetector
+) -> None:
+    segmenter = detector.segmenter
+    assert isinstance(segmenter, ClassicalCableSegmenter)
+    for swing_en, rpy, v_I in POSES:
+        image = render(renderer, scene(swing(*swing_en), rpy, v_I, t=0.7)).image
+        whole = segmenter.segment(image)
+        for x0, y0, x1, y1 in [(0, 0, 640, 480), (250, 180, 451, 381), (0, 300, 120, 480)]:
+            part = segmenter.segment_window(image, (x0, y0, x1, y1))
+            for mine, frames in ((part.cable, whole.cable), (part.load, whole.load)):
+                assert np.array_equal(mine[y0:y1, x0:x1], frames[y0:y1, x0:x1])
+                mine[y0:y1, x0:x1] = 0
+                assert not mine.any()  # nothing outside the window
+
+
+def test_a_detector_following_the_load_finds_what_the_whole_frame_search_finds(
+    camera: CameraModel, renderer: Renderer, detector: LoadDetector
+) -> None:
+    following = LoadDetector(camera, LENGTH, CONFIG.perception, track=True)
+    windows: list[tuple[int, int, int, int]] = []
+    segmenter = following.segmenter
+    assert isinstance(segmenter, ClassicalCableSegmenter)
+    segment_window = segmenter.segment_window
+
+    def spy(image: Image, window: tuple[int, int, int, int]) -> CableSegmentation:
+        windows.append(window)
+        return segment_window(image, window)
+
+    segmenter.segment_window = spy  # type: ignore[method-assign]
+    # a load swinging through the view, then out of it (cable only), then back
+    swings = [(0.02 * k, 0.015 * k) for k in range(12)] + [(-0.45, 0.1)] + [(0.1, 0.05)] * 2
+    for k, swing_en in enumerate(swings):
+        sc = scene(swing(*swing_en), t=0.1 * k)
+        image = render(renderer, sc).image
+        mine, whole = following.detect(image, sc.R_I_B), detector.detect(image, sc.R_I_B)
+        assert isinstance(mine, LoadDetection) == isinstance(whole, LoadDetection), (mine, whole)
+        if isinstance(mine, LoadDetection) and isinstance(whole, LoadDetection):
+            assert mine.load_px == whole.load_px
+            assert np.array_equal(mine.n_I, whole.n_I)
+    # searched in a window first on every frame after one with the load: all but the first
+    # frame and the one after the load left the view
+    assert len(windows) == len(swings) - 2, windows
+    assert all((w[2] - w[0], w[3] - w[1]) == (2 * TRACK_WINDOW_PX + 1,) * 2 for w in windows)
+
+
+def test_a_followed_load_cut_by_the_window_is_searched_in_the_whole_frame(
+    camera: CameraModel, renderer: Renderer, detector: LoadDetector
+) -> None:
+    sc = scene(swing(0.1, 0.05))
+    frame = render(renderer, sc)
+    assert frame.labels is not None and frame.labels.load_px is not None
+    whole = detector.detect(frame.image, sc.R_I_B)
+    assert isinstance(whole, LoadDetection)
+    following = LoadDetector(camera, LENGTH, CONFIG.perception, track=True)
+    u, v = frame.labels.load_px
+    # the window's left edge through the load, its right edge through it, or far from it
+    for last in [(u + TRACK_WINDOW_PX - 2, v), (u - TRACK_WINDOW_PX + 2, v), (30.0, 30.0)]:
+        following._last_load_px = last
+        found = following.detect(frame.image, sc.R_I_B)
+        assert isinstance(found, LoadDetection), found
+        assert found.load_px == whole.load_px
+        assert found.cable_pixels == whole.cable_pixels  # the whole frame's cable
 
 
 def test_load_cut_by_the_image_border_is_centred_by_its_free_rim(

@@ -454,7 +454,8 @@ def make_detectors(cfg: Config, camera: CameraModel) -> tuple[LoadDetector, Targ
     input (:meth:`CnnNet.half_frame`); with the classical detectors KCF tracks on a
     :class:`HalfFrame` that the target detector's whole-frame search shares (the same image:
     ``cv2.INTER_AREA``, a quarter of KCF's cost on the full frame), and the cable segmenter and
-    the box-top fit share one :class:`HsvFrame`; a model that cannot be loaded is reported (a
+    the box-top fit share one :class:`HsvFrame`, and the load detector follows the load (a
+    window around the last frame's first, ``track``); a model that cannot be loaded is reported (a
     warning naming the file and the fix) and the classical detectors take its place.
     """
     p = cfg.perception
@@ -474,9 +475,8 @@ def make_detectors(cfg: Config, camera: CameraModel) -> tuple[LoadDetector, Targ
             half_frame = net.half_frame
     if segmenter is None or detector is None:  # classical: each frame halved once, and its HSV
         half, hsv = HalfFrame(), HsvFrame()
-        loads = LoadDetector(
-            camera, cfg.load.cable_length_m, p, segmenter=ClassicalCableSegmenter(p, hsv)
-        )
+        segmenter_ = ClassicalCableSegmenter(p, hsv)
+        loads = LoadDetector(camera, cfg.load.cable_length_m, p, segmenter=segmenter_, track=True)
         classical = ClassicalTargetDetector(p, half_frame=half, hsv_frame=hsv)
         tracker = TargetTracker(camera, cfg.target, p, detector=classical, half_frame=half)
         return loads, tracker

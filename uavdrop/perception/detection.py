@@ -87,12 +87,19 @@ class PerFrame:
         self._last: tuple[Image, Image, Image] | None = None
 
     def __call__(self, image: Image) -> Image:
-        last = self._last
-        if last is not None and last[0] is image and np.array_equal(last[1], image[_SAMPLE]):
-            return last[2]
+        made = self.cached(image)
+        if made is not None:
+            return made
         made = self.make(image)
         self._last = (image, image[_SAMPLE].copy(), made)
         return made
+
+    def cached(self, image: Image) -> Image | None:
+        """What was made for ``image`` if it was, else None (nothing is made)."""
+        last = self._last
+        if last is not None and last[0] is image and np.array_equal(last[1], image[_SAMPLE]):
+            return last[2]
+        return None
 
 
 def half_resolution(image: Image) -> Image:

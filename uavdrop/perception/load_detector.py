@@ -18,6 +18,12 @@ Pipeline, for any :class:`~uavdrop.perception.detection.CableSegmenter`:
 5. the pixel's ray meets the sphere of radius l around B (``CameraModel.cable_vector_from_pixel``)
    in the load position, hence n_I (Eq. 1).
 
+A detector that follows the load (``track``, as in flight) segments a frame first only in a
+window of ``TRACK_WINDOW_PX`` around the last frame's load pixel (the classical segmenter's
+masks there are bit for bit the whole frame's) and searches the whole frame when that finds no
+load, or a load blob that reaches the window's edge: about a fifth of the segmentation's cost
+while the load is in view, and the same load pixel on every frame of a flight checked.
+
 Working in undistorted ray directions makes the straight-line model exact through the lens.
 Only the attitude R_I_B matters for n_I (the cable's upper end is the body origin and the camera
 is body-fixed), so the detector takes no position.
@@ -75,6 +81,13 @@ BORDER_PX = 2
 _PHI_BIN = 0.002  # histogram bin of the cable-plane angle [rad]
 _HOUGH_THETA_BINS = 360  # directions of the free line search (0.5 deg apart)
 _BLACKHAT_KERNEL = cv2.getStructuringElement(cv2.MORPH_RECT, (7, 7))  # wider than the cable
+_BLACKHAT_REACH_PX = 2 * (7 // 2)  # a closing's pixel depends on the pixels this close to it
+TRACK_WINDOW_PX = 100
+"""half-size of the window around the last frame's load pixel that a frame is searched in
+first, when the detector follows the load (``track``) [px]"""
+
+Corners = tuple[int, int, int, int]
+"""(x0, y0, x1, y1): the pixels x0 <= u < x1, y0 <= v < y1"""
 
 
 def _check_maps(seg: CableSegmentation, width_px: int, height_px: int) -> None:
@@ -141,6 +154,26 @@ class ClassicalCableSegmenter:
     def segment(self, image: Image) -> CableSegmentation:
         """Cable and load masks (0/255) of a BGR image."""
         hsv = to_hsv(image) if self.hsv_frame is None else self.hsv_frame(image)
+        return self._segment(hsv)
+
+    def segment_window(self, image: Image, window: Corners) -> CableSegmentation:
+        """:meth:`segment`'s masks of ``image`` inside ``window`` (x0, y0, x1, y1), bit for bit,
+        and 0 outside it: only the window, and the black-hat's reach around it, is worked on
+        (its own HSV: the frame's is not made)."""
+        h_img, w_img = image.shape[:2]
+        x0, y0, x1, y1 = window
+        m = _BLACKHAT_REACH_PX
+        cx0, cy0 = max(0, x0 - m), max(0, y0 - m)
+        cx1, cy1 = min(w_img, x1 + m), min(h_img, y1 + m)
+        part = self._segment(to_hsv(image[cy0:cy1, cx0:cx1]))
+        inner = (slice(y0 - cy0, y1 - cy0), slice(x0 - cx0, x1 - cx0))
+        cable: ScoreMap = np.zeros((h_img, w_img), dtype=np.uint8)
+        load: ScoreMap = np.zeros((h_img, w_img), dtype=np.uint8)
+        cable[y0:y1, x0:x1] = part.cable[inner]
+        load[y0:y1, x0:x1] = part.load[inner]
+        return CableSegmentation(cable=cable, load=load)
+
+    def _segment(self, hsv: Image) -> CableSegmentation:
         value = hsv[:, :, 2]
         dark = cv2.threshold(value, self.cfg.cable_max_value_dn, 255, cv2.THRESH_BINARY_INV)[1]
         cable: ScoreMap = np.zeros(value.shape, dtype=np.uint8)
@@ -150,7 +183,7 @@ class ClassicalCableSegmenter:
         # the window's edge then is too, so the cable is bit for bit the whole frame's.
         x, y, w, h = cv2.boundingRect(dark)
         if w > 0 and h > 0:
-            m = 2 * (_BLACKHAT_KERNEL.shape[0] // 2)
+            m = _BLACKHAT_REACH_PX
             h_img, w_img = value.shape
             x0, y0, x1, y1 = (
                 max(0, x - m),
@@ -196,6 +229,7 @@ class LoadDetector:
         segmenter: CableSegmenter | None = None,
         *,
         mount_known: bool = True,
+        track: bool = False,
     ) -> None:
         """``segmenter`` defaults to :class:`ClassicalCableSegmenter` with ``cfg``'s thresholds;
         ``mount_known=False`` searches the cable's line over the whole frame (see the module doc):
@@ -207,6 +241,9 @@ class LoadDetector:
         self.cfg = cfg
         self.segmenter: CableSegmenter = segmenter or ClassicalCableSegmenter(cfg)
         self.mount_known = mount_known
+        self.track = track
+        """search a frame first in a window around the last frame's load (see :meth:`detect`)"""
+        self._last_load_px: Pixel | None = None
         self._min_n_z = -math.cos(math.radians(cfg.max_load_angle_deg))
         self._setup_rays()
 
@@ -248,14 +285,29 @@ class LoadDetector:
                 f"image is {image.shape[1]}x{image.shape[0]} px but [camera] says "
                 f"{cam.width_px}x{cam.height_px}; set width_px/height_px to the camera's"
             )
-        seg = self.segmenter.segment(image)
+        last, segmenter = self._last_load_px, self.segmenter
+        if self.track and last is not None and isinstance(segmenter, ClassicalCableSegmenter):
+            window = _window_around(last, TRACK_WINDOW_PX, cam.width_px, cam.height_px)
+            found = self._detect(segmenter.segment_window(image, window), R_I_B, window)
+            if not isinstance(found, NotFound):
+                self._last_load_px = found.load_px
+                return found
+        found = self._detect(segmenter.segment(image), R_I_B, None)
+        self._last_load_px = None if isinstance(found, NotFound) else found.load_px
+        return found
+
+    def _detect(
+        self, seg: CableSegmentation, R_I_B: ArrayLike, window: Corners | None
+    ) -> LoadDetection | NotFound:
+        """The load in ``seg``, segmented in ``window`` only (None: the whole frame)."""
+        cam = self.camera
         _check_maps(seg, cam.width_px, cam.height_px)
         runs = self._cable_runs(seg)
         if isinstance(runs, NotFound):
             return runs
         w, h = cam.width_px, cam.height_px
         ends = [_far_end(run, w) for run in runs]
-        found = ((i, self._load_blob(seg, end)) for i, end in enumerate(ends))
+        found = ((i, self._load_blob(seg, end, window)) for i, end in enumerate(ends))
         best, load_px = next(((i, px) for i, px in found if px is not None), (-1, None))
         if load_px is None:
             where = (
@@ -361,8 +413,12 @@ class LoadDetector:
 
     # --- the load --------------------------------------------------------------------------
 
-    def _load_blob(self, seg: CableSegmentation, end_px: Pixel) -> Pixel | None:
-        """Centre [px] of the load blob that touches the cable's far end, or None."""
+    def _load_blob(
+        self, seg: CableSegmentation, end_px: Pixel, segmented: Corners | None = None
+    ) -> Pixel | None:
+        """Centre [px] of the load blob that touches the cable's far end, or None; None also
+        when ``seg`` covers only ``segmented`` and the blob reaches its edge inside the image (it
+        may go on beyond)."""
         w, h = self.camera.width_px, self.camera.height_px
         x0 = max(0, round(end_px[0]) - LOAD_SEARCH_PX)
         y0 = max(0, round(end_px[1]) - LOAD_SEARCH_PX)
@@ -388,6 +444,8 @@ class LoadDetector:
         flags = 8 | cv2.FLOODFILL_MASK_ONLY | (1 << 8)
         area, _, _, (bx, by, bw, bh) = cv2.floodFill(window, filled, seed, 255, 0, 0, flags)
         if area < MIN_LOAD_PX:
+            return None
+        if segmented is not None and _reaches_edge((bx + x0, by + y0, bw, bh), segmented, (w, h)):
             return None
         blob = filled[1:-1, 1:-1]
         cut = (
@@ -447,3 +505,27 @@ def _at_border(px: Pixel, w: int, h: int) -> bool:
 
 def _fmt(px: Pixel) -> str:
     return f"({px[0]:.1f}, {px[1]:.1f})"
+
+
+def _window_around(px: Pixel, half_px: int, w: int, h: int) -> Corners:
+    """The pixels within ``half_px`` of ``px``, clipped to a ``w`` x ``h`` image."""
+    u, v = round(px[0]), round(px[1])
+    return (
+        max(0, u - half_px),
+        max(0, v - half_px),
+        min(w, u + half_px + 1),
+        min(h, v + half_px + 1),
+    )
+
+
+def _reaches_edge(box: tuple[int, int, int, int], window: Corners, size: tuple[int, int]) -> bool:
+    """Whether the (x, y, w, h) ``box`` touches an edge of ``window`` that is not the image's."""
+    x, y, bw, bh = box
+    x0, y0, x1, y1 = window
+    w, h = size
+    return (
+        (x <= x0 and x0 > 0)
+        or (y <= y0 and y0 > 0)
+        or (x + bw >= x1 and x1 < w)
+        or (y + bh >= y1 and y1 < h)
+    )

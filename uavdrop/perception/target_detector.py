@@ -48,6 +48,7 @@ from uavdrop.config import PerceptionConfig, TargetConfig
 from uavdrop.perception.detection import (
     Image,
     NotFound,
+    PerFrame,
     Pixel,
     Rect,
     TargetDetection,
@@ -83,13 +84,14 @@ class ClassicalTargetDetector:
         self,
         cfg: PerceptionConfig,
         half_frame: Callable[[Image], Image] | None = None,
-        hsv_frame: Callable[[Image], Image] | None = None,
+        hsv_frame: PerFrame | None = None,
     ) -> None:
         """``half_frame`` gives the frame at half resolution for the whole-frame search (a
         :class:`~uavdrop.perception.detection.HalfFrame` shared with KCF makes it once per
         frame); None: the search halves the frame itself, the same way. ``hsv_frame`` gives
-        the whole frame's HSV (an :class:`~uavdrop.perception.detection.HsvFrame` shared with
-        the cable segmenter); None: the fit converts its window itself."""
+        the whole frame's HSV when the cable segmenter made it (an
+        :class:`~uavdrop.perception.detection.HsvFrame` shared with it), the fit's window of it;
+        otherwise the fit converts its window itself."""
         self.cfg = cfg
         self.half_frame = half_frame
         self.hsv_frame = hsv_frame
@@ -148,10 +150,10 @@ class ClassicalTargetDetector:
         cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(w_img, x1), min(h_img, y1)
         if cx1 - cx0 < 4 or cy1 - cy0 < 4:
             return None
-        if self.hsv_frame is None:
-            hsv = to_hsv(image[cy0:cy1, cx0:cx1])
-        else:  # HSV is per pixel: the window of the frame's is the window's
-            hsv = self.hsv_frame(image)[cy0:cy1, cx0:cx1]
+        frame_hsv = None if self.hsv_frame is None else self.hsv_frame.cached(image)
+        # HSV is per pixel: the window of the frame's is the window's
+        crop = (slice(cy0, cy1), slice(cx0, cx1))
+        hsv = to_hsv(image[crop]) if frame_hsv is None else frame_hsv[crop]
         blue = cv2.inRange(hsv, self._lo, self._hi)
         value = hsv[:, :, 2]
         blue_values = value[blue > 0]

@@ -681,7 +681,8 @@ def _doubled_texture(seed: int) -> Image:
     """Two by two tiles of :func:`ground_texture`, shifted half a tile: texel (c, r) of it is
     texel (c - n/2, r - n/2) mod n of the texture (n = ``TEXTURE_SIZE_PX``)."""
     half = TEXTURE_SIZE_PX // 2
-    doubled: Image = np.roll(np.tile(ground_texture(seed), (2, 2, 1)), (half, half), axis=(0, 1))
+    # rolling one tile and tiling it is the same as rolling the tiles: a quarter of the copying
+    doubled: Image = np.tile(np.roll(ground_texture(seed), (half, half), axis=(0, 1)), (2, 2, 1))
     return doubled
 
 
