@@ -23,6 +23,7 @@ from uavdrop.perception.target_detector import (
     _from_blocks,
     _row_ends,
     _to_blocks,
+    percentile_of_counts,
 )
 from uavdrop.sim.renderer import RenderedFrame, Renderer, SceneSnapshot, Segment
 
@@ -318,3 +319,15 @@ def test_row_ends_give_the_minimum_area_rectangle_of_all_pixels(shape: str, seed
     assert len(ends) < len(xs) or shape == "scattered"
     (cu, cv), (w, h), angle = cv2.minAreaRect(ends)
     assert (cu, cv, w, h, angle) == pytest.approx((*every[0], *every[1], every[2]))
+
+
+def test_percentile_of_counts_is_numpys_percentile_of_the_values() -> None:
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        lo = int(rng.integers(0, 256))
+        values = rng.integers(lo, int(rng.integers(lo, 256)) + 1, int(rng.integers(1, 2000)))
+        if k % 4 == 0:
+            values[:] = values[0]  # one value only
+        counts = np.bincount(values, minlength=256).astype(np.float32)  # as cv2.calcHist gives
+        for q in (90.0, 50.0, 10.0, 100.0, 0.0):
+            assert percentile_of_counts(counts, q) == float(np.percentile(values, q))

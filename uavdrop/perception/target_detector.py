@@ -70,6 +70,22 @@ MIN_CONFIDENCE = 0.3
 MIN_CONFIDENCE_ROI = 0.15
 """inside a tracked ROI a weaker fit still counts: the box is there, the load hides most of it"""
 _CLOSE = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+_SCORES = np.array([-1.0, 0.0, 1.0, 1.0], dtype=np.float32)
+"""the box-top fit's score of a pixel by its code: 0 background, 1 occluder, 3 box top"""
+
+
+def percentile_of_counts(counts: ArrayLike, q: float) -> float:
+    """``np.percentile(values, q)`` (its linear interpolation, bit for bit) of the whole values
+    0 .. len(counts) - 1 that occur ``counts`` times (a histogram, at least one value)."""
+    cumulative = np.cumsum(np.asarray(counts).astype(np.int64))
+    n = int(cumulative[-1])
+    virtual = (n - 1) * (q / 100.0)
+    below = math.floor(virtual)
+    gamma = virtual - below
+    a = int(np.searchsorted(cumulative, below, side="right"))
+    b = int(np.searchsorted(cumulative, min(below + 1, n - 1), side="right"))
+    diff = b - a
+    return b - diff * (1.0 - gamma) if gamma >= 0.5 else a + diff * gamma
 
 
 class ClassicalTargetDetector:
@@ -155,20 +171,25 @@ class ClassicalTargetDetector:
         crop = (slice(cy0, cy1), slice(cx0, cx1))
         hsv = to_hsv(image[crop]) if frame_hsv is None else frame_hsv[crop]
         blue = cv2.inRange(hsv, self._lo, self._hi)
-        value = hsv[:, :, 2]
-        blue_values = value[blue > 0]
-        if len(blue_values) < min_confidence * length * width:
+        value = cv2.extractChannel(hsv, 2)
+        n_blue = cv2.countNonZero(blue)
+        if n_blue < min_confidence * length * width:
             return None
-        v_ref = float(np.percentile(blue_values, 90))
-        top = (blue > 0) & (value >= self.cfg.target_top_value_ratio * v_ref)
-        n_top = int(np.count_nonzero(top))
+        counts = cv2.calcHist([value], [0], blue, [256], [0, 256]).ravel()
+        v_ref = percentile_of_counts(counts, 90.0)
+        # value >= ratio * v_ref, for whole values: value > ceil(ratio * v_ref) - 1
+        at_least = math.ceil(self.cfg.target_top_value_ratio * v_ref) - 1
+        bright = cv2.threshold(value, at_least, 255, cv2.THRESH_BINARY)[1]
+        top = cast(NDArray[np.uint8], cv2.bitwise_and(blue, bright))
+        n_top = cv2.countNonZero(top)
         if n_top < min_confidence * length * width:
             return None
-        occluder = (cv2.inRange(hsv, self._load_lo, self._load_hi) > 0) | (
-            value <= self.cfg.cable_max_value_dn
+        dark = cv2.threshold(value, self.cfg.cable_max_value_dn, 255, cv2.THRESH_BINARY_INV)[1]
+        occluder = cast(
+            NDArray[np.uint8], cv2.bitwise_or(cv2.inRange(hsv, self._load_lo, self._load_hi), dark)
         )
-        # +1 box top, 0 unknown (occluded), -1 anything else
-        score = np.where(top, 1.0, np.where(occluder, 0.0, -1.0)).astype(np.float32)
+        # +1 box top, 0 unknown (occluded), -1 anything else: codes 3 / 1 / 0 in _SCORES
+        score = _SCORES[(top >> 6) | (occluder >> 7)]
         return fit_box_top(
             score,
             (x0, y0, x1, y1),
