@@ -3,7 +3,8 @@
 The frames are :data:`~uavdrop.lab.scenes.HELD_OUT` sequences (texture seeds, lighting,
 box-top shade and heights the CNNs were never trained on), 30 Hz each, the tracker reset at the
 start of every sequence. Per detector (the full :class:`LoadDetector` and
-:class:`TargetTracker` pipelines, built by :func:`~uavdrop.perception.cnn.make_detectors`):
+:class:`TargetTracker` pipelines, built by :func:`~uavdrop.perception.cnn.make_detectors`;
+the load detector searches each frame whole, not following the load as in flight):
 
 - ``cable_iou``: pooled over the frames whose labels hold a cable, intersection over union of
   the detected cable mask and the labelled one (a missed cable adds its label to the union);
@@ -68,6 +69,9 @@ def _score(config: Config, kind: DetectorKind, frames: list[LabelledFrame]) -> d
     )
     camera = CameraModel.from_config(cfg.camera)
     loads, tracker = make_detectors(cfg, camera)
+    # every frame searched whole: following the load (flight) finds the same load pixel, but
+    # its cable mask is the window's part of the cable, which cable_iou would count as missed
+    loads.track = False
     wall_ms: list[float] = []
     cpu_ms: list[float] = []
     load_err: list[float] = []
