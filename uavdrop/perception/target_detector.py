@@ -21,9 +21,11 @@ Pipeline (:class:`TargetTracker`), one call per frame with the vehicle pose at c
 The box-top centre pixel (u_T, v_T) meets the plane z = h (``ground_point_from_pixel``) in p_T_I.
 
 KCF tracks the frame itself, or, given a source of the frame at half resolution (the CNN's
-input, already made for the net), that image: its cost is mostly its patch (twice the box,
-in double-precision colour-name features and FFTs), which halving shrinks fourfold (on the
-held-out frames 1.8 -> 1.05 ms per update). KCF only carries the ROI between detections.
+input, already made for the net; with the classical detectors a ``HalfFrame`` that their
+whole-frame search, which works at half resolution, shares), that image: its cost is mostly its
+patch (twice the box, in double-precision colour-name features and FFTs), which halving shrinks
+fourfold (on the held-out frames 1.8 -> 1.05 ms per update). KCF only carries the ROI between
+detections.
 
 The classical model (:class:`ClassicalTargetDetector`) finds the box top by its colour in HSV,
 then fits a rectangle of the expected size (from the pose, the camera and ``[target]``) to the
@@ -46,11 +48,14 @@ from uavdrop.config import PerceptionConfig, TargetConfig
 from uavdrop.perception.detection import (
     Image,
     NotFound,
+    PerFrame,
     Pixel,
     Rect,
     TargetDetection,
     TargetDetectorModel,
     covering_blocks,
+    half_resolution,
+    to_hsv,
 )
 from uavdrop.perception.geometry import CameraModel, NoIntersection
 
@@ -65,6 +70,22 @@ MIN_CONFIDENCE = 0.3
 MIN_CONFIDENCE_ROI = 0.15
 """inside a tracked ROI a weaker fit still counts: the box is there, the load hides most of it"""
 _CLOSE = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+_SCORES = np.array([-1.0, 0.0, 1.0, 1.0], dtype=np.float32)
+"""the box-top fit's score of a pixel by its code: 0 background, 1 occluder, 3 box top"""
+
+
+def percentile_of_counts(counts: ArrayLike, q: float) -> float:
+    """``np.percentile(values, q)`` (its linear interpolation, bit for bit) of the whole values
+    0 .. len(counts) - 1 that occur ``counts`` times (a histogram, at least one value)."""
+    cumulative = np.cumsum(np.asarray(counts).astype(np.int64))
+    n = int(cumulative[-1])
+    virtual = (n - 1) * (q / 100.0)
+    below = math.floor(virtual)
+    gamma = virtual - below
+    a = int(np.searchsorted(cumulative, below, side="right"))
+    b = int(np.searchsorted(cumulative, min(below + 1, n - 1), side="right"))
+    diff = b - a
+    return b - diff * (1.0 - gamma) if gamma >= 0.5 else a + diff * gamma
 
 
 class ClassicalTargetDetector:
@@ -75,8 +96,21 @@ class ClassicalTargetDetector:
     the same hue, shaded darker). Occluders: load-coloured pixels and dark (cable) pixels.
     """
 
-    def __init__(self, cfg: PerceptionConfig) -> None:
+    def __init__(
+        self,
+        cfg: PerceptionConfig,
+        half_frame: Callable[[Image], Image] | None = None,
+        hsv_frame: PerFrame | None = None,
+    ) -> None:
+        """``half_frame`` gives the frame at half resolution for the whole-frame search (a
+        :class:`~uavdrop.perception.detection.HalfFrame` shared with KCF makes it once per
+        frame); None: the search halves the frame itself, the same way. ``hsv_frame`` gives
+        the whole frame's HSV when the cable segmenter made it (an
+        :class:`~uavdrop.perception.detection.HsvFrame` shared with it), the fit's window of it;
+        otherwise the fit converts its window itself."""
         self.cfg = cfg
+        self.half_frame = half_frame
+        self.hsv_frame = hsv_frame
         self._lo = np.array(cfg.target_hsv_min, dtype=np.uint8)
         self._hi = np.array(cfg.target_hsv_max, dtype=np.uint8)
         self._load_lo = np.array(cfg.load_hsv_min, dtype=np.uint8)
@@ -91,9 +125,7 @@ class ClassicalTargetDetector:
         area = length * width
         if roi is None:
             # candidates on a half-size image: the box is tens of pixels, a quarter of the work
-            small = cast(
-                Image, cv2.resize(image, (w_img // 2, h_img // 2), interpolation=cv2.INTER_AREA)
-            )
+            small = half_resolution(image) if self.half_frame is None else self.half_frame(image)
             blobs = self._blobs(small, 0.25 * area, scale=2.0)
         else:
             x, y, w, h = _clip(roi, w_img, h_img)
@@ -134,22 +166,30 @@ class ClassicalTargetDetector:
         cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(w_img, x1), min(h_img, y1)
         if cx1 - cx0 < 4 or cy1 - cy0 < 4:
             return None
-        hsv = cv2.cvtColor(image[cy0:cy1, cx0:cx1], cv2.COLOR_BGR2HSV)
+        frame_hsv = None if self.hsv_frame is None else self.hsv_frame.cached(image)
+        # HSV is per pixel: the window of the frame's is the window's
+        crop = (slice(cy0, cy1), slice(cx0, cx1))
+        hsv = to_hsv(image[crop]) if frame_hsv is None else frame_hsv[crop]
         blue = cv2.inRange(hsv, self._lo, self._hi)
-        value = hsv[:, :, 2]
-        blue_values = value[blue > 0]
-        if len(blue_values) < min_confidence * length * width:
+        value = cv2.extractChannel(hsv, 2)
+        n_blue = cv2.countNonZero(blue)
+        if n_blue < min_confidence * length * width:
             return None
-        v_ref = float(np.percentile(blue_values, 90))
-        top = (blue > 0) & (value >= self.cfg.target_top_value_ratio * v_ref)
-        n_top = int(np.count_nonzero(top))
+        counts = cv2.calcHist([value], [0], blue, [256], [0, 256]).ravel()
+        v_ref = percentile_of_counts(counts, 90.0)
+        # value >= ratio * v_ref, for whole values: value > ceil(ratio * v_ref) - 1
+        at_least = math.ceil(self.cfg.target_top_value_ratio * v_ref) - 1
+        bright = cv2.threshold(value, at_least, 255, cv2.THRESH_BINARY)[1]
+        top = cast(NDArray[np.uint8], cv2.bitwise_and(blue, bright))
+        n_top = cv2.countNonZero(top)
         if n_top < min_confidence * length * width:
             return None
-        occluder = (cv2.inRange(hsv, self._load_lo, self._load_hi) > 0) | (
-            value <= self.cfg.cable_max_value_dn
+        dark = cv2.threshold(value, self.cfg.cable_max_value_dn, 255, cv2.THRESH_BINARY_INV)[1]
+        occluder = cast(
+            NDArray[np.uint8], cv2.bitwise_or(cv2.inRange(hsv, self._load_lo, self._load_hi), dark)
         )
-        # +1 box top, 0 unknown (occluded), -1 anything else
-        score = np.where(top, 1.0, np.where(occluder, 0.0, -1.0)).astype(np.float32)
+        # +1 box top, 0 unknown (occluded), -1 anything else: codes 3 / 1 / 0 in _SCORES
+        score = _SCORES[(top >> 6) | (occluder >> 7)]
         return fit_box_top(
             score,
             (x0, y0, x1, y1),
