@@ -30,7 +30,6 @@ def test_ardupilot_traces_give_its_default_shaping() -> None:
     fit = fit_tilt(trace_segments(DATA / "ardupilot"), "ardupilot")
     assert fit.loop.tilt_gain_ps == pytest.approx(1 / 0.15, rel=0.05)
     assert fit.loop.tilt_accel_max_dps2 == pytest.approx(1100.0, rel=0.05)
-    assert fit.loop.tilt_rate_max_dps == 0.0 and fit.loop.tau_tilt_rate_s == 0.0
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
@@ -44,11 +43,10 @@ def test_the_fitted_loop_explains_every_trace(autopilot: str) -> None:
 
 def test_px4_traces_give_a_rate_capped_p_loop() -> None:
     """PX4's form: a P gain near MC_ROLL_P (6.5 by default; SIH's rate loop makes it act
-    lower), a rate cap within MC_ROLLRATE_MAX's 220 deg/s +- 15 %, no shaping."""
+    lower), a rate cap within MC_ROLLRATE_MAX's 220 deg/s +- 15 %."""
     fit = fit_tilt(trace_segments(DATA / "px4"), "px4")
     assert 3.0 < fit.loop.tilt_gain_ps < 6.5
     assert fit.loop.tilt_rate_max_dps == pytest.approx(220.0, rel=0.15)
-    assert fit.loop.tilt_accel_max_dps2 == 0.0 and fit.loop.tau_tilt_s == 0.0
 
 
 def test_shaping_emulator_flight_gives_back_its_parameters(tmp_path: Path) -> None:

@@ -49,19 +49,17 @@ import math
 import numpy as np
 
 from uavdrop.config import Config
-from uavdrop.model.frames import wrap_pi
+from uavdrop.model.frames import rot_z, wrap_pi
 from uavdrop.state import Vec
 
 MIN_HEADING_SPEED_MPS = 0.3
 """below this horizontal target speed [m/s] its heading is not trusted: b_P turns no further"""
 
 
-def rotate(v: Vec, angle_rad: float) -> Vec:
-    """The horizontal vector ``v`` (2,) turned by ``angle_rad`` [rad] counter-clockwise seen
-    from above (about I's up axis)."""
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    x, y = float(v[0]), float(v[1])
-    return np.array([c * x - s * y, s * x + c * y])
+def _turned(v: Vec, angle_rad: float) -> Vec:
+    """The horizontal vector ``v`` (2,) turned by ``angle_rad`` [rad] about I's up axis."""
+    turned: Vec = rot_z(angle_rad)[:2, :2] @ v
+    return turned
 
 
 class TrackingIntegral:
@@ -92,7 +90,7 @@ class TrackingIntegral:
     def path_bias(self) -> Vec:
         """b_P in the path frame of the last trusted heading: along, left of the target's
         velocity [m] (in I while no heading was ever trusted)."""
-        return rotate(self._b_P, -(self._heading or 0.0))
+        return _turned(self._b_P, -(self._heading or 0.0))
 
     def reset(self) -> None:
         """Forget b (a new track: the offset to learn may differ)."""
@@ -118,7 +116,7 @@ class TrackingIntegral:
             if math.hypot(vx, vy) >= MIN_HEADING_SPEED_MPS:  # False if not finite
                 heading = math.atan2(vy, vx)
                 if self._heading is not None:
-                    self._b_P = rotate(self._b_P, wrap_pi(heading - self._heading))
+                    self._b_P = _turned(self._b_P, wrap_pi(heading - self._heading))
                 self._heading = heading
         error = np.asarray(p_L_I, dtype=float)[:2] - np.asarray(p_T_I, dtype=float)[:2]
         dt = 0.0 if self._t is None else t - self._t

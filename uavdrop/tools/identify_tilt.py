@@ -25,7 +25,7 @@ from scipy.optimize import least_squares
 
 from uavdrop.config import TiltLoopConfig
 from uavdrop.model.tilt_loop import TiltLoop, response
-from uavdrop.model.traces import load_traces
+from uavdrop.model.traces import fit_score, load_traces
 from uavdrop.tools.identify import AxisData, IdentifyError
 
 Array = NDArray[np.float64]
@@ -115,12 +115,6 @@ def simulate(data: AxisData, loop: TiltLoopConfig) -> Array:
     )
 
 
-def fit_score(data: AxisData, predicted: Array) -> float:
-    """1 - ||y - y_hat|| / ||y - mean y|| of one segment [-]."""
-    spread = float(np.linalg.norm(data.y - data.y.mean()))
-    return 1.0 - float(np.linalg.norm(data.y - predicted)) / spread if spread else 0.0
-
-
 def fit_tilt(segments: dict[str, AxisData], autopilot: str) -> TiltFit:
     """Fit ``autopilot``'s tilt loop to the named roll and pitch ``segments`` (module doc)."""
     if autopilot not in FREE:
@@ -161,7 +155,7 @@ def fit_tilt(segments: dict[str, AxisData], autopilot: str) -> TiltFit:
         residuals, start, bounds=(lower, upper), x_scale=np.abs(start) + 1e-3, diff_step=1e-3
     )
     loop = config_of(result.x)
-    fits = {name: fit_score(d, simulate(d, loop)) for name, d in moving.items()}
+    fits = {name: fit_score(d.y, simulate(d, loop)) for name, d in moving.items()}
     samples = sum(len(d.y) for d in moving.values())
     return TiltFit(autopilot, loop, fits, samples)
 
