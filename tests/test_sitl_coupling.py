@@ -50,14 +50,16 @@ def test_heights_are_measured_from_where_the_vehicle_armed() -> None:
     ground = GroundReference()
     assert ground.height(-0.56, 0.0) == pytest.approx(-0.56)  # no HEARTBEAT: the local origin
     ground.armed = False
-    assert ground.height(-0.56, 0.1) == 0.0  # standing, disarmed: the ground is where it stands
-    # armed, the take-off starts before the next HEARTBEAT says so: z rises, the ground stays
-    assert ground.height(-0.52, 0.2) == pytest.approx(0.04)
+    assert ground.height(-0.56, 0.05) == 0.0  # standing, disarmed: the ground is where it stands
+    # standing, the local height wanders (PX4: 0.1 m in seconds): the ground follows it
+    assert ground.height(-0.46, 0.06) == 0.0
+    # armed, the take-off starts before the next HEARTBEAT says so: it climbs, the ground stays
+    assert ground.height(-0.44, 0.2) == pytest.approx(0.02)
+    assert ground.height(-0.26, 0.6) == pytest.approx(0.2)
     ground.armed = True
-    assert ground.height(6.0 - 0.56, 5.0) == pytest.approx(6.0)  # armed: from where it armed
+    assert ground.height(6.0 - 0.46, 0.0) == pytest.approx(6.0)  # armed: from where it armed
     ground.armed = False  # landed elsewhere, 0.3 m lower, disarmed: the ground follows it
-    ground.height(-0.86, 30.0)
-    assert ground.height(-0.86, 31.5) == pytest.approx(0.0)
+    assert ground.height(-0.76, 0.0) == pytest.approx(0.0)
 
 
 @pytest.mark.parametrize(

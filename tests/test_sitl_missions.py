@@ -60,7 +60,12 @@ def test_a_whole_mission_on_the_real_autopilot(kind: SitlKind, tmp_path: Path) -
     vehicle = log[topics.VEHICLE].messages
     armed_at = next(i for i, m in enumerate(vehicle) if m["armed"])
     # heights from where it armed: on the ground there within 5 cm, whatever the local origin
-    assert abs(vehicle[armed_at]["p_I"][2]) < 0.05
+    # (PX4's is 0.05-0.56 m off). Judged when arming was asked for: the take-off follows the
+    # arming at once and PX4's 1 Hz HEARTBEAT may report the arming only once it is climbing.
+    arm_asked_t = next(m["t"] for m in log[topics.PHASE].messages if m["phase"] == "arm")
+    standing = [m for m in vehicle if m["t"] is not None and m["t"] <= arm_asked_t][-1]
+    assert not standing["armed"]
+    assert abs(standing["p_I"][2]) < 0.05
     # the mode the mission flies in was reported by the autopilot before it armed
     assert vehicle[armed_at - 1]["mode"] == "GUIDED"
     # the world was laid around the vehicle where it armed

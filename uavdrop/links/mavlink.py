@@ -152,8 +152,10 @@ FOREIGN_IDS = frozenset({8, 380, 410, 411}) | (
 """ids of MAVLink messages newer than pymavlink's ardupilotmega dialect: those PX4 v1.17 streams
 (measured on its SITL: 8, 380, 410 EVENT, 411 CURRENT_EVENT_SEQUENCE, 436 CURRENT_MODE) and
 development.xml's"""
-GROUND_WINDOW_S = 1.0
-"""a disarmed vehicle's ground is its lowest local height over this long [s]"""
+STANDING_CLIMB_MPS = 0.15
+"""a disarmed vehicle climbing slower than this stands on the ground: PX4's local height
+wanders there at up to 0.06 m/s, its take-off passes this speed within 2 cm of the ground
+[m/s]"""
 MAVLINK2_HEADER_LEN = 10
 """STX, length, two flag bytes, sequence, system, component, 3-byte message id [bytes]"""
 
@@ -232,12 +234,14 @@ class ClockOffset:
 class GroundReference:
     """Heights above the ground where the vehicle armed, from the autopilot's local z.
 
-    The autopilot's local origin need not lie on the ground (PX4 SITL: -1.08 to +0.05 m). While
-    a HEARTBEAT says the vehicle is disarmed (on the ground) the reference is the lowest local
-    height of the last GROUND_WINDOW_S; once armed it stays there (a take-off that starts before
-    the next HEARTBEAT reports the arming only raises z, which the minimum ignores); before any
-    HEARTBEAT it is 0 (the local origin). The application's ``p_I`` z and the take-off height are
-    measured from it; the SITL coupling (``sim/sitl.py``) applies the same rule to the same bytes.
+    The autopilot's local origin need not lie on the ground (PX4 SITL: -1.08 to +0.05 m), and
+    on the ground its local height wanders (PX4: 0.1 m within seconds). While a HEARTBEAT says
+    the vehicle is disarmed, the reference is the newest local height measured while it climbed
+    slower than STANDING_CLIMB_MPS; once armed it stays there. A take-off that starts before the
+    next HEARTBEAT reports the arming (PX4's come at 1 Hz) is climbing, so it does not move the
+    reference. Before any HEARTBEAT it is 0 (the local origin). The application's ``p_I`` z and
+    the take-off height are measured from it; the SITL coupling (``sim/sitl.py``) applies the
+    same rule to the same bytes.
     """
 
     def __init__(self) -> None:
@@ -245,17 +249,12 @@ class GroundReference:
         """the newest HEARTBEAT's armed flag (None: no HEARTBEAT yet)"""
         self.z_ground_m = 0.0
         """the local height of the ground where the vehicle armed (or stands) [m, up]"""
-        self._recent: collections.deque[tuple[float, float]] = collections.deque()
 
-    def height(self, z_up_m: float, t: float) -> float:
-        """Height above the reference of a local height ``z_up_m`` measured at ``t`` [m, s]."""
-        if self.armed is False:
-            self._recent.append((t, z_up_m))
-            while t - self._recent[0][0] > GROUND_WINDOW_S:
-                self._recent.popleft()
-            self.z_ground_m = min(z for _, z in self._recent)
-        else:
-            self._recent.clear()
+    def height(self, z_up_m: float, vz_up_mps: float) -> float:
+        """Height above the reference of a local height ``z_up_m`` measured while climbing at
+        ``vz_up_mps`` [m, m/s]."""
+        if self.armed is False and abs(vz_up_mps) < STANDING_CLIMB_MPS:
+            self.z_ground_m = z_up_m
         return z_up_m - self.z_ground_m
 
 
@@ -659,12 +658,13 @@ class MavlinkLink:
             t = self._clock.to_local(msg.time_boot_ms / 1000.0, t_rx)
             self._t_position_rx = t_rx
             p_I = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
-            p_I[2] = self.ground.height(float(p_I[2]), t)
+            v_I = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
+            p_I[2] = self.ground.height(float(p_I[2]), float(v_I[2]))
             new = dataclasses.replace(
                 v,
                 t=max(v.t, t),
                 p_I=p_I,
-                v_I=ned_to_enu(np.array([msg.vx, msg.vy, msg.vz])),
+                v_I=v_I,
                 t_position=t,
             )
         elif kind == "HIGHRES_IMU":

@@ -135,9 +135,10 @@ class SitlCoupler:
             elif kind == "LOCAL_POSITION_NED":
                 t = self.clock.to_local(msg.time_boot_ms / 1000.0, t_receive)
                 p = ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=float))
-                p[2] = self.ground.height(float(p[2]), t)
+                v = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz], dtype=float))
+                p[2] = self.ground.height(float(p[2]), float(v[2]))
                 self._position.add(t, p)
-                self._velocity.add(t, ned_to_enu(np.array([msg.vx, msg.vy, msg.vz], dtype=float)))
+                self._velocity.add(t, v)
                 self.messages += 1
             elif kind == "ATTITUDE":
                 t = self.clock.to_local(msg.time_boot_ms / 1000.0, t_receive)
