@@ -160,13 +160,33 @@ async def disarm_on_ground(app: Application, why: str) -> None:
         log.error("disarm refused on the ground", why=why, error=str(exc))
 
 
+def autopilot_in_charge(app: Application, *, landing: bool = False) -> str | None:
+    """The mode of an armed autopilot that flies by itself (neither GUIDED nor, once the
+    application has asked for it, LAND): a failsafe of its own or a pilot; None otherwise."""
+    v = app.state.vehicle
+    ours = ("GUIDED", "LAND") if landing else ("GUIDED",)
+    return v.mode if v.armed and v.mode not in ours else None
+
+
+def hand_off(app: Application, mode: str) -> str:
+    """Leave the vehicle to the autopilot flying in ``mode``: stream nothing, command nothing."""
+    app.streaming = False
+    app.trigger_failsafe(f"mode changed to {mode}: pilot took over")
+    log.warning("the autopilot flies by itself: handed off", mode=mode)
+    return "pilot_takeover"
+
+
 async def land_and_wait(app: Application, why: str) -> bool:
-    """Command LAND and wait until the vehicle disarms on the ground; True if it did."""
+    """Command LAND and wait until the vehicle disarms on the ground; True if it did. While the
+    LAND is not acknowledged (the link is down) it asks again, unless the autopilot took over
+    meanwhile (:func:`autopilot_in_charge`): then it returns False and commands nothing."""
     app.streaming = False
     app.set_phase(Phase.LAND, why)
     loop = asyncio.get_running_loop()
     give_up = loop.time() + LAND_RETRY_S
     while True:
+        if autopilot_in_charge(app) is not None:
+            return False
         try:
             await app.autopilot.land()
             break
@@ -198,7 +218,13 @@ async def failsafe_land(app: Application) -> str:
     app.controller = hold_here(app)
     app.streaming = True
     await asyncio.sleep(FAILSAFE_HOLD_S)
+    mode = autopilot_in_charge(app)
+    if mode is not None:  # its own failsafe took over during the hold: never fight it
+        return hand_off(app, mode)
     landed = await land_and_wait(app, "failsafe: hold then land")
+    mode = autopilot_in_charge(app, landing=True)
+    if not landed and mode is not None:
+        return hand_off(app, mode)
     return "failsafe_landed" if landed else "failsafe_land_timeout"
 
 

@@ -118,7 +118,14 @@ def _parser() -> argparse.ArgumentParser:
         "--faults", action="store_true", help="fly the fault catalogue (docs/reliability.md)"
     )
     campaign.add_argument(
-        "--runs-per-fault", type=int, default=10, help="with --faults: seeded worlds per fault"
+        "--runs-per-fault",
+        type=int,
+        help="with --faults: seeded worlds per fault (default 10; with --sitl 3)",
+    )
+    campaign.add_argument(
+        "--only",
+        metavar="FAULT[,FAULT]",
+        help="with --sitl and --faults: fly only these faults of the SITL catalogue",
     )
 
     bench = sub.add_parser("bench", help="benchmarks (wall time: run them on an idle machine)")
@@ -232,7 +239,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             return log_commands.run(args)
         if args.command in tool_commands.COMMANDS:
             return tool_commands.run(args)
+        if args.command == "campaign" and args.faults and args.sitl:
+            from uavdrop.lab.sitl_fault_campaign import main as sitl_fault_main
+
+            if args.cluster is not None or args.resume is not None:
+                print(
+                    "uavdrop: --sitl --faults flies one SITL at a time on this machine; drop "
+                    "--cluster and --resume (an interrupted campaign resumes in its --out)",
+                    file=sys.stderr,
+                )
+                return EXIT_BAD_INPUT
+            args.runs_per_fault = 3 if args.runs_per_fault is None else args.runs_per_fault
+            return sitl_fault_main(args)
+        if args.command == "campaign" and args.only:
+            print("uavdrop: --only needs --sitl and --faults", file=sys.stderr)
+            return EXIT_BAD_INPUT
         if args.command == "campaign" and args.faults:
+            args.runs_per_fault = 10 if args.runs_per_fault is None else args.runs_per_fault
             from uavdrop.lab.fault_campaign import main as fault_campaign_main
 
             if args.cluster is not None or args.resume is not None:

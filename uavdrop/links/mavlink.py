@@ -156,6 +156,10 @@ STANDING_CLIMB_MPS = 0.15
 """a disarmed vehicle climbing slower than this stands on the ground: PX4's local height
 wanders there at up to 0.06 m/s, its take-off passes this speed within 2 cm of the ground
 [m/s]"""
+SILENCE_S = 0.8
+"""after the autopilot was silent this long its mode is unknown until its next HEARTBEAT, and
+nothing that steers is sent: below PX4's COM_OF_LOSS_T (1 s), so a silence that may have
+ended OFFBOARD (or a failsafe that began meanwhile) is never answered with a setpoint [s]"""
 MAVLINK2_HEADER_LEN = 10
 """STX, length, two flag bytes, sequence, system, component, 3-byte message id [bytes]"""
 
@@ -304,6 +308,17 @@ class MavlinkLink:
         self._t_position_rx = -math.inf
         self._t_highres_rx = -math.inf
         self._R_I_B: Vec = np.eye(3)
+        self._t_rx: float | None = None
+        self._mode_stale = False
+        self.withheld = 0
+        """setpoints not sent because the autopilot's mode was not known (:meth:`mode_known`)"""
+
+    def mode_known(self) -> bool:
+        """Whether the autopilot's mode is current: no silence of SILENCE_S now, nor since the
+        last HEARTBEAT. Before anything was received there is nothing to doubt."""
+        if self._t_rx is None:
+            return True
+        return not self._mode_stale and self._now() - self._t_rx <= SILENCE_S
 
     # ------------------------------------------------------------------ sending
 
@@ -338,9 +353,13 @@ class MavlinkLink:
     def send_setpoint(self, sp: Setpoint) -> None:
         """Send ``sp`` (ENU/FLU angles, climb rate up) as ArduPilot GUIDED's SET_ATTITUDE_TARGET.
 
-        Raises ValueError, sending nothing, when a value is not finite.
+        Raises ValueError, sending nothing, when a value is not finite; sends nothing (counted in
+        :attr:`withheld`) while the autopilot's mode is not known (:meth:`mode_known`).
         """
         check_setpoint(sp)
+        if not self.mode_known():
+            self.withheld += 1
+            return
         roll, pitch, yaw = euler_enu_to_ned(sp.roll, sp.pitch, sp.yaw)
         q = quaternion_from_euler(roll, pitch, yaw)
         thrust = climb_to_thrust(
@@ -462,8 +481,11 @@ class MavlinkLink:
                 with contextlib.suppress(TimeoutError):
                     async with asyncio.timeout(max(0.0, deadline - loop.time())):
                         await self._heartbeat.wait()
-            log.info("mode acknowledged but not reported, asking again", mode=key,
-                     reported=self.state.vehicle.mode)
+            log.info(
+                "mode acknowledged but not reported, asking again",
+                mode=key,
+                reported=self.state.vehicle.mode,
+            )
         raise CommandError(
             f"set mode {key}: acknowledged {MODE_TRIES} times but the autopilot keeps reporting "
             f"{self.state.vehicle.mode!r} (still booting, or a pilot/RC switch holds the mode?)",
@@ -512,7 +534,15 @@ class MavlinkLink:
         )
 
     async def land(self) -> None:
-        """Switch to LAND: descend where it is and disarm on touchdown."""
+        """Switch to LAND: descend where it is and disarm on touchdown. CommandError while the
+        autopilot's mode is not known (after a silence, until its next HEARTBEAT)."""
+        if not self.mode_known():
+            raise CommandError(
+                "LAND: the autopilot's mode is unknown since the link went silent; "
+                "waiting for its next HEARTBEAT",
+                mavlink2.MAV_CMD_DO_SET_MODE,
+                None,
+            )
         await self.set_mode("LAND")
 
     async def request_intervals(self) -> None:
@@ -594,6 +624,13 @@ class MavlinkLink:
 
     def feed(self, data: bytes, t_receive: float) -> None:
         """Decode received bytes (``t_receive``: companion time they arrived [s])."""
+        if self._t_rx is not None and t_receive - self._t_rx > SILENCE_S:
+            self._mode_stale = True
+            log.warning(
+                "autopilot was silent: its mode is unknown until its next HEARTBEAT",
+                silent_s=round(t_receive - self._t_rx, 3),
+            )
+        self._t_rx = t_receive
         try:
             messages = self._mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises assorted errors on hostile input
@@ -642,9 +679,11 @@ class MavlinkLink:
                 return
             armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
             self.ground.armed = armed
-            new = dataclasses.replace(
-                v, t=max(v.t, t_rx), mode=self._mode_name(int(msg.custom_mode)), armed=armed
-            )
+            mode = self._mode_name(int(msg.custom_mode))
+            self._mode_stale = False
+            if (mode, armed) != (v.mode, v.armed):
+                log.info("autopilot mode", mode=mode, armed=armed, was=v.mode)
+            new = dataclasses.replace(v, t=max(v.t, t_rx), mode=mode, armed=armed)
             self._heartbeat.set()
         elif kind == "ATTITUDE":
             t = self._clock.to_local(msg.time_boot_ms / 1000.0, t_rx)

@@ -281,7 +281,11 @@ class Px4Link(MavlinkLink):
         return roll, pitch, self._hold_yaw, climb
 
     def _emit(self, now: float) -> None:
-        """Send one SET_ATTITUDE_TARGET: the application's setpoint or the link's own."""
+        """Send one SET_ATTITUDE_TARGET: the application's setpoint or the link's own (nothing
+        while PX4's mode is not known, :meth:`mode_known`)."""
+        if not self.mode_known():
+            self.withheld += 1
+            return
         climb: float | None
         if self._app is not None:
             sp = self._app
