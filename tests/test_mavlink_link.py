@@ -22,7 +22,13 @@ import pytest_asyncio
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from uavdrop.config import Config, load_config
-from uavdrop.links.mavlink import ClockOffset, CommandError, MavlinkLink, climb_to_thrust
+from uavdrop.links.mavlink import (
+    SILENCE_S,
+    ClockOffset,
+    CommandError,
+    MavlinkLink,
+    climb_to_thrust,
+)
 from uavdrop.links.net import TcpStream, UdpStream, open_stream, parse_url
 from uavdrop.links.transport import ByteStream, memory_pipe
 from uavdrop.model.frames import euler_from_quaternion
@@ -186,6 +192,33 @@ async def test_setpoint_message_is_type_mask_7_with_a_ned_quaternion() -> None:
     assert (roll, pitch, yaw) == pytest.approx((0.0, math.radians(-10.0), 0.0), abs=1e-6)
     assert msg.thrust == pytest.approx(0.5 + 1.0 / (2 * cfg.vehicle.wpnav_speed_up_mps))
     assert state.health.setpoints_sent == 1
+
+
+async def test_after_a_silence_nothing_steers_until_a_heartbeat_says_the_mode() -> None:
+    """A silence longer than SILENCE_S may have ended GUIDED/OFFBOARD (PX4's offboard loss, a
+    failsafe meanwhile): setpoints are withheld and LAND refused until the next HEARTBEAT."""
+    cfg = config()
+    ours, theirs = memory_pipe()
+    link = MavlinkLink(ours, cfg.links, cfg.vehicle, SharedState())
+    ap = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    now = asyncio.get_running_loop().time()
+    guided = ap.heartbeat_encode(2, 3, 128 | 1, 4, 4)
+    link.feed(guided.pack(ap), now)
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 0.0)
+    link.send_setpoint(sp)
+    assert link.mode_known() and link.withheld == 0
+    assert len(mavlink2.MAVLink(None).parse_buffer(await theirs.read()) or []) == 1
+    attitude = ap.attitude_encode(5000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    link.feed(attitude.pack(ap), now + SILENCE_S + 0.1)  # telemetry back after a silence
+    link.send_setpoint(sp)
+    assert not link.mode_known() and link.withheld == 1
+    with pytest.raises(CommandError, match="mode is unknown since the link went silent"):
+        await link.land()
+    link.feed(guided.pack(ap), now + SILENCE_S + 0.2)
+    link.send_setpoint(sp)
+    assert link.mode_known() and link.withheld == 1
+    (msg,) = mavlink2.MAVLink(None).parse_buffer(await theirs.read()) or []
+    assert msg.get_type() == "SET_ATTITUDE_TARGET"
 
 
 def test_decodes_ned_frd_telemetry_into_enu_flu() -> None:

@@ -22,6 +22,11 @@ from uavdrop.model import dynamics
 from uavdrop.model.dynamics import NX
 from uavdrop.state import Setpoint, SharedState, Vec
 
+MAX_PREDICTION_S = 0.25
+"""longest the state is predicted forward from the newest measurements [s]: twice what
+telemetry, compute and the tilt loops' dead time take together; older measurements mean the
+link is failing (the telemetry-loss failsafe acts at [safety] link_timeout_s), and predicting
+them further only costs time (0.8 s of it overran the 10 ms budget)"""
 _MAX_GAP_PERIODS = 5.0
 """a pause longer than this many control periods means another controller flew meanwhile"""
 
@@ -108,8 +113,8 @@ class NmpcTracker:
         u_now = self._u_applied
         if u_now is None:
             u_now = np.array([0.0, 0.0, v.rpy[2], 0.0])
-        ahead = t_effect - min(v.t_position, v.t_attitude)
-        x0 = self.nmpc.predict_state(x, u_now, max(0.0, ahead))
+        ahead = min(MAX_PREDICTION_S, max(0.0, t_effect - min(v.t_position, v.t_attitude)))
+        x0 = self.nmpc.predict_state(x, u_now, ahead)
         p_T, v_T = sample_prediction(prediction, t_effect, self.nmpc.dt_s, self.nmpc.stages)
         if np.all(np.isfinite(x0)):  # else the step fails below; keep the offset clean
             model = self.nmpc.spec.model
