@@ -187,6 +187,9 @@ async def land_and_wait(app: Application, why: str) -> bool:
     while True:
         if autopilot_in_charge(app) is not None:
             return False
+        if not app.state.vehicle.armed:  # disarmed meanwhile (its own LAND, a reboot)
+            app.set_phase(Phase.LANDED, "disarmed before LAND was commanded")
+            return True
         try:
             await app.autopilot.land()
             break

@@ -35,10 +35,19 @@ PX4's SIH drag SIH_KDV 1.0 N/(m/s) on a 1 kg quad brakes 1.5-2 m/s^2 at 2 m/s, 0
 a real multirotor; ArduCopter's defaults (GUID_TIMEOUT 3 s, fence off) serve as they are"""
 
 
-def sitl_scenario(scenario: Scenario, kind: SitlKind) -> Scenario:
-    """``scenario`` with ``[links] autopilot`` set to the SITL's firmware."""
+def autopilot_system_id(kind: SitlKind, instance: int) -> int:
+    """The MAVLink system id the SITL of ``instance`` answers as: PX4's is N+1 (measured: a
+    command to system 1 is ignored without an ACK), ArduCopter's SYSID_THISMAV stays 1."""
+    return instance + 1 if kind == "px4" else 1
+
+
+def sitl_scenario(scenario: Scenario, kind: SitlKind, instance: int = 0) -> Scenario:
+    """``scenario`` with ``[links] autopilot`` set to the SITL's firmware and the autopilot's
+    system id of that SITL instance."""
     cfg = scenario.config
-    links = dataclasses.replace(cfg.links, autopilot=kind)
+    links = dataclasses.replace(
+        cfg.links, autopilot=kind, source_system=autopilot_system_id(kind, instance)
+    )
     return dataclasses.replace(scenario, config=dataclasses.replace(cfg, links=links))
 
 
@@ -61,7 +70,7 @@ def fresh_sitl(kind: SitlKind, scenario: Scenario) -> Iterator[tuple[Scenario, s
         kind, params=SITL_PARAMS[kind], sitl_path=folder, ready_timeout_s=sitl.ready_timeout_s
     ) as process:
         log.info("sitl ready", kind=kind, url=process.url, instance=process.instance)
-        yield sitl_scenario(scenario, kind), process.url
+        yield sitl_scenario(scenario, kind, process.instance), process.url
 
 
 def fly_on_sitl(

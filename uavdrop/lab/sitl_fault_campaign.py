@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import Any
 
 from uavdrop.config import ConfigError, default_config_path, load_config
-from uavdrop.lab.campaign import run_seeds, to_toml
+from uavdrop.lab.campaign import run_seeds
 from uavdrop.lab.sitl_fault_judge import SitlVerdict, judge
-from uavdrop.lab.sitl_fault_run import child_scenario, fly_with_fault
+from uavdrop.lab.sitl_fault_run import fly_with_fault
 from uavdrop.lab.sitl_faults import CATALOGUE, SitlFault, by_name
 from uavdrop.sim.sitl_process import SitlError, SitlKind, sitl_dir
 
@@ -116,15 +116,11 @@ def run_sitl_fault_campaign(
         verdict: SitlVerdict | None = None
         try:
             if flown:
-                run_dir.mkdir(parents=True, exist_ok=True)
-                scenario = run_dir / "scenario.toml"
-                scenario.write_text(to_toml(child_scenario(fault, kind, run_seed)), "utf-8")
                 record = asyncio.run(
                     fly_with_fault(
                         kind,
                         fault,
                         run_seed,
-                        scenario_path=scenario,
                         config_path=config_path,
                         run_dir=run_dir,
                         sitl_path=folder,

@@ -69,6 +69,8 @@ class SitlVerdict:
     """the autopilot's last mode and armed flag, and the height, when the run ended"""
     released: bool
     miss_m: float | None
+    lowest_after_m: float | None
+    """the lowest local height after the injection (GCS link; local origin) [m]"""
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -142,6 +144,10 @@ def judge(record: Mapping[str, Any]) -> SitlVerdict:
         autopilot_end=_autopilot_end(record),
         released=summary.get("gripper_opened_s") is not None,
         miss_m=summary.get("miss_distance_m"),
+        lowest_after_m=min(
+            (round(float(z), 2) for t, z in record.get("heights", []) if float(t) >= after),
+            default=None,
+        ),
     )
 
 

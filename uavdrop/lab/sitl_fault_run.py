@@ -33,7 +33,8 @@ from typing import Any
 
 import structlog
 
-from uavdrop.lab.sitl_campaign import SITL_PARAMS
+from uavdrop.lab.campaign import to_toml
+from uavdrop.lab.sitl_campaign import SITL_PARAMS, autopilot_system_id
 from uavdrop.lab.sitl_faults import SitlFault
 from uavdrop.sim.sitl_gcs import GcsError, GcsLink
 from uavdrop.sim.sitl_process import SitlKind, SitlProcess
@@ -71,17 +72,17 @@ class Injection:
     """each action's outcome (accepted, the ACK's result, an error)"""
 
 
-def child_scenario(fault: SitlFault, kind: SitlKind, seed: int) -> dict[str, Any]:
-    """The scenario of the application's flight: the SITL's firmware, truth estimation, no
-    rendering (the faults are the autopilot's, not the camera's: the camera faults fly in the
-    emulated catalogue), the world of ``seed``."""
+def child_scenario(fault: SitlFault, kind: SitlKind, seed: int, instance: int) -> dict[str, Any]:
+    """The scenario of the application's flight: the SITL's firmware and system id, truth
+    estimation, no rendering (the faults are the autopilot's, not the camera's: the camera
+    faults fly in the emulated catalogue), the world of ``seed``."""
     return {
         "name": f"sitl-{kind}-{fault.name}-{seed}",
         "description": f"uavdrop campaign --sitl {kind} --faults: {fault.what}",
         "duration_s": 120.0,
         "seed": seed,
         "config": {
-            "links": {"autopilot": kind},
+            "links": {"autopilot": kind, "source_system": autopilot_system_id(kind, instance)},
             "sim": {"render_camera": False},
             "estimation": {"source": "truth"},
         },
@@ -93,7 +94,6 @@ async def fly_with_fault(
     fault: SitlFault,
     seed: int,
     *,
-    scenario_path: Path,
     config_path: Path,
     run_dir: Path,
     sitl_path: Path,
@@ -108,6 +108,9 @@ async def fly_with_fault(
     started = time.time()
     process = SitlProcess(kind, params=params, sitl_path=sitl_path, ready_timeout_s=ready_timeout_s)
     async with process:
+        scenario_path = run_dir / "scenario.toml"
+        table = child_scenario(fault, kind, seed, process.instance)
+        scenario_path.write_text(to_toml(table), encoding="utf-8")
         tap = await WireTap(kind, process.port).start()
         gcs = GcsLink(kind, process.ready_url).start()
         try:
@@ -216,6 +219,7 @@ async def _fly(
         "gcs_last_heartbeat_wall": gcs.modes[-1].t_wall if gcs.modes else None,
         "statustext": gcs.statustext,
         "final_height_m": gcs.height_m,
+        "heights": gcs.heights,
     }
 
 
@@ -233,8 +237,9 @@ async def _inject(
     for action in fault.actions(kind):
         try:
             if action.param is not None:
-                await gcs.set_param(*action.param)
-                results.append(f"{action.param[0]}={action.param[1]} accepted")
+                name, value, integer = action.param
+                await gcs.set_param(name, value, integer=integer)
+                results.append(f"{name}={value} accepted")
             elif action.command is not None:
                 number, params = action.command
                 result = await gcs.command(number, *params)

@@ -20,11 +20,8 @@ from uavdrop.sim.sitl_process import SitlKind
 
 MAV_CMD_INJECT_FAILURE = 420
 """common.xml's MAV_CMD_INJECT_FAILURE (not in pymavlink's ardupilotmega enum of every release)"""
-FAILURE_UNIT_SENSOR_GPS = 7
 FAILURE_UNIT_SYSTEM_BATTERY = 100
-FAILURE_UNIT_SYSTEM_MOTOR = 101
 FAILURE_TYPE_OFF = 1
-FAILURE_TYPE_WRONG = 5
 FORCE_REBOOT_ARMED = 20190226
 """ArduPilot's param6 that lets MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN reboot an armed vehicle"""
 WIRE_CUT_S = 5.0
@@ -36,8 +33,9 @@ GUID_TIMEOUT (3 s)"""
 class Action:
     """One step of an injection: exactly one field is set."""
 
-    param: tuple[str, float] | None = None
-    """a SITL parameter and its value (its own units)"""
+    param: tuple[str, float, bool] | None = None
+    """a SITL parameter, its value (its own units) and whether it is an integer parameter
+    (PX4 carries those as the int32's bytes)"""
     command: tuple[int, tuple[float, ...]] | None = None
     """a COMMAND_LONG: the command number and up to 7 params"""
     cut_s: float | None = None
@@ -46,9 +44,9 @@ class Action:
     """SIGKILL the application's process"""
 
 
-def param(name: str, value: float) -> Action:
-    """Set SITL parameter ``name`` to ``value``."""
-    return Action(param=(name, value))
+def param(name: str, value: float, *, integer: bool = False) -> Action:
+    """Set SITL parameter ``name`` to ``value`` (``integer``: an INT32 parameter)."""
+    return Action(param=(name, value, integer))
 
 
 def command(number: int, *params: float) -> Action:
@@ -101,25 +99,28 @@ CATALOGUE: tuple[SitlFault, ...] = (
         "the GPS receiver stops (no fix)",
         {
             "ardupilot": (param("SIM_GPS1_ENABLE", 0),),
-            "px4": (command(_INJECT, FAILURE_UNIT_SENSOR_GPS, FAILURE_TYPE_OFF, 0),),
+            # MAV_CMD_INJECT_FAILURE GPS OFF goes unanswered in this SIH build (measured)
+            "px4": (param("SIM_GPS_USED", 0, integer=True),),
         },
     ),
     SitlFault(
         "gps_glitch",
-        "the GPS position jumps about 30 m north and stays off",
+        "the GPS position jumps about 33 m north and 27 m east and stays off",
         {
-            "ardupilot": (param("SIM_GPS1_GLTCH_X", 0.0003),),
-            "px4": (command(_INJECT, FAILURE_UNIT_SENSOR_GPS, FAILURE_TYPE_WRONG, 0),),
+            "ardupilot": (param("SIM_GPS1_GLTCH_X", 0.0003), param("SIM_GPS1_GLTCH_Y", 0.0003)),
+            "px4": "this SIH build has no run-time GPS glitch: MAV_CMD_INJECT_FAILURE GPS "
+            "WRONG/STUCK goes unanswered and changes nothing (measured)",
         },
     ),
     SitlFault(
         "low_battery",
-        "the battery voltage falls below the autopilot's low-battery failsafe",
+        "the battery fails or its voltage falls below the low-battery failsafe",
         {
             "ardupilot": (param("SIM_BATT_VOLTAGE", 10.0),),
             "px4": (command(_INJECT, FAILURE_UNIT_SYSTEM_BATTERY, FAILURE_TYPE_OFF, 0),),
         },
         start={
+            # a vehicle set up for the mission has its battery failsafe on (the default is off)
             "ardupilot": {"BATT_LOW_VOLT": 10.5, "BATT_FS_LOW_ACT": 2, "BATT_LOW_TIMER": 2},
         },
     ),
@@ -128,15 +129,17 @@ CATALOGUE: tuple[SitlFault, ...] = (
         "the RC receiver loses the transmitter (no pulses)",
         {
             "ardupilot": (param("SIM_RC_FAIL", 1),),
-            "px4": "PX4 SIH flies without RC (COM_RC_IN_MODE: no RC expected): no RC to lose",
+            "px4": "PX4 SIH flies without RC: there is no RC link to lose",
         },
     ),
     SitlFault(
         "motor_weak",
-        "one motor gives 60 % of its thrust",
+        "one motor gives 70 % of its thrust",
         {
-            "ardupilot": (param("SIM_ENGINE_MUL", 0.6), param("SIM_ENGINE_FAIL", 1)),
-            "px4": (command(_INJECT, FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_OFF, 1),),
+            # the multiplier first: SIM_ENGINE_MUL defaults to 0, a failed motor (measured)
+            "ardupilot": (param("SIM_ENGINE_MUL", 0.7), param("SIM_ENGINE_FAIL", 1)),
+            "px4": "MAV_CMD_INJECT_FAILURE motor is acknowledged but changes nothing in this "
+            "SIH build, even all motors off (measured)",
         },
     ),
     SitlFault(
@@ -148,7 +151,7 @@ CATALOGUE: tuple[SitlFault, ...] = (
                 param("SIM_WIND_TURB", 2),
                 param("SIM_WIND_SPD", 8),
             ),
-            "px4": "PX4 SIH of this build simulates no wind (no SIH_WIND_* parameter)",
+            "px4": "this SIH build simulates no wind (none of its 896 parameters sets one)",
         },
     ),
     SitlFault(
@@ -163,14 +166,14 @@ CATALOGUE: tuple[SitlFault, ...] = (
     ),
     SitlFault(
         "autopilot_reboot",
-        "the autopilot reboots in the air (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)",
+        "the autopilot reboots in the air (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, forced)",
         {
             "ardupilot": (
                 command(
                     mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, 0, 0, 0, 0, FORCE_REBOOT_ARMED
                 ),
             ),
-            "px4": (command(mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1),),
+            "px4": "PX4 refuses to reboot while armed (DENIED, measured)",
         },
     ),
 )

@@ -36,6 +36,8 @@ ACCEPTED_FORMS = (
     "tcpin:HOST:PORT (server), /dev/DEVICE or serial:/dev/DEVICE:BAUD"
 )
 _READ_CHUNK = 4096
+RECONNECT_S = 0.5
+"""how often a TCP client whose server closed the connection tries to connect again [s]"""
 
 Kind = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
 
@@ -192,7 +194,12 @@ class UdpStream:
 
 
 class TcpStream:
-    """A TCP client connection, or a server that talks to its latest peer."""
+    """A TCP client connection, or a server that talks to its latest peer.
+
+    A client whose server closes the connection (ArduCopter SITL rebooting, a MAVLink router
+    restarting) connects again every RECONNECT_S until it succeeds or is closed; meanwhile
+    writes are dropped and reads wait, as on a serial line that went quiet.
+    """
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -200,14 +207,18 @@ class TcpStream:
         self._writer: asyncio.StreamWriter | None = None
         self._server: asyncio.Server | None = None
         self._pump: asyncio.Task[None] | None = None
+        self._url: StreamUrl | None = None
+        self.reconnects = 0
+        """connections made again after the server closed one"""
 
     @classmethod
     async def open(cls, url: StreamUrl, name: str) -> TcpStream:
         """Connect to (tcp) or listen on (tcpin) ``url``."""
         stream = cls(name)
         if url.kind == "tcp":
+            stream._url = url
             reader, writer = await asyncio.open_connection(url.host, url.port)
-            stream._attach(reader, writer, end_on_eof=True)
+            stream._attach(reader, writer)
         else:
             stream._server = await asyncio.start_server(stream._accept, url.host, url.port)
         return stream
@@ -229,19 +240,15 @@ class TcpStream:
         if self._writer is not None:
             log.info("tcp peer replaced", stream=self.name)
             self._writer.close()
-        self._attach(reader, writer, end_on_eof=False)
+        self._attach(reader, writer)
 
-    def _attach(
-        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, end_on_eof: bool
-    ) -> None:
+    def _attach(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         if self._pump is not None:
             self._pump.cancel()
         self._writer = writer
-        self._pump = asyncio.create_task(self._read_peer(reader, writer, end_on_eof))
+        self._pump = asyncio.create_task(self._read_peer(reader, writer))
 
-    async def _read_peer(
-        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, end_on_eof: bool
-    ) -> None:
+    async def _read_peer(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         try:
             while data := await reader.read(_READ_CHUNK):
                 self._inbox.put(data)
@@ -250,8 +257,23 @@ class TcpStream:
         if self._writer is writer:
             self._writer = None
         writer.close()
-        if end_on_eof:
-            self._inbox.end()
+        if self._url is not None:  # a client: connect again
+            await self._reconnect(self._url)
+
+    async def _reconnect(self, url: StreamUrl) -> None:
+        """Connect to the client's ``url`` again, every RECONNECT_S, until connected or closed."""
+        log.warning("tcp connection lost: reconnecting", stream=self.name)
+        while not self._inbox.closed:
+            try:
+                reader, writer = await asyncio.open_connection(url.host, url.port)
+            except OSError:
+                await asyncio.sleep(RECONNECT_S)
+                continue
+            self.reconnects += 1
+            log.info("tcp reconnected", stream=self.name, reconnects=self.reconnects)
+            self._writer = writer
+            self._pump = asyncio.create_task(self._read_peer(reader, writer))
+            return
 
     def write(self, data: bytes) -> None:
         """Queue ``data`` on the connection (dropped while a server has no peer)."""

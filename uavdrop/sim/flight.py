@@ -54,6 +54,7 @@ async def _fly_sim(
                 info={"scenario": scenario.name, "seed": str(scenario.seed)},
             )
         summary = await app.run(mission)
+        await session.settle()
     finally:
         if recorder is not None:
             recorder.close()
@@ -62,7 +63,6 @@ async def _fly_sim(
     summary.extra.update({"seed": scenario.seed, "scenario": scenario.name, "fast": fast})
     mission_figures(summary, app, mission, pipeline)
     return summary
-
 
 
 def fly_sim(

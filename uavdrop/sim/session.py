@@ -56,6 +56,9 @@ HIDDEN_OFFSET_M = 1e4
 """how far a hidden target is moved for the renderer [m]"""
 MONITOR_HZ = 20.0
 """rate at which the session samples the truth for the summary's figures [Hz]"""
+TOUCHDOWN_WAIT_S = 3.0
+"""longest wait, after the application ended, for a released load to land [s] (a fall from
+the release heights takes under 1.5 s)"""
 
 
 @dataclass
@@ -396,6 +399,17 @@ class SimSession:
             "sim_errors": list(self.errors),
             **(self._sitl_summary() if self.sitl is not None else {}),
         }
+
+    async def settle(self, timeout_s: float = TOUCHDOWN_WAIT_S) -> None:
+        """Once the application has ended, let a load already released reach the ground (the
+        summary's touchdown), waiting at most ``timeout_s`` [s]: a mission that ends at the
+        moment of a release (a takeover by the autopilot) still has its touchdown measured."""
+        if self.world is None or self.gripper_opened_s is None:
+            return
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while self.world.landing is None and loop.time() < deadline:
+            await asyncio.sleep(1.0 / MONITOR_HZ)
 
     async def stop(self) -> None:
         """Stop the simulated components and release sockets, pipes and the pty."""
