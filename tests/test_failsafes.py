@@ -72,6 +72,16 @@ CASES = {
         "failsafe",
         "pilot took over",
     ),
+    # the autopilot's own failsafe (here a pilot) takes over while the link is cut: once the
+    # link is back the application must hear a HEARTBEAT, see the takeover and hand off, not
+    # command its own LAND (that would end in failsafe_landed)
+    "takeover-during-link-loss": Case(
+        f'[[faults]]\nt_s = {FAULT_AT_S}\nkind = "mavlink_loss"\nduration_s = 5.0\n'
+        f'[[faults]]\nt_s = {FAULT_AT_S + 1.5}\nkind = "pilot_takeover"\nmode = "LOITER"\n',
+        "pilot_takeover",
+        "failsafe",
+        "MAVLink link lost",
+    ),
     "tilt-limit": Case(
         "", "failsafe_landed", "failsafe", "tilt", "[config.safety]\nmax_tilt_deg = 3.0\n"
     ),

@@ -1,0 +1,67 @@
+"""The fault catalogue on the real autopilots (``uavdrop campaign --sitl KIND --faults``), one
+fault per firmware, each flown once on a fresh SITL in real time (~1.5 min each; the whole
+catalogue, 3 runs per fault, is in docs/reliability.md). Skipped, saying why, where the SITLs
+are absent; CI has them.
+
+- ArduCopter, the RC receiver lost: its radio failsafe leaves GUIDED for RTL (measured ~1 s
+  after); the application must see it within the 0.3 s its 5 Hz HEARTBEAT allows, stop
+  streaming, command nothing, and hand the vehicle to the autopilot.
+- PX4, the MAVLink wire cut for 5 s: its offboard loss (COM_OF_LOSS_T 1 s) ends OFFBOARD during
+  the cut; the application's link-loss failsafe acts, and once the wire is back it must hear a
+  HEARTBEAT before steering, see PX4's own mode, and hand off instead of landing it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from uavdrop import cli
+from uavdrop.sim.sitl_process import ENV_VAR, sitl_dir
+
+needs_sitl = pytest.mark.skipif(
+    sitl_dir() is None, reason=f"no SITL folder (set ${ENV_VAR} or provide ../shared/sitl)"
+)
+
+
+@needs_sitl
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize(
+    ("kind", "fault", "takeover_modes", "see_within_s"),
+    [("ardupilot", "rc_loss", {"RTL"}, 0.3), ("px4", "mavlink_loss", {"POSHOLD", "LOITER"}, 6.5)],
+    ids=["arducopter-rc-loss", "px4-wire-cut"],
+)
+def test_the_application_hands_the_vehicle_to_the_autopilots_failsafe(
+    kind: str, fault: str, takeover_modes: set[str], see_within_s: float, tmp_path: Path
+) -> None:
+    code = cli.main(
+        [
+            "campaign",
+            "--sitl",
+            kind,
+            "--faults",
+            "--only",
+            fault,
+            "--runs-per-fault",
+            "1",
+            "--seed",
+            "3",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    result = json.loads((tmp_path / "faults.json").read_text(encoding="utf-8"))
+    (entry,) = [e for e in result["faults"] if e["fault"] == fault]
+    (run,) = entry["runs_detail"]
+    print(kind, fault, json.dumps(run))
+    assert code == cli.EXIT_OK
+    assert run["injected"] and run["phase_at_injection"] == "track"
+    assert run["takeover_mode"] in takeover_modes
+    assert run["time_to_see_s"] is not None and run["time_to_see_s"] <= see_within_s
+    assert (run["fights"], run["unsafe_release"], run["unhandled"]) == (0, None, None)
+    assert run["outcome"] == "pilot_takeover"
+    assert run["streamed_after_s"] <= 0.15
+    # nobody took the vehicle back: the autopilot still flies it in its own mode at the end
+    assert run["autopilot_end"].split()[0] in takeover_modes
