@@ -221,6 +221,23 @@ async def test_after_a_silence_nothing_steers_until_a_heartbeat_says_the_mode() 
     assert msg.get_type() == "SET_ATTITUDE_TARGET"
 
 
+def test_a_lost_gps_fix_is_timed_from_its_first_report() -> None:
+    cfg = config()
+    link = MavlinkLink(memory_pipe()[0], cfg.links, cfg.vehicle, state := SharedState())
+    ap = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def gps(fix: int, t: float) -> None:
+        link.feed(ap.gps_raw_int_encode(0, fix, 0, 0, 0, 0, 0, 0, 0, 10).pack(ap), t)
+
+    gps(3, 1.0)
+    assert (state.vehicle.gps_fix, state.vehicle.t_gps_fix_lost) == (3, None)
+    gps(1, 1.2)
+    gps(0, 1.4)
+    assert (state.vehicle.gps_fix, state.vehicle.t_gps_fix_lost) == (0, 1.2)
+    gps(6, 1.6)  # RTK fixed is better than 3-D
+    assert state.vehicle.t_gps_fix_lost is None
+
+
 def test_decodes_ned_frd_telemetry_into_enu_flu() -> None:
     cfg = config()
     link = MavlinkLink(memory_pipe()[0], cfg.links, cfg.vehicle, state := SharedState())

@@ -50,6 +50,10 @@ class VehicleState:
     """whether the autopilot has a position estimate (EKF origin set)"""
     battery_v: float = math.nan
     """battery voltage [V]"""
+    gps_fix: int | None = None
+    """the GPS receiver's fix type (GPS_RAW_INT: 3 = 3-D fix; None: not reported)"""
+    t_gps_fix_lost: float | None = None
+    """when the GPS fix fell below 3-D, None while it holds [s]"""
 
 
 @dataclass(frozen=True)

@@ -314,9 +314,17 @@ class Application:
         while True:
             self.supervisor.beat("link_watch")
             await asyncio.sleep(0.1)
-            age = self.now() - self.state.vehicle.t
-            if self.state.vehicle.armed and age > self.cfg.safety.link_timeout_s:
+            v = self.state.vehicle
+            age = self.now() - v.t
+            if v.armed and age > self.cfg.safety.link_timeout_s:
                 self.trigger_failsafe(f"MAVLink link lost ({age:.1f} s without telemetry)")
+            lost = v.t_gps_fix_lost
+            if v.armed and lost is not None and self.now() - lost > self.cfg.safety.gps_loss_s:
+                # the autopilot's position (p_I) drifts without a fix: the estimate is lost
+                self.trigger_failsafe(
+                    f"position estimate lost: GPS fix type {v.gps_fix} for "
+                    f"{self.now() - lost:.1f} s"
+                )
 
     async def _systemd_watchdog_task(self, interval: float) -> None:
         while True:

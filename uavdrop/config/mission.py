@@ -19,6 +19,9 @@ class SafetyConfig:
     arduino_timeout_s: float = spec(
         "load-cell silence that counts as Arduino link loss [s]", gt=0, le=30
     )
+    gps_loss_s: float = spec(
+        "GPS below a 3-D fix this long counts as the position estimate lost [s]", gt=0, le=60
+    )
     min_alt_m: float = spec("lowest height above ground while tracking [m]", ge=0)
     max_alt_m: float = spec("highest height above ground [m]", gt=0, le=500)
     geofence_radius_m: float = spec(

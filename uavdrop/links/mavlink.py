@@ -77,6 +77,8 @@ HEARTBEAT_REQUEST_HZ = 5.0
 """autopilot heartbeat rate asked for, so a pilot's mode change is seen within 0.2 s [Hz]"""
 SYS_STATUS_HZ = 1.0
 """requested SYS_STATUS (battery) rate [Hz]: slow data, kept off the telemetry budget"""
+GPS_RAW_HZ = 5.0
+"""requested GPS_RAW_INT (the fix) rate [Hz]"""
 POSITION_FRESH_S = 1.0
 """LOCAL_POSITION_NED newer than this means the autopilot has a position estimate [s]"""
 IMU_PREFERENCE_S = 1.0
@@ -576,6 +578,10 @@ class MavlinkLink:
             await self._set_interval(mavlink2.MAVLINK_MSG_ID_SYS_STATUS, SYS_STATUS_HZ)
         except CommandError as exc:
             log.warning("battery stream refused", error=str(exc))
+        try:  # PX4 flies on in OFFBOARD with a runaway position when its GPS fails (measured)
+            await self._set_interval(mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, GPS_RAW_HZ)
+        except CommandError as exc:
+            log.warning("GPS fix stream refused: a lost fix is not seen", error=str(exc))
 
     async def _set_interval(self, msg_id: int, hz: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL for ``msg_id`` at ``hz`` [Hz]; CommandError if refused."""
@@ -721,6 +727,14 @@ class MavlinkLink:
             new = dataclasses.replace(
                 v, t=max(v.t, t_rx), battery_v=math.nan if mv == 0xFFFF else mv / 1000.0
             )
+        elif kind == "GPS_RAW_INT":
+            fix = int(msg.fix_type)
+            lost = None
+            if fix < mavlink2.GPS_FIX_TYPE_3D_FIX:  # from the first report without a 3-D fix
+                lost = t_rx if v.t_gps_fix_lost is None else v.t_gps_fix_lost
+            if fix != v.gps_fix:
+                log.info("gps fix", fix_type=fix, was=v.gps_fix)
+            new = dataclasses.replace(v, t=max(v.t, t_rx), gps_fix=fix, t_gps_fix_lost=lost)
         elif kind == "STATUSTEXT":
             self._log_statustext(msg)
         elif kind == "COMMAND_ACK":
