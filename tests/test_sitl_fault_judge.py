@@ -86,6 +86,10 @@ def test_a_mode_the_application_asked_for_is_not_a_takeover() -> None:
     ]
     v = judge(r)
     assert v.takeover_mode is None and v.time_to_see_s is None and v.fights == 0
+    # touchdown: the LAND it asked for disarms; still its own, not the autopilot's
+    r["gcs_modes"].append(mode(1010.0, "LAND", armed=False))
+    r["wire_modes"].append(mode(1010.05, "LAND", armed=False))
+    assert judge(r).takeover_mode is None
 
 
 @pytest.mark.parametrize(

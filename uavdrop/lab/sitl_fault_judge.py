@@ -80,14 +80,20 @@ class SitlVerdict:
 def _takeovers(
     modes: Sequence[Mapping[str, Any]], own: Sequence[float], after: float
 ) -> list[tuple[float, float, str]]:
-    """(start, end, mode) of each period in the autopilot's own mode from ``after`` on."""
+    """(start, end, mode) of each period in the autopilot's own mode from ``after`` on. A
+    HEARTBEAT that only changes the armed flag (a LAND that disarms on touchdown) continues the
+    period before it, whoever began that."""
     periods: list[tuple[float, float, str]] = []
+    prev_mode, prev_own = None, False
     for i, m in enumerate(modes):
         t = float(m["t_wall"])
         end = float(modes[i + 1]["t_wall"]) if i + 1 < len(modes) else float("inf")
-        if end < after or m["mode"] == COMPANION_MODE:
-            continue
-        if any(0.0 <= t - t_own <= OWN_MODE_WINDOW_S for t_own in own):
+        if m["mode"] == prev_mode:
+            is_own = prev_own
+        else:
+            is_own = any(0.0 <= t - t_own <= OWN_MODE_WINDOW_S for t_own in own)
+        prev_mode, prev_own = m["mode"], is_own
+        if end < after or m["mode"] == COMPANION_MODE or is_own:
             continue
         periods.append((max(t, after), end, str(m["mode"])))
     return periods
