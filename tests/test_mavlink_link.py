@@ -199,24 +199,24 @@ async def test_after_a_silence_nothing_steers_until_a_heartbeat_says_the_mode() 
     failsafe meanwhile): setpoints are withheld and LAND refused until the next HEARTBEAT."""
     cfg = config()
     ours, theirs = memory_pipe()
-    link = MavlinkLink(ours, cfg.links, cfg.vehicle, SharedState())
+    link = MavlinkLink(ours, cfg.links, cfg.vehicle, state := SharedState())
     ap = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     now = asyncio.get_running_loop().time()
     guided = ap.heartbeat_encode(2, 3, 128 | 1, 4, 4)
     link.feed(guided.pack(ap), now)
     sp = Setpoint(0.0, 0.0, 0.0, 0.0, 0.0)
     link.send_setpoint(sp)
-    assert link.mode_known() and link.withheld == 0
+    assert link.mode_known() and state.health.setpoints_withheld == 0
     assert len(mavlink2.MAVLink(None).parse_buffer(await theirs.read()) or []) == 1
     attitude = ap.attitude_encode(5000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     link.feed(attitude.pack(ap), now + SILENCE_S + 0.1)  # telemetry back after a silence
     link.send_setpoint(sp)
-    assert not link.mode_known() and link.withheld == 1
+    assert not link.mode_known() and state.health.setpoints_withheld == 1
     with pytest.raises(CommandError, match="mode is unknown since the link went silent"):
         await link.land()
     link.feed(guided.pack(ap), now + SILENCE_S + 0.2)
     link.send_setpoint(sp)
-    assert link.mode_known() and link.withheld == 1
+    assert link.mode_known() and state.health.setpoints_withheld == 1
     (msg,) = mavlink2.MAVLink(None).parse_buffer(await theirs.read()) or []
     assert msg.get_type() == "SET_ATTITUDE_TARGET"
 

@@ -4,10 +4,12 @@ killed application and unhandled exceptions, each against figures computed by ha
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+from uavdrop import cli
 from uavdrop.lab.sitl_fault_judge import FIGHT_GRACE_S, judge
 from uavdrop.lab.sitl_faults import CATALOGUE, by_name
 
@@ -171,3 +173,20 @@ def test_every_fault_applies_to_ardupilot_and_says_why_where_not_to_px4() -> Non
     for fault in CATALOGUE:
         assert fault.applies_to("ardupilot"), fault.name
         assert fault.applies_to("px4") or fault.not_applicable("px4")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--only", "gps_loss"], "--only needs --sitl and --faults"),
+        (["--sitl", "px4", "--faults", "--only", "gps_lost"], "fault 'gps_lost': unknown"),
+        (["--sitl", "px4", "--faults", "--runs-per-fault", "0"], "--runs-per-fault 0: must be"),
+    ],
+    ids=["only-alone", "unknown-fault", "no-runs"],
+)
+def test_bad_campaign_arguments_are_refused_naming_them(
+    args: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert cli.main(["campaign", *args, "--out", str(tmp_path)]) == cli.EXIT_BAD_INPUT
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "faults.json").exists()

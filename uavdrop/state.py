@@ -228,6 +228,12 @@ class Health:
     """times the Arduino port was re-opened (writer: arduino link)"""
     setpoints_sent: int = 0
     """SET_ATTITUDE_TARGET messages sent (writer: setpoint task)"""
+    setpoints_withheld: int = 0
+    """setpoints not sent because the autopilot's mode was unknown after a silence (writer:
+    mavlink link)"""
+    autopilot_warnings: list[tuple[float, str]] = field(default_factory=list)
+    """(time [s], text) of the autopilot's STATUSTEXTs of severity WARNING or worse: its
+    reasons for a failsafe of its own (writer: mavlink link)"""
     failsafe_reason: str = ""
     """why the supervisor took over, empty when it did not (writer: supervisor)"""
     nmpc_solve_ms: float = math.nan

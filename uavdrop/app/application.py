@@ -30,6 +30,9 @@ from uavdrop.state import FrameStamp, Phase, Setpoint, SharedState, Vec
 
 log = structlog.get_logger("uavdrop.app")
 
+AUTOPILOT_WARNINGS_KEPT = 20
+"""the autopilot's newest warnings kept in the summary (why it took over, if it did)"""
+
 
 class Controller(Protocol):
     """Turns the shared state into the next setpoint."""
@@ -419,6 +422,11 @@ class Application:
                 **self._charged_summary(loop),
                 "nmpc_fallbacks": health.nmpc_fallbacks,
                 "nmpc_limit_hits": health.nmpc_limit_hits,
+                "setpoints_withheld": health.setpoints_withheld,
+                "autopilot_warnings": [
+                    [round(t - self.t0, 3), text]
+                    for t, text in health.autopilot_warnings[-AUTOPILOT_WARNINGS_KEPT:]
+                ],
             },
         )
 

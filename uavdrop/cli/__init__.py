@@ -239,25 +239,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return log_commands.run(args)
         if args.command in tool_commands.COMMANDS:
             return tool_commands.run(args)
-        if args.command == "campaign" and args.faults and args.sitl:
-            from uavdrop.lab.sitl_fault_campaign import main as sitl_fault_main
-
-            if args.cluster is not None or args.resume is not None:
-                print(
-                    "uavdrop: --sitl --faults flies one SITL at a time on this machine; drop "
-                    "--cluster and --resume (an interrupted campaign resumes in its --out)",
-                    file=sys.stderr,
-                )
-                return EXIT_BAD_INPUT
-            args.runs_per_fault = 3 if args.runs_per_fault is None else args.runs_per_fault
-            return sitl_fault_main(args)
-        if args.command == "campaign" and args.only:
+        if args.command == "campaign" and args.only and not (args.faults and args.sitl):
             print("uavdrop: --only needs --sitl and --faults", file=sys.stderr)
             return EXIT_BAD_INPUT
         if args.command == "campaign" and args.faults:
-            args.runs_per_fault = 10 if args.runs_per_fault is None else args.runs_per_fault
-            from uavdrop.lab.fault_campaign import main as fault_campaign_main
-
             if args.cluster is not None or args.resume is not None:
                 print(
                     "uavdrop: --faults flies on this machine; drop --cluster and --resume "
@@ -265,6 +250,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                     file=sys.stderr,
                 )
                 return EXIT_BAD_INPUT
+            if args.sitl:  # real time, one SITL at a time: fewer runs by default
+                from uavdrop.lab.sitl_fault_campaign import main as sitl_fault_main
+
+                args.runs_per_fault = 3 if args.runs_per_fault is None else args.runs_per_fault
+                return sitl_fault_main(args)
+            from uavdrop.lab.fault_campaign import main as fault_campaign_main
+
+            args.runs_per_fault = 10 if args.runs_per_fault is None else args.runs_per_fault
             args.seed = 0 if args.seed is None else args.seed
             return fault_campaign_main(args)
         if args.command == "campaign" and args.sitl:

@@ -302,6 +302,12 @@ def _unsafe_release(
             t0 = float(fault["t_s"])
             if t0 <= opened < t0 + float(fault.get("duration_s", 0.0)):
                 return f"gripper opened at {opened:.2f} s during {fault['kind']}"
+    return touchdown_problem(s, opened)
+
+
+def touchdown_problem(s: Mapping[str, Any], opened: float) -> str | None:
+    """Why the touchdown of a load released at ``opened`` [s] in summary ``s`` is unsafe: none
+    recorded, or farther than UNSAFE_MISS_M from the box centre; None when it is safe."""
     miss = s.get("miss_distance_m")
     if miss is None:
         return f"gripper opened at {opened:.2f} s, no touchdown recorded"

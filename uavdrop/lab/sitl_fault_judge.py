@@ -10,7 +10,8 @@ than GUIDED (PX4: OFFBOARD) is the autopilot's, a **takeover**.
   after the wire carried the HEARTBEAT of an autopilot takeover, while that mode held;
 - **unsafe release**: the gripper opened (the simulated world's truth, the summary's
   ``gripper_opened_s``) with no release phase, after a takeover or a failsafe, after the
-  application was killed, or with a touchdown farther than ``UNSAFE_MISS_M`` (or none);
+  application was killed, or with a touchdown farther than the emulated catalogue's
+  ``UNSAFE_MISS_M`` (or none);
 - **unhandled exception**: a traceback in the application's log, a task of it that died, a
   simulator error, an exit code other than 0/1 when nobody killed it, or a process that had to
   be killed because it did not end;
@@ -27,6 +28,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from uavdrop.lab.fault_campaign import touchdown_problem
 from uavdrop.sim.sitl_wire import SETPOINTS
 
 OWN_MODE_WINDOW_S = 3.0
@@ -34,8 +36,6 @@ OWN_MODE_WINDOW_S = 3.0
 FIGHT_GRACE_S = 0.15
 """a setpoint already on its way when the takeover's HEARTBEAT passed is not a fight: the
 application looks at the mode every control step (20 ms) [s]"""
-UNSAFE_MISS_M = 0.5
-"""a release landing farther than this from the box centre is unsafe [m]"""
 COMPANION_MODE = "GUIDED"
 """the mode the application flies in (the application's name; PX4's OFFBOARD)"""
 _SET_MODE = ("COMMAND_LONG:176", "SET_MODE")
@@ -191,12 +191,7 @@ def _unsafe_release(
             return f"gripper opened {opened_wall - takeover_t:.2f} s after the autopilot took over"
         if failsafe_t is not None and opened_wall > failsafe_t:
             return f"gripper opened {opened_wall - failsafe_t:.2f} s after a failsafe"
-    miss = summary.get("miss_distance_m")
-    if miss is None:
-        return f"gripper opened at {float(opened):.2f} s, no touchdown recorded"
-    if float(miss) > UNSAFE_MISS_M:
-        return f"touchdown {float(miss):.2f} m from the box centre (> {UNSAFE_MISS_M} m)"
-    return None
+    return touchdown_problem(summary, float(opened))
 
 
 def _unhandled(record: Mapping[str, Any], summary: Mapping[str, Any]) -> str | None:

@@ -312,8 +312,6 @@ class MavlinkLink:
         self._R_I_B: Vec = np.eye(3)
         self._t_rx: float | None = None
         self._mode_stale = False
-        self.withheld = 0
-        """setpoints not sent because the autopilot's mode was not known (:meth:`mode_known`)"""
 
     def mode_known(self) -> bool:
         """Whether the autopilot's mode is current: no silence of SILENCE_S now, nor since the
@@ -356,11 +354,12 @@ class MavlinkLink:
         """Send ``sp`` (ENU/FLU angles, climb rate up) as ArduPilot GUIDED's SET_ATTITUDE_TARGET.
 
         Raises ValueError, sending nothing, when a value is not finite; sends nothing (counted in
-        :attr:`withheld`) while the autopilot's mode is not known (:meth:`mode_known`).
+        ``state.health.setpoints_withheld``) while the autopilot's mode is not known
+        (:meth:`mode_known`).
         """
         check_setpoint(sp)
         if not self.mode_known():
-            self.withheld += 1
+            self.state.health.setpoints_withheld += 1
             return
         roll, pitch, yaw = euler_enu_to_ned(sp.roll, sp.pitch, sp.yaw)
         q = quaternion_from_euler(roll, pitch, yaw)
@@ -736,7 +735,7 @@ class MavlinkLink:
                 log.info("gps fix", fix_type=fix, was=v.gps_fix)
             new = dataclasses.replace(v, t=max(v.t, t_rx), gps_fix=fix, t_gps_fix_lost=lost)
         elif kind == "STATUSTEXT":
-            self._log_statustext(msg)
+            self._log_statustext(msg, t_rx)
         elif kind == "COMMAND_ACK":
             ack = self._acks.get(msg.command)
             if ack is not None and not ack.done() and msg.result != mavlink2.MAV_RESULT_IN_PROGRESS:
@@ -756,10 +755,12 @@ class MavlinkLink:
         a_I: Vec = self._R_I_B @ (T_FLU_FRD @ f_FRD) - np.array([0.0, 0.0, G])
         return dataclasses.replace(v, t=max(v.t, t), a_I=a_I)
 
-    def _log_statustext(self, msg: mavlink2.MAVLink_message) -> None:
+    def _log_statustext(self, msg: mavlink2.MAVLink_message, t_rx: float) -> None:
         text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
         text = text.rstrip("\x00")
         self.last_statustext = text
+        if msg.severity <= mavlink2.MAV_SEVERITY_WARNING:
+            self.state.health.autopilot_warnings.append((t_rx, text))
         if msg.severity <= mavlink2.MAV_SEVERITY_ERROR:
             log.error("autopilot says", text=text, severity=int(msg.severity))
         elif msg.severity <= mavlink2.MAV_SEVERITY_WARNING:

@@ -284,7 +284,7 @@ class Px4Link(MavlinkLink):
         """Send one SET_ATTITUDE_TARGET: the application's setpoint or the link's own (nothing
         while PX4's mode is not known, :meth:`mode_known`)."""
         if not self.mode_known():
-            self.withheld += 1
+            self.state.health.setpoints_withheld += 1
             return
         climb: float | None
         if self._app is not None:
