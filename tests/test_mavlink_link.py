@@ -238,6 +238,29 @@ def test_a_lost_gps_fix_is_timed_from_its_first_report() -> None:
     assert state.vehicle.t_gps_fix_lost is None
 
 
+def test_an_ekf_doubting_its_position_in_flight_is_timed_from_its_first_report() -> None:
+    cfg = config()
+    link = MavlinkLink(memory_pipe()[0], cfg.links, cfg.vehicle, state := SharedState())
+    ap = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = 0x1 | 0x2 | 0x4 | 0x8 | mavlink2.EKF_POS_HORIZ_ABS | 0x20
+
+    def ekf(flags: int, t: float) -> None:
+        link.feed(ap.ekf_status_report_encode(flags, 0, 0, 0, 0, 0).pack(ap), t)
+
+    ekf(0, 0.5)  # on the ground, no position yet: the preflight's business, not a doubt
+    assert state.vehicle.t_ekf_doubt is None
+    link.feed(ap.heartbeat_encode(2, 3, 128 | 1, 4, 4).pack(ap), 0.9)  # armed, GUIDED
+    ekf(good, 1.0)
+    assert state.vehicle.t_ekf_doubt is None
+    ekf(good | mavlink2.EKF_GPS_GLITCHING, 1.2)
+    ekf(good | mavlink2.EKF_GPS_GLITCHING, 1.4)
+    assert state.vehicle.t_ekf_doubt == 1.2
+    ekf(good, 1.6)
+    assert state.vehicle.t_ekf_doubt is None
+    ekf(good & ~mavlink2.EKF_POS_HORIZ_ABS, 1.8)  # lost its absolute position
+    assert state.vehicle.t_ekf_doubt == 1.8
+
+
 def test_decodes_ned_frd_telemetry_into_enu_flu() -> None:
     cfg = config()
     link = MavlinkLink(memory_pipe()[0], cfg.links, cfg.vehicle, state := SharedState())

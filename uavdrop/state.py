@@ -54,6 +54,9 @@ class VehicleState:
     """the GPS receiver's fix type (GPS_RAW_INT: 3 = 3-D fix; None: not reported)"""
     t_gps_fix_lost: float | None = None
     """when the GPS fix fell below 3-D, None while it holds [s]"""
+    t_ekf_doubt: float | None = None
+    """when the autopilot's EKF began to report a GPS glitch or no absolute horizontal
+    position (EKF_STATUS_REPORT, ArduPilot), None while it does not [s]"""
 
 
 @dataclass(frozen=True)

@@ -321,13 +321,19 @@ class Application:
             age = self.now() - v.t
             if v.armed and age > self.cfg.safety.link_timeout_s:
                 self.trigger_failsafe(f"MAVLink link lost ({age:.1f} s without telemetry)")
-            lost = v.t_gps_fix_lost
-            if v.armed and lost is not None and self.now() - lost > self.cfg.safety.gps_loss_s:
-                # the autopilot's position (p_I) drifts without a fix: the estimate is lost
-                self.trigger_failsafe(
-                    f"position estimate lost: GPS fix type {v.gps_fix} for "
-                    f"{self.now() - lost:.1f} s"
-                )
+            # the autopilot's position (p_I) drifts without a fix, jumps with a glitching one
+            for since, what in (
+                (v.t_gps_fix_lost, f"GPS fix type {v.gps_fix}"),
+                (v.t_ekf_doubt, "the autopilot's EKF reports a GPS glitch or no position"),
+            ):
+                if (
+                    v.armed
+                    and since is not None
+                    and self.now() - since > self.cfg.safety.gps_loss_s
+                ):
+                    self.trigger_failsafe(
+                        f"position estimate lost: {what} for {self.now() - since:.1f} s"
+                    )
 
     async def _systemd_watchdog_task(self, interval: float) -> None:
         while True:

@@ -20,7 +20,10 @@ class SafetyConfig:
         "load-cell silence that counts as Arduino link loss [s]", gt=0, le=30
     )
     gps_loss_s: float = spec(
-        "GPS below a 3-D fix this long counts as the position estimate lost [s]", gt=0, le=60
+        "GPS below a 3-D fix, or the EKF doubting its position, this long counts as the "
+        "position estimate lost [s]",
+        gt=0,
+        le=60,
     )
     min_alt_m: float = spec("lowest height above ground while tracking [m]", ge=0)
     max_alt_m: float = spec("highest height above ground [m]", gt=0, le=500)
@@ -33,10 +36,10 @@ class SafetyConfig:
     )
     max_consecutive_overruns: int = spec(
         "control steps in a row over [nmpc] time_limit_ms of compute or past their period "
-        "before the failsafe [-]", ge=1
+        "before the failsafe [-]",
+        ge=1,
     )
     stall_timeout_s: float = spec("a task silent this long is treated as failed [s]", gt=0, le=30)
-
 
 
 @dataclass(frozen=True)
@@ -85,7 +88,6 @@ class MissionConfig:
     identify_inputs: Literal["steps", "chirps", "both"] = spec(
         "inputs of the identification plan (`uavdrop identify --plan`, `fly mission --identify`)"
     )
-
 
 
 @dataclass(frozen=True)

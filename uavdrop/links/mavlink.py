@@ -78,7 +78,7 @@ HEARTBEAT_REQUEST_HZ = 5.0
 SYS_STATUS_HZ = 1.0
 """requested SYS_STATUS (battery) rate [Hz]: slow data, kept off the telemetry budget"""
 GPS_RAW_HZ = 5.0
-"""requested GPS_RAW_INT (the fix) rate [Hz]"""
+"""requested GPS_RAW_INT (the fix) and EKF_STATUS_REPORT rate [Hz]"""
 POSITION_FRESH_S = 1.0
 """LOCAL_POSITION_NED newer than this means the autopilot has a position estimate [s]"""
 IMU_PREFERENCE_S = 1.0
@@ -581,6 +581,10 @@ class MavlinkLink:
             await self._set_interval(mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, GPS_RAW_HZ)
         except CommandError as exc:
             log.warning("GPS fix stream refused: a lost fix is not seen", error=str(exc))
+        try:  # ArduCopter flies on in GUIDED through a GPS glitch, its position off (measured)
+            await self._set_interval(mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT, GPS_RAW_HZ)
+        except CommandError as exc:
+            log.info("EKF status stream refused (PX4 has none)", error=str(exc))
 
     async def _set_interval(self, msg_id: int, hz: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL for ``msg_id`` at ``hz`` [Hz]; CommandError if refused."""
@@ -734,6 +738,17 @@ class MavlinkLink:
             if fix != v.gps_fix:
                 log.info("gps fix", fix_type=fix, was=v.gps_fix)
             new = dataclasses.replace(v, t=max(v.t, t_rx), gps_fix=fix, t_gps_fix_lost=lost)
+        elif kind == "EKF_STATUS_REPORT":
+            flags = int(msg.flags)
+            doubt = bool(flags & mavlink2.EKF_GPS_GLITCHING) or not (
+                flags & mavlink2.EKF_POS_HORIZ_ABS
+            )
+            since = None
+            if doubt and v.armed:  # on the ground before the EKF has a position: no doubt yet
+                since = t_rx if v.t_ekf_doubt is None else v.t_ekf_doubt
+            if (since is None) != (v.t_ekf_doubt is None):
+                log.warning("autopilot EKF position", trusted=since is None, flags=flags)
+            new = dataclasses.replace(v, t=max(v.t, t_rx), t_ekf_doubt=since)
         elif kind == "STATUSTEXT":
             self._log_statustext(msg, t_rx)
         elif kind == "COMMAND_ACK":
