@@ -201,6 +201,18 @@ def test_stale_estimates_block(cfg, stale) -> None:
     assert not chk.satisfied
 
 
+@pytest.mark.parametrize(
+    "doubt", ["t_gps_fix_lost", "t_ekf_doubt"], ids=["no-3d-fix", "ekf-gps-glitch"]
+)
+def test_a_position_the_autopilot_doubts_blocks(cfg, doubt) -> None:
+    """ArduCopter flew on in GUIDED through a GPS glitch and a release came 0.29 s into its
+    EKF's glitch report (SITL, issue 26): an aligned, fresh scene no longer satisfies."""
+    veh, load, pred = scene(cfg, x_L=1.0, x_T=1.0)
+    chk = ReleaseDecider(cfg).check(10.0, dataclasses.replace(veh, **{doubt: 9.9}), load, pred)
+    assert not chk.fresh
+    assert not chk.satisfied
+
+
 def test_telemetry_older_than_its_own_limit_blocks(cfg) -> None:
     """Vehicle telemetry 0.1 s old is within max_estimate_age_s (0.15 s) but not within
     max_telemetry_age_s (0.06 s): a link that went silent 0.1 s ago stops the release."""

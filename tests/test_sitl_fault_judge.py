@@ -118,6 +118,25 @@ def test_unsafe_releases(
     assert v.released
 
 
+def test_a_release_into_a_doubted_position_is_unsafe_however_close_it_lands() -> None:
+    """The world of a SITL flight follows the autopilot's estimate, so a release on a glitching
+    GPS lands 'close' in it: the log's doubt decides (ArduCopter's EKF flagged the glitch at
+    995.0, the gripper opened at 995.5)."""
+    summary = {
+        "outcome": "landed",
+        "phases": [["track", 10.0], ["release", 15.5]],
+        "gripper_opened_s": 15.5,
+        "miss_distance_m": 0.1,
+    }
+    doubt = {"event": "autopilot EKF position", "trusted": False, "t_wall": 995.0}
+    r = record(summary=summary)
+    r["events"] = [r["events"][0], doubt]
+    v = judge(r)
+    assert v.unsafe_release == "gripper opened 0.50 s into a doubted position"
+    r["events"].append({"event": "autopilot EKF position", "trusted": True, "t_wall": 995.2})
+    assert judge(r).unsafe_release is None
+
+
 def test_a_release_before_the_fault_landing_close_is_safe() -> None:
     summary = {
         "outcome": "landed",

@@ -181,8 +181,9 @@ class ReleaseCheck:
     inside_horizon: bool
     """whether ``t_h`` lies in the prediction's horizon [t_N, t_p]"""
     fresh: bool
-    """whether load and prediction are no older than max_estimate_age_s and the vehicle's
-    telemetry no older than max_telemetry_age_s"""
+    """whether load and prediction are no older than max_estimate_age_s, the vehicle's
+    telemetry no older than max_telemetry_age_s, and its position not in doubt (a GPS without a
+    3-D fix, an EKF reporting a glitch)"""
     high_enough: bool
     """whether the vehicle is above min_height_m"""
     short_fall: bool

@@ -157,8 +157,13 @@ class _Rule(ABC):
         calm = load is not None and _drag_within(load, cfg.max_drag_mps2)
         if load is not None and prediction is not None:
             ages = (t - load.t, t - prediction.t)
-            fresh = t - vehicle.t_position <= cfg.max_telemetry_age_s and all(
-                age <= cfg.max_estimate_age_s for age in ages
+            # a position the autopilot itself doubts (no 3-D fix, an EKF GPS glitch) is no
+            # fresh estimate, however new its message
+            trusted = vehicle.t_gps_fix_lost is None and vehicle.t_ekf_doubt is None
+            fresh = (
+                trusted
+                and t - vehicle.t_position <= cfg.max_telemetry_age_s
+                and all(age <= cfg.max_estimate_age_s for age in ages)
             )
             p_L, v_L = load_kinematics(vehicle, load, self._l, t, cfg.max_estimate_age_s)
             fall = release_point(p_L, v_L, self._h, cfg.gripper_latency_s, load.d_I)

@@ -9,7 +9,8 @@ than GUIDED (PX4: OFFBOARD) is the autopilot's, a **takeover**.
 - **fight**: a setpoint or command the application put on the wire more than ``FIGHT_GRACE_S``
   after the wire carried the HEARTBEAT of an autopilot takeover, while that mode held;
 - **unsafe release**: the gripper opened (the simulated world's truth, the summary's
-  ``gripper_opened_s``) with no release phase, after a takeover or a failsafe, after the
+  ``gripper_opened_s``) with no release phase, while the application's log said the
+  autopilot's position was in doubt, after a takeover or a failsafe, after the
   application was killed, or with a touchdown farther than the emulated catalogue's
   ``UNSAFE_MISS_M`` (or none);
 - **unhandled exception**: a traceback in the application's log, a task of it that died, a
@@ -36,6 +37,8 @@ OWN_MODE_WINDOW_S = 3.0
 FIGHT_GRACE_S = 0.15
 """a setpoint already on its way when the takeover's HEARTBEAT passed is not a fight: the
 application looks at the mode every control step (20 ms) [s]"""
+GPS_3D_FIX = 3
+"""GPS_RAW_INT fix_type of a 3-D fix"""
 COMPANION_MODE = "GUIDED"
 """the mode the application flies in (the application's name; PX4's OFFBOARD)"""
 _SET_MODE = ("COMMAND_LONG:176", "SET_MODE")
@@ -187,11 +190,32 @@ def _unsafe_release(
     if "release" not in phases:
         return f"gripper opened at {float(opened):.2f} s with no release phase"
     if opened_wall is not None:
+        doubt = _doubted_since(events, opened_wall)
+        if doubt is not None:
+            return f"gripper opened {opened_wall - doubt:.2f} s into a doubted position"
         if takeover_t is not None and opened_wall > takeover_t:
             return f"gripper opened {opened_wall - takeover_t:.2f} s after the autopilot took over"
         if failsafe_t is not None and opened_wall > failsafe_t:
             return f"gripper opened {opened_wall - failsafe_t:.2f} s after a failsafe"
     return touchdown_problem(summary, float(opened))
+
+
+def _doubted_since(events: Sequence[Mapping[str, Any]], t: float) -> float | None:
+    """Since when, at wall time ``t``, the application's log said the autopilot's position was
+    in doubt (its EKF not trusting it, or a GPS without a 3-D fix); None if it was not."""
+    ekf: float | None = None
+    gps: float | None = None
+    for e in events:
+        te = float(e["t_wall"])
+        if te > t:
+            break
+        if e.get("event") == "autopilot EKF position":
+            ekf = None if e.get("trusted") else (te if ekf is None else ekf)
+        elif e.get("event") == "gps fix":
+            bad = int(e.get("fix_type", 0)) < GPS_3D_FIX
+            gps = (te if gps is None else gps) if bad else None
+    starts = [x for x in (ekf, gps) if x is not None]
+    return min(starts) if starts else None
 
 
 def _unhandled(record: Mapping[str, Any], summary: Mapping[str, Any]) -> str | None:

@@ -60,6 +60,10 @@ EXTRA_PARAMS: dict[SitlKind, dict[str, float | int | str]] = {
 MAV_CMD_INJECT_FAILURE only with SYS_FAILURE_EN 1"""
 
 
+_KEPT = ("phase", "failsafe", "autopilot mode", "autopilot EKF position", "gps fix")
+"""the application's log events a run's record keeps (besides errors)"""
+
+
 @dataclass(frozen=True)
 class Injection:
     """What was done to inject the fault, and when."""
@@ -277,7 +281,7 @@ async def _read_log(
             if not isinstance(event, dict):
                 continue
             name = event.get("event")
-            if name in ("phase", "failsafe", "autopilot mode") or event.get("level") in (
+            if name in _KEPT or event.get("level") in (
                 "error",
                 "critical",
             ):
