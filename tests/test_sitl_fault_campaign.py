@@ -52,7 +52,7 @@ def test_the_application_hands_the_vehicle_to_the_autopilots_failsafe(
             str(tmp_path),
         ]
     )
-    result = json.loads((tmp_path / "faults.json").read_text(encoding="utf-8"))
+    result = json.loads((tmp_path / "campaign.json").read_text(encoding="utf-8"))
     (entry,) = [e for e in result["faults"] if e["fault"] == fault]
     (run,) = entry["runs_detail"]
     print(kind, fault, json.dumps(run))

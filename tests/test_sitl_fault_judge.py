@@ -208,4 +208,4 @@ def test_bad_campaign_arguments_are_refused_naming_them(
 ) -> None:
     assert cli.main(["campaign", *args, "--out", str(tmp_path)]) == cli.EXIT_BAD_INPUT
     assert message in capsys.readouterr().err
-    assert not (tmp_path / "faults.json").exists()
+    assert not (tmp_path / "campaign.json").exists()

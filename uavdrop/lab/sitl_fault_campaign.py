@@ -5,7 +5,7 @@ Each fault of :data:`~uavdrop.lab.sitl_faults.CATALOGUE` that applies to the fir
 seeds (:func:`~uavdrop.lab.campaign.run_seeds`: every fault on the same worlds), one flight at
 a time (each runs in real time). A run's folder is ``OUT/runs/<fault>-<seed>/``; a run whose
 ``record.json`` exists is not flown again (an interrupted campaign resumes). The result,
-``OUT/faults.json``: per fault the runs, unsafe releases, fights, unhandled exceptions, the
+``OUT/campaign.json``: per fault the runs, unsafe releases, fights, unhandled exceptions, the
 times from injection to takeover and from takeover to the application seeing it, each run's
 verdict; and the totals. Exit 0 only with no unsafe release, no fight and no exception.
 """
@@ -28,6 +28,9 @@ from uavdrop.lab.sitl_fault_judge import SitlVerdict, judge
 from uavdrop.lab.sitl_fault_run import fly_with_fault
 from uavdrop.lab.sitl_faults import CATALOGUE, SitlFault, by_name
 from uavdrop.sim.sitl_process import SitlError, SitlKind, sitl_dir
+
+RESULT_FILE = "campaign.json"
+"""the result's file name in the campaign's folder"""
 
 
 def _stats(values: Sequence[float]) -> dict[str, float | int] | None:
@@ -87,7 +90,7 @@ def run_sitl_fault_campaign(
     faults: Sequence[SitlFault] = CATALOGUE,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Fly the catalogue on ``kind`` (module doc); the result, also in ``out/faults.json``.
+    """Fly the catalogue on ``kind`` (module doc); the result, also in ``out/campaign.json``.
 
     Raises :class:`ConfigError` for a bad count or seed or no SITL folder.
     """
@@ -161,7 +164,7 @@ def run_sitl_fault_campaign(
         "out": str(out),
     }
     out.mkdir(parents=True, exist_ok=True)
-    (out / "faults.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    (out / RESULT_FILE).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return result
 
 
@@ -249,6 +252,6 @@ def main(args: argparse.Namespace) -> int:
                         print(f"{e['fault']} seed {run['seed']}: {run[key]}")
                 for fight in run.get("fight_examples", ()):
                     print(f"{e['fault']} seed {run['seed']}: fight: {fight}")
-        print(f"\nresults: {out / 'faults.json'}")
+        print(f"\nresults: {out / RESULT_FILE}")
     bad = result["unsafe_releases"] + result["fights"] + result["unhandled_exceptions"]
     return 0 if bad == 0 and result["errors"] == 0 else 1
