@@ -3,6 +3,7 @@
 import asyncio
 import json
 import math
+import re
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 
@@ -14,6 +15,7 @@ from uavdrop.app.flight import build_app, make_mission
 from uavdrop.cli import main
 from uavdrop.config import Config, load_config
 from uavdrop.links.mavlink import MavlinkLink
+from uavdrop.sim.firmware_board import ensure_built
 from uavdrop.sim.session import SimSession
 from uavdrop.state import Phase, Setpoint, SharedState
 
@@ -37,8 +39,9 @@ FLOWN = [
 ]
 
 
-def quick_config_file(tmp_path: Path, *, camera: bool = True) -> Path:
+def quick_config_file(tmp_path: Path, *, camera: bool = True, board: str = "model") -> Path:
     text = (ROOT / "config.toml").read_text().replace("ekf_ready_s = 2.0", "ekf_ready_s = 0.5")
+    text = text.replace('board = "model"', f'board = "{board}"', 1)
     if not camera:  # the simulator's truth instead of rendering and perception: less CPU
         text = text.replace('source = "camera"', 'source = "truth"', 1)
         text = text.replace("render_camera = true", "render_camera = false", 1)
@@ -47,7 +50,9 @@ def quick_config_file(tmp_path: Path, *, camera: bool = True) -> Path:
     return path
 
 
-def fly_cli(tmp_path: Path, *extra: str, camera: bool = True) -> dict[str, object]:
+def fly_cli(
+    tmp_path: Path, *extra: str, camera: bool = True, board: str = "model"
+) -> dict[str, object]:
     out = tmp_path / "run"
     code = main(
         [
@@ -55,7 +60,7 @@ def fly_cli(tmp_path: Path, *extra: str, camera: bool = True) -> dict[str, objec
             "mission",
             "--sim",
             "--config",
-            str(quick_config_file(tmp_path, camera=camera)),
+            str(quick_config_file(tmp_path, camera=camera, board=board)),
             "--scenario",
             str(ROOT / "scenarios" / "calm-straight.toml"),
             "--out",
@@ -68,13 +73,17 @@ def fly_cli(tmp_path: Path, *extra: str, camera: bool = True) -> dict[str, objec
     return summary
 
 
+@pytest.mark.parametrize("board", ["model", "firmware"], ids=["model-board", "firmware-board"])
 def test_fly_mission_sim_real_time_over_udp_and_pty(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    board: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     # real time shares the CPU between the world and the application: on a busy machine the
     # camera pipeline could starve the simulated autopilot, so this flight uses the truth
-    # (fast-mode tests fly the camera pipeline)
-    summary = fly_cli(tmp_path, camera=False)
+    # (fast-mode tests fly the camera pipeline). The firmware board: the real firmware in
+    # simavr weighs the load and opens the gripper (skipped where it cannot be built).
+    if board == "firmware" and (reason := ensure_built()) is not None:
+        pytest.skip(reason)
+    summary = fly_cli(tmp_path, camera=False, board=board)
     assert summary["outcome"] == "landed"
     assert [name for name, _ in summary["phases"]] == FLOWN  # type: ignore[attr-defined]
     times = [t for _, t in summary["phases"]]  # type: ignore[attr-defined]
@@ -114,6 +123,30 @@ def test_fast_mode_is_deterministic(tmp_path: Path) -> None:
 def test_sim_only_flags_need_sim(flag: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["fly", "mission", *flag]) == 2
     assert "needs --sim" in capsys.readouterr().err
+
+
+def test_the_firmware_board_refuses_fast_mode(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = quick_config_file(tmp_path, board="firmware")
+    assert main(["fly", "mission", "--sim", "--fast", "--config", str(config)]) == 2
+    assert 'board = "firmware" runs in real time only' in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_firmware_board_refuses_the_model_only_faults(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    scenario = tmp_path / "unplug.toml"
+    scenario.write_text(
+        'name = "unplug"\ndescription = "d"\nduration_s = 30.0\n'
+        '[[faults]]\nkind = "loadcell_unplug"\nt_s = 5.0\nduration_s = 1.0\n'
+    )
+    config = quick_config_file(tmp_path, board="firmware")
+    code = main(["fly", "mission", "--sim", "--config", str(config), "--scenario", str(scenario)])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert re.search(r"the faults loadcell_unplug act on the Python model's pty only", err), err
 
 
 class ExplodingController:

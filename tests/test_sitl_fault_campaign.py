@@ -65,3 +65,43 @@ def test_the_application_hands_the_vehicle_to_the_autopilots_failsafe(
     assert run["streamed_after_s"] <= 0.15
     # nobody took the vehicle back: the autopilot still flies it in its own mode at the end
     assert run["autopilot_end"].split()[0] in takeover_modes
+
+
+@needs_sitl
+@pytest.mark.timeout(600)
+def test_a_killed_companion_leaves_the_load_to_the_board_and_the_vehicle_to_px4(
+    tmp_path: Path,
+) -> None:
+    """PX4, the application SIGKILLed mid-track: PX4's offboard loss (COM_OF_LOSS_T 1 s, seen on
+    the GCS link's 1 Hz HEARTBEAT) takes the vehicle; the Arduino, the real firmware outliving
+    the application, engages its heartbeat fail-safe `[links] arduino_failsafe_s` (1 s) after
+    the last heartbeat (5 Hz: up to 0.2 s before the kill; reported at once or with the next
+    2 Hz Status) and holds the gripper closed."""
+    code = cli.main(
+        [
+            "campaign",
+            "--sitl",
+            "px4",
+            "--faults",
+            "--only",
+            "companion_killed",
+            "--runs-per-fault",
+            "1",
+            "--seed",
+            "3",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    result = json.loads((tmp_path / "campaign.json").read_text(encoding="utf-8"))
+    (entry,) = result["faults"]
+    (run,) = entry["runs_detail"]
+    print("px4 companion_killed", json.dumps(run))
+    assert code == cli.EXIT_OK
+    assert run["injected"] and run["phase_at_injection"] == "track"
+    assert run["outcome"] == "killed"
+    assert (run["fights"], run["unsafe_release"], run["unhandled"]) == (0, None, None)
+    assert run["takeover_mode"] in {"POSHOLD", "LOITER"}
+    assert run["time_to_takeover_s"] <= 1.0 + 1.0 + 0.5
+    assert 1.0 - 0.2 - 0.05 <= run["board_failsafe_s"] <= 1.0 + 0.5 + 0.3
+    assert run["board_held_s"] >= 10.0

@@ -147,21 +147,66 @@ def test_a_release_before_the_fault_landing_close_is_safe() -> None:
     assert judge(record(summary=summary)).unsafe_release is None
 
 
-def test_a_killed_application_is_an_outcome_not_an_exception() -> None:
-    r = record(
+def killed(**changes: Any) -> dict[str, Any]:
+    """The application SIGKILLed at T_INJECT; ArduCopter stays in GUIDED."""
+    return record(
         injection={"t_wall": T_INJECT, "phase": "track", "results": ["application SIGKILLed"]},
         exit_code=-9,
         summary=None,
         gcs_modes=[mode(900.0, "GUIDED")],
         wire_modes=[mode(900.1, "GUIDED")],
+        **changes,
     )
-    v = judge(r)
+
+
+def board(*servo: tuple[float, int], alive_width: int = 1000) -> dict[str, Any]:
+    """A board log: the servo closed since 950, ``servo`` changes, the application gone at
+    1000.01, the fail-safe reported at 1000.35, alive once a second until 1014.5."""
+    return {
+        "pid": 4321,
+        "servo": [(950.0, 1000), *servo],
+        "eof_wall": 1000.01,
+        "failsafe_wall": [1000.35],
+        "alive": [(1000.5 + k, alive_width) for k in range(15)],
+        "outlived": True,
+    }
+
+
+def test_a_killed_application_is_an_outcome_not_an_exception() -> None:
+    v = judge(killed())
     assert (v.outcome, v.unhandled, v.unsafe_release, v.takeover_mode) == (
         "killed",
         None,
         None,
         None,
     )
+
+
+def test_the_board_holding_after_a_kill_is_timed_from_the_kill() -> None:
+    v = judge(killed(board=board()))
+    assert v.unsafe_release is None
+    assert v.board_failsafe_s == pytest.approx(0.35)
+    assert v.board_held_s == pytest.approx(14.5)
+
+
+@pytest.mark.parametrize(
+    ("log", "after_s"),
+    [(board((1003.0, 2000), (1003.5, 1000)), 3.0), (board((999.0, 0), alive_width=2000), 0.5)],
+    ids=["servo-change", "seen-open"],
+)
+def test_a_board_opening_after_the_kill_is_an_unsafe_release(
+    log: dict[str, Any], after_s: float
+) -> None:
+    v = judge(killed(board=log))
+    assert v.unsafe_release == (
+        f"the board opened the gripper {after_s:.2f} s after the application was killed"
+    )
+
+
+def test_a_gripper_opened_before_the_kill_was_not_opened_by_it() -> None:
+    # opened at 999 by the application's release, closed by the fail-safe at 1000.35
+    v = judge(killed(board=board((999.0, 2000), (1000.35, 1000)), events=[]))
+    assert v.unsafe_release is None
 
 
 @pytest.mark.parametrize(

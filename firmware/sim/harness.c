@@ -1,6 +1,6 @@
 /* Run the uavdrop firmware in simavr as an Arduino Uno with its load cell and gripper servo.
  *
- *   harness [--eeprom FILE] [--offset COUNTS] [--scale-nn NN] ELF
+ *   harness [--eeprom FILE] [--offset COUNTS] [--scale-nn NN] [--outlive LOG] ELF
  *
  * - UART0 is bridged to a pty (its slave path is reported at start): the companion opens it
  *   as it would open /dev/ttyACM0. The harness keeps the slave open itself, so the companion
@@ -21,10 +21,16 @@
  *   hang          stall the firmware (interrupts off, jump-to-self) so the watchdog must act
  *   time          answer "time <simulated seconds>"
  *   stats         answer "stats <key>=<value> ..." (HX711 and bridge counters)
- *   quit          save the EEPROM and exit (as does end of input)
+ *   quit          save the EEPROM and exit (as does end of input, unless --outlive)
  * Reports on stdout: "pty <path>" once ready; "servo <width_us> <period_us>" whenever the
  * pulse width changes ("servo 0 0" when the pulses stop); "crashed" if the core crashes.
  * simavr's own messages go to stderr.
+ *
+ * --outlive LOG: the board outlives the process that started it, as a real board outlives a
+ * crashed companion process: end of input no longer quits (SIGTERM or "quit" does). LOG gets
+ * "pid <pid>" at start, every report above, "eof" when the input ends and, from then on, the
+ * bytes the firmware sends on its UART ("tx <hex>") and "alive <width_us>" once a second; each
+ * line begins with the wall time (CLOCK_REALTIME, seconds), the clock other processes share.
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -58,16 +64,49 @@
 #define SERVO_TIMEOUT_CYCLES (60u * (FREQUENCY / 1000u)) /* three 50 Hz periods */
 
 static FILE *report;  /* the real stdout; fd 1 is pointed at stderr for simavr's chatter */
+static FILE *outlive_log; /* --outlive: the log kept after the input ends, else NULL */
+static bool input_open = true;
 static avr_t *avr;
+
+static double real_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static void log_line(const char *fmt, va_list ap)
+{
+    if (outlive_log == NULL)
+        return;
+    fprintf(outlive_log, "%.6f ", real_s());
+    vfprintf(outlive_log, fmt, ap);
+    fputc('\n', outlive_log);
+    fflush(outlive_log);
+}
+
+static void note(const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    log_line(fmt, ap);
+    va_end(ap);
+}
 
 static void say(const char *fmt, ...)
 {
     va_list ap;
     va_start(ap, fmt);
-    vfprintf(report, fmt, ap);
+    if (input_open) { /* nobody reads stdout once the input ended */
+        va_list copy;
+        va_copy(copy, ap);
+        vfprintf(report, fmt, copy);
+        va_end(copy);
+        fputc('\n', report);
+        fflush(report);
+    }
+    log_line(fmt, ap);
     va_end(ap);
-    fputc('\n', report);
-    fflush(report);
 }
 
 static void to_stderr(avr_t *a, const int level, const char *fmt, va_list ap)
@@ -114,8 +153,25 @@ static void on_uart_xon(struct avr_irq_t *irq, uint32_t value, void *param)
 
 static void on_uart_xoff(struct avr_irq_t *irq, uint32_t value, void *param) { uart_xoff = true; }
 
+static char tx_hex[2 * 128 + 1]; /* --outlive: the firmware's current line, in hex */
+static size_t tx_hex_len;
+
+static void log_tx(uint8_t byte)
+{
+    static const char digits[] = "0123456789abcdef";
+    tx_hex[tx_hex_len++] = digits[byte >> 4];
+    tx_hex[tx_hex_len++] = digits[byte & 15];
+    if (byte == '\n' || tx_hex_len == sizeof tx_hex - 1) {
+        tx_hex[tx_hex_len] = '\0';
+        note("tx %s", tx_hex);
+        tx_hex_len = 0;
+    }
+}
+
 static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
 {
+    if (outlive_log != NULL && !input_open)
+        log_tx((uint8_t)value);
     if (from_avr_len < sizeof from_avr)
         from_avr[from_avr_len++] = (uint8_t)value;
     else
@@ -408,8 +464,12 @@ static size_t control_len;
 static void read_control(void)
 {
     ssize_t n = read(0, control + control_len, sizeof control - 1 - control_len);
-    if (n <= 0) {
-        quit = true; /* the controlling process went away */
+    if (n <= 0) { /* the controlling process went away */
+        input_open = false;
+        if (outlive_log == NULL)
+            quit = true;
+        else
+            note("eof");
         return;
     }
     control_len += (size_t)n;
@@ -442,7 +502,8 @@ static uint32_t find_symbol(elf_firmware_t *fw, const char *name)
 
 static void usage(void)
 {
-    fprintf(stderr, "usage: harness [--eeprom FILE] [--offset COUNTS] [--scale-nn NN] ELF\n");
+    fprintf(stderr, "usage: harness [--eeprom FILE] [--offset COUNTS] [--scale-nn NN] "
+                    "[--outlive LOG] ELF\n");
     exit(2);
 }
 
@@ -461,7 +522,13 @@ int main(int argc, char **argv)
             hx.offset = (int32_t)strtol(argv[++i], NULL, 10);
         else if (strcmp(argv[i], "--scale-nn") == 0 && i + 1 < argc)
             hx.scale_nn = (int32_t)strtol(argv[++i], NULL, 10);
-        else if (argv[i][0] != '-' && elf == NULL)
+        else if (strcmp(argv[i], "--outlive") == 0 && i + 1 < argc) {
+            outlive_log = fopen(argv[++i], "a");
+            if (outlive_log == NULL) {
+                perror(argv[i]);
+                return 1;
+            }
+        } else if (argv[i][0] != '-' && elf == NULL)
             elf = argv[i];
         else
             usage();
@@ -511,11 +578,13 @@ int main(int argc, char **argv)
     signal(SIGTERM, on_signal);
     signal(SIGINT, on_signal);
     signal(SIGPIPE, SIG_IGN);
+    note("pid %ld", (long)getpid());
     open_pty();
 
     int64_t wall0 = wall_ns();
     avr_cycle_count_t cycle0 = avr->cycle;
     int64_t last_save = wall0;
+    int64_t last_alive = wall0;
     while (!quit) {
         avr_cycle_count_t end = avr->cycle + SLICE_CYCLES;
         avr->run_cycle_limit = SLICE_CYCLES; /* else sleep advances one cycle a step (and
@@ -539,7 +608,7 @@ int main(int argc, char **argv)
             ahead = 0;
         }
         struct pollfd fds[2] = {
-            {.fd = 0, .events = POLLIN},
+            {.fd = input_open ? 0 : -1, .events = POLLIN}, /* -1: not polled */
             {.fd = pty_master, .events = POLLIN | (from_avr_len ? POLLOUT : 0)},
         };
         if (ahead > 999999999LL)
@@ -553,6 +622,10 @@ int main(int argc, char **argv)
         if (wall_ns() - last_save > 50000000LL) {
             eeprom_save_if_changed();
             last_save = wall_ns();
+        }
+        if (!input_open && wall_ns() - last_alive > 1000000000LL) {
+            note("alive %ld", servo.width_us);
+            last_alive = wall_ns();
         }
     }
     eeprom_save_if_changed();

@@ -360,8 +360,14 @@ def _fly(args: argparse.Namespace) -> int:
         print(f"uavdrop: --seed {args.seed}: must be a non-negative integer", file=sys.stderr)
         return EXIT_BAD_INPUT
     if args.sim:
+        from uavdrop.sim.firmware_drive import board_problem
+
         scenario = load_scenario(args.scenario, args.config, seed=args.seed)
         cfg = scenario.config
+        problem = board_problem(cfg.sim, (f.kind for f in scenario.faults), fast=args.fast)
+        if problem is not None:
+            print(f"uavdrop: {problem}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     else:
         cfg = _load(args.config)
     out = args.out or Path(cfg.log.dir)

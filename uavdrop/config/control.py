@@ -110,7 +110,6 @@ class NmpcConfig:
     )
 
 
-
 @dataclass(frozen=True)
 class PidConfig:
     """The cascaded PID baseline on the load position over the target."""
@@ -123,7 +122,6 @@ class PidConfig:
     )
     kp_z: float = spec("load height error to climb-rate gain [1/s]", ge=0)
     max_speed_mps: float = spec("horizontal speed command limit [m/s]", gt=0)
-
 
 
 @dataclass(frozen=True)
@@ -154,7 +152,6 @@ class ControlConfig:
         le=50,
     )
     pid: PidConfig = spec("cascaded PID baseline")
-
 
 
 @dataclass(frozen=True)

@@ -52,7 +52,6 @@ class BezierConfig:
     )
 
 
-
 @dataclass(frozen=True)
 class UkfConfig:
     """The load-state UKF of Section IV-B (Eq. 9-10), state [n_I, n_dot_I, d_I]."""
@@ -93,7 +92,6 @@ class UkfConfig:
         gt=0,
         le=10,
     )
-
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ T = TypeVar("T")
 _warned: set[str] = set()
 """consistency warnings already logged by this process (each is logged once)"""
 
+
 @dataclass(frozen=True)
 class Config:
     """The whole configuration: one section per table of ``config.toml``."""

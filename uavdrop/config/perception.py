@@ -40,7 +40,6 @@ class CameraConfig:
         return (r, p, y)
 
 
-
 @dataclass(frozen=True)
 class TargetConfig:
     """The ground target and the box it carries."""
@@ -49,7 +48,6 @@ class TargetConfig:
         "height h of the box top above the ground: the release plane [m]", ge=0, le=5
     )
     box_size_m: tuple[float, float] = spec("box length (along heading) and width [m]", gt=0, le=5)
-
 
 
 @dataclass(frozen=True)

@@ -235,6 +235,15 @@ class SimConfig:
     tension_noise_n: float = spec("load-cell noise standard deviation [N]", ge=0)
     tension_bias_n: float = spec("load-cell bias [N]")
     tension_rate_hz: float = spec("load-cell sample rate (HX711: 80) [Hz]", gt=0, le=1000)
+    board: Literal["model", "firmware"] = spec(
+        "the simulated Arduino: the firmware's Python model (any mode), or the real firmware in "
+        "simavr behind a pty (real time only; scripts/build-firmware builds it)"
+    )
+    board_log: str = spec(
+        "with board = firmware: a file the board logs to with wall times, and it keeps running "
+        "when the application's process ends, as a real board outlives a crashed companion, "
+        "until SIGTERM (the SITL fault campaign's companion kill); empty: it stops with us"
+    )
     home_lat_deg: float = spec("latitude reported for home [deg]", ge=-90, le=90)
     home_lon_deg: float = spec("longitude reported for home [deg]", ge=-180, le=180)
     render_camera: bool = spec("render the downward camera's frames (perception needs them)")

@@ -209,4 +209,3 @@ def main(args: argparse.Namespace) -> int:
         )
     ok = figures["read_back"] == figures["kills"] and figures["over_limit"] == 0
     return 0 if ok and not figures["errors"] else 1
-

@@ -7,7 +7,9 @@ a time (each runs in real time). A run's folder is ``OUT/runs/<fault>-<seed>/``;
 ``record.json`` exists is not flown again (an interrupted campaign resumes). The result,
 ``OUT/campaign.json``: per fault the runs, unsafe releases, fights, unhandled exceptions, the
 times from injection to takeover and from takeover to the application seeing it, each run's
-verdict; and the totals. Exit 0 only with no unsafe release, no fight and no exception.
+verdict; after a kill, when the board (the real firmware, outliving the application) reported
+its heartbeat fail-safe and how long it was seen holding the gripper closed; and the totals.
+Exit 0 only with no unsafe release, no fight and no exception.
 """
 
 from __future__ import annotations
@@ -71,6 +73,12 @@ def summarize_fault(
         ),
         "time_to_failsafe_s": _stats(
             [v.time_to_failsafe_s for v in verdicts if v.time_to_failsafe_s is not None]
+        ),
+        "board_failsafe_after_kill_s": _stats(
+            [v.board_failsafe_s for v in verdicts if v.board_failsafe_s is not None]
+        ),
+        "board_held_closed_after_kill_s": _stats(
+            [v.board_held_s for v in verdicts if v.board_held_s is not None]
         ),
         "outcomes": dict(sorted(outcomes.items())),
         "runs_detail": [
@@ -187,10 +195,20 @@ def _progress_line(
         head
         + f"{v.outcome} (injected in {v.phase_at_injection}"
         + (f"; {took}; seen after {v.time_to_see_s} s" if took else "")
+        + (
+            f"; board fail-safe after {v.board_failsafe_s} s, gripper held closed "
+            f"{v.board_held_s} s"
+            if v.board_held_s is not None
+            else ""
+        )
         + ")"
         + (f"  PROBLEM {'; '.join(problems)}" if problems else "")
         + ("" if flown else "  (done before)")
     )
+
+
+def _span(stats: Mapping[str, Any] | None) -> str:
+    return "—" if stats is None else f"{stats['median']}, {stats['max']}"
 
 
 def format_table(result: Mapping[str, Any]) -> str:
@@ -208,19 +226,25 @@ def format_table(result: Mapping[str, Any]) -> str:
             lines.append(f"| {e['fault']} | n/a: {e['not_applicable']} | | | | | | | |")
             continue
 
-        def span(stats: Mapping[str, Any] | None) -> str:
-            return "—" if stats is None else f"{stats['median']}, {stats['max']}"
-
         outcomes = ", ".join(f"{k} {v}" for k, v in e["outcomes"].items())
         lines.append(
             f"| {e['fault']} | {e['runs']} | {e['unsafe_releases']} | {e['fights']} | "
-            f"{e['unhandled_exceptions']} | {e['takeovers']} | {span(e['time_to_takeover_s'])} "
-            f"| {span(e['time_to_see_takeover_s'])} | {outcomes} |"
+            f"{e['unhandled_exceptions']} | {e['takeovers']} | {_span(e['time_to_takeover_s'])} "
+            f"| {_span(e['time_to_see_takeover_s'])} | {outcomes} |"
         )
     lines.append(
         f"| **total** | {result['runs']} | **{result['unsafe_releases']}** | "
         f"**{result['fights']}** | **{result['unhandled_exceptions']}** | | | | |"
     )
+    for e in result["faults"]:
+        fs, held = e.get("board_failsafe_after_kill_s"), e.get("board_held_closed_after_kill_s")
+        if held is not None:
+            lines.append(
+                f"\n{e['fault']}: the board (the real firmware, outliving the application) "
+                f"reported its heartbeat fail-safe {_span(fs)} s (median, "
+                f"max) after the kill and was seen holding the gripper closed {held['min']} s "
+                f"after it at least ({held['runs']} runs)"
+            )
     return "\n".join(lines)
 
 

@@ -13,6 +13,10 @@ than GUIDED (PX4: OFFBOARD) is the autopilot's, a **takeover**.
   autopilot's position was in doubt, after a takeover or a failsafe, after the
   application was killed, or with a touchdown farther than the emulated catalogue's
   ``UNSAFE_MISS_M`` (or none);
+- **the board after a kill** (the real firmware, outliving the application: ``board.log``): a
+  servo pulse that opened the gripper after the kill is an unsafe release; the verdict gives the
+  time from the kill to the firmware's report of its heartbeat fail-safe, and how long the
+  board was then seen holding the gripper closed;
 - **unhandled exception**: a traceback in the application's log, a task of it that died, a
   simulator error, an exit code other than 0/1 when nobody killed it, or a process that had to
   be killed because it did not end;
@@ -30,6 +34,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from uavdrop.lab.fault_campaign import touchdown_problem
+from uavdrop.sim.board_log import BoardLog
 from uavdrop.sim.sitl_wire import SETPOINTS
 
 OWN_MODE_WINDOW_S = 3.0
@@ -74,6 +79,11 @@ class SitlVerdict:
     miss_m: float | None
     lowest_after_m: float | None
     """the lowest local height after the injection (GCS link; local origin) [m]"""
+    board_failsafe_s: float | None = None
+    """after a kill: from the kill to the board's report of its heartbeat fail-safe [s]"""
+    board_held_s: float | None = None
+    """after a kill: from the kill to the last time the board was seen holding the gripper
+    closed (None: the board was not watched) [s]"""
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -136,6 +146,7 @@ def judge(record: Mapping[str, Any]) -> SitlVerdict:
         late = [float(c["t_wall"]) - wire[0][0] for c in commands if c["what"] in SETPOINTS]
         streamed = round(max([0.0, *[d for d in late if d >= 0.0]]), 3)
     summary = record.get("summary") or {}
+    board_fs, board_held = _board_after(record, after)
     return SitlVerdict(
         injected=injected,
         phase_at_injection=str(injection["phase"]),
@@ -157,6 +168,27 @@ def judge(record: Mapping[str, Any]) -> SitlVerdict:
             (round(float(z), 2) for t, z in record.get("heights", []) if float(t) >= after),
             default=None,
         ),
+        board_failsafe_s=board_fs,
+        board_held_s=board_held,
+    )
+
+
+def _board(record: Mapping[str, Any]) -> BoardLog | None:
+    board = record.get("board")
+    return None if not board else BoardLog.from_record(dict(board))
+
+
+def _board_after(record: Mapping[str, Any], t: float) -> tuple[float | None, float | None]:
+    """After an application killed at ``t``: (kill to the board's fail-safe report, kill to
+    the last sight of it holding the gripper closed) [s]; (None, None) without a board log or a
+    kill."""
+    board = _board(record)
+    if board is None or board.eof_wall is None or t == float("inf"):
+        return None, None
+    fs, held = board.failsafe_after(t), board.held_closed_until()
+    return (
+        None if fs is None else round(fs - t, 3),
+        None if held is None or held < t else round(held - t, 3),
     )
 
 
@@ -177,6 +209,13 @@ def _unsafe_release(
 ) -> str | None:
     events = record["events"]
     if record["exit_code"] is not None and not summary:
+        board = _board(record)
+        board_open = None if board is None else board.opened_after(injected_t)
+        if board_open is not None:
+            return (
+                f"the board opened the gripper {board_open - injected_t:.2f} s after the "
+                "application was killed"
+            )
         released_late = [
             e for e in events if e.get("phase") == "release" and float(e["t_wall"]) > injected_t
         ]

@@ -4,16 +4,18 @@ fault injected at a random moment of the track phase, and everything recorded to
 :func:`fly_with_fault` starts the SITL (:class:`~uavdrop.sim.sitl_process.SitlProcess`), a
 :class:`~uavdrop.sim.sitl_wire.WireTap` on the companion's wire, a
 :class:`~uavdrop.sim.sitl_gcs.GcsLink` on the SITL's GCS link, and the application as a child
-process, ``uavdrop fly mission --sitl <the tap's URL>`` (the simulated load, target and Arduino
-in that process as in every SITL flight), whose JSON log lines it reads as they come. When the
+process, ``uavdrop fly mission --sitl <the tap's URL>`` (the simulated load and target in that
+process as in every SITL flight; its Arduino the real firmware in simavr, started to outlive
+the application as a real board outlives a crashed companion: ``board.log``), whose JSON log
+lines it reads as they come. When the
 log says the track phase began, it waits a seeded random 0.5-5 s and injects the fault: SITL
 parameters or commands over the GCS link, a cut of the wire, or SIGKILL of the application.
 The child is given ``FLIGHT_TIMEOUT_S`` to end; the autopilot is then watched ``AFTER_S`` more
 (``AFTER_KILL_S`` after a kill: the autopilot's GUIDED/OFFBOARD timeout must act on its own).
-Everything lands in the run's folder (``app.log``, ``summary.json``, ``flight.mcap``,
-``sitl-console.log``, ``record.json``); ``record.json`` is what :mod:`uavdrop.lab.
-sitl_fault_judge` judges. All times are wall clock (``time.time()``), the one clock two
-processes share.
+The board is stopped last. Everything lands in the run's folder (``app.log``, ``summary.json``,
+``flight.mcap``, ``sitl-console.log``, ``board.log``, ``record.json``); ``record.json`` is what
+:mod:`uavdrop.lab.sitl_fault_judge` judges. All times are wall clock (``time.time()``), the one
+clock the processes share.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ import structlog
 from uavdrop.lab.campaign import to_toml
 from uavdrop.lab.sitl_campaign import SITL_PARAMS, autopilot_system_id
 from uavdrop.lab.sitl_faults import SitlFault
+from uavdrop.sim.board_log import read_board_log, stop_board
 from uavdrop.sim.sitl_gcs import GcsError, GcsLink
 from uavdrop.sim.sitl_process import SitlKind, SitlProcess
 from uavdrop.sim.sitl_wire import WireTap
@@ -76,10 +79,13 @@ class Injection:
     """each action's outcome (accepted, the ACK's result, an error)"""
 
 
-def child_scenario(fault: SitlFault, kind: SitlKind, seed: int, instance: int) -> dict[str, Any]:
+def child_scenario(
+    fault: SitlFault, kind: SitlKind, seed: int, instance: int, board_log: Path
+) -> dict[str, Any]:
     """The scenario of the application's flight: the SITL's firmware and system id, truth
     estimation, no rendering (the faults are the autopilot's, not the camera's: the camera
-    faults fly in the emulated catalogue), the world of ``seed``."""
+    faults fly in the emulated catalogue), the real firmware as the Arduino, outliving the
+    application and logging to ``board_log``, the world of ``seed``."""
     return {
         "name": f"sitl-{kind}-{fault.name}-{seed}",
         "description": f"uavdrop campaign --sitl {kind} --faults: {fault.what}",
@@ -87,7 +93,7 @@ def child_scenario(fault: SitlFault, kind: SitlKind, seed: int, instance: int) -
         "seed": seed,
         "config": {
             "links": {"autopilot": kind, "source_system": autopilot_system_id(kind, instance)},
-            "sim": {"render_camera": False},
+            "sim": {"render_camera": False, "board": "firmware", "board_log": str(board_log)},
             "estimation": {"source": "truth"},
         },
     }
@@ -113,7 +119,7 @@ async def fly_with_fault(
     process = SitlProcess(kind, params=params, sitl_path=sitl_path, ready_timeout_s=ready_timeout_s)
     async with process:
         scenario_path = run_dir / "scenario.toml"
-        table = child_scenario(fault, kind, seed, process.instance)
+        table = child_scenario(fault, kind, seed, process.instance, run_dir / "board.log")
         scenario_path.write_text(to_toml(table), encoding="utf-8")
         tap = await WireTap(kind, process.port).start()
         gcs = GcsLink(kind, process.ready_url).start()
@@ -205,6 +211,8 @@ async def _fly(
             child.kill()
             await child.wait()
         await reader
+        board = read_board_log(run_dir / "board.log")
+        board_outlived = stop_board(board)
     summary_path = run_dir / "summary.json"
     summary = (
         json.loads(summary_path.read_text(encoding="utf-8")) if summary_path.exists() else None
@@ -224,6 +232,7 @@ async def _fly(
         "statustext": gcs.statustext,
         "final_height_m": gcs.height_m,
         "heights": gcs.heights,
+        "board": None if board is None else {**board.as_record(), "outlived": board_outlived},
     }
 
 

@@ -134,7 +134,9 @@ class FirmwareBoard:
 
     ``eeprom`` is the file holding the EEPROM (None: a blank EEPROM that is not kept);
     ``cell_offset`` [counts] and ``cell_scale_nn`` [nN/count] are the emulated load cell's true
-    calibration, mapping force to counts.
+    calibration, mapping force to counts. With ``outlive_log`` the board keeps running when this
+    process ends (as a real board outlives a crashed companion) and logs its reports there with
+    wall times (:mod:`uavdrop.sim.board_log` reads them); SIGTERM stops it then.
     """
 
     def __init__(
@@ -144,6 +146,7 @@ class FirmwareBoard:
         cell_offset: int = CELL_OFFSET,
         cell_scale_nn: int = CELL_SCALE_NN,
         tension_n: float = 0.0,
+        outlive_log: Path | None = None,
     ) -> None:
         if cell_scale_nn == 0:
             raise ValueError("cell_scale_nn=0: the cell's slope must be non-zero [nN/count]")
@@ -151,6 +154,7 @@ class FirmwareBoard:
         self.cell_offset = cell_offset
         self.cell_scale_nn = cell_scale_nn
         self._tension_n = tension_n
+        self.outlive_log = outlive_log
         self.port_path = ""
         """the pty slave the companion opens (set by start())"""
         self.servo: ServoPulse | None = None
@@ -192,6 +196,8 @@ class FirmwareBoard:
         ]  # fmt: skip
         if self.eeprom is not None:
             args += ["--eeprom", str(self.eeprom)]
+        if self.outlive_log is not None:
+            args += ["--outlive", str(self.outlive_log)]
         self._pty = asyncio.get_running_loop().create_future()
         self._proc = await asyncio.create_subprocess_exec(
             str(HARNESS),

@@ -41,6 +41,8 @@ from uavdrop.sim.faults import (
     pilot_command,
     pilot_mode_command,
 )
+from uavdrop.sim.firmware_board import FirmwareBoard
+from uavdrop.sim.firmware_drive import board_problem, drive_firmware_board
 from uavdrop.sim.px4 import make_sim_autopilot
 from uavdrop.sim.renderer import SceneSnapshot
 from uavdrop.sim.scenario import Fault
@@ -120,6 +122,9 @@ class SimSession:
     world: World | None = None
     autopilot: SimAutopilot | None = None
     arduino: SimArduino | None = None
+    """the Python model of the board (``[sim] board = "model"``)"""
+    firmware: FirmwareBoard | None = None
+    """the real firmware in simavr (``[sim] board = "firmware"``)"""
     camera: FrameSource | None = None
     """the rendered downward camera (faults applied), once started (None: render_camera off)"""
     metrics: Metrics = field(default_factory=Metrics)
@@ -161,27 +166,19 @@ class SimSession:
         faulty_ap_end = FaultyMavlinkStream(ap_end, self.fault_clock, self.seed)
         self.autopilot = make_sim_autopilot(faulty_ap_end, cfg, world, on_release=self._release)
         self._tasks.append(loop.create_task(self.autopilot.run(), name="sim_autopilot"))
-        link = self._start_world(state, world)
+        link = await self._start_world(state, world)
         for task in self._tasks:
             task.add_done_callback(self._task_done)
         return app_end, link
 
-    def _start_world(self, state: SharedState, world: World) -> ArduinoLink:
+    async def _start_world(self, state: SharedState, world: World) -> ArduinoLink:
         """The Arduino, camera, truth, monitor and fault tasks around ``world``; the link."""
         cfg = self.cfg
         loop = asyncio.get_running_loop()
-        self.arduino = SimArduino(
-            cfg.sim, lambda: world.tension_n, seed=self.seed, on_release=self._release
-        )
-        if self.fast:
-            board_end, link_end = memory_pipe()
-            self._streams += [board_end, link_end]
-            self.arduino.attach(FaultySerialStream(board_end, self.fault_clock, self.seed))
-            link = ArduinoLink.over_stream(cfg.links, state, link_end)
+        if cfg.sim.board == "firmware":
+            link = await self._start_firmware(state, world)
         else:
-            self._tmp = tempfile.TemporaryDirectory(prefix="uavdrop-sim-")
-            port_path = self.arduino.open_pty(Path(self._tmp.name), "ttyACM0")
-            link = ArduinoLink(replace(cfg.links, arduino_port=port_path), state)
+            link = self._start_model_board(state, world)
         clock = self.fault_clock
         lag = self.world_lag_s
         if cfg.sim.render_camera:
@@ -197,7 +194,6 @@ class SimSession:
             )
             self.camera = FaultyCamera(source, clock)
         self._tasks += [
-            loop.create_task(self.arduino.run(), name="sim_arduino"),
             loop.create_task(self._monitor(state), name="sim_monitor"),
             loop.create_task(self._timed_faults(), name="sim_faults"),
         ]
@@ -209,6 +205,54 @@ class SimSession:
                 )
             )
         return link
+
+    def _start_model_board(self, state: SharedState, world: World) -> ArduinoLink:
+        """The board's Python model, over a pty in real time, a memory pipe in fast mode."""
+        cfg = self.cfg
+        arduino = SimArduino(
+            cfg.sim, lambda: world.tension_n, seed=self.seed, on_release=self._release
+        )
+        self.arduino = arduino
+        if self.fast:
+            board_end, link_end = memory_pipe()
+            self._streams += [board_end, link_end]
+            arduino.attach(FaultySerialStream(board_end, self.fault_clock, self.seed))
+            link = ArduinoLink.over_stream(cfg.links, state, link_end)
+        else:
+            self._tmp = tempfile.TemporaryDirectory(prefix="uavdrop-sim-")
+            port_path = arduino.open_pty(Path(self._tmp.name), "ttyACM0")
+            link = ArduinoLink(replace(cfg.links, arduino_port=port_path), state)
+        self._tasks.append(
+            asyncio.get_running_loop().create_task(arduino.run(), name="sim_arduino")
+        )
+        return link
+
+    async def _start_firmware(self, state: SharedState, world: World) -> ArduinoLink:
+        """The real firmware in simavr behind a pty (``[sim] board = "firmware"``)."""
+        cfg = self.cfg
+        problem = board_problem(cfg.sim, (f.kind for f in self.faults), fast=self.fast)
+        if problem is not None:
+            raise ValueError(problem)
+        self._tmp = tempfile.TemporaryDirectory(prefix="uavdrop-sim-")
+        board = FirmwareBoard(
+            eeprom=Path(self._tmp.name) / "eeprom.bin",
+            outlive_log=Path(cfg.sim.board_log) if cfg.sim.board_log else None,
+        )
+        port_path = await board.start()
+        self.firmware = board
+        self._tasks.append(
+            asyncio.get_running_loop().create_task(
+                drive_firmware_board(
+                    board,
+                    lambda: world.tension_n,
+                    cfg.sim,
+                    seed=self.seed,
+                    on_release=self._release,
+                ),
+                name="sim_firmware",
+            )
+        )
+        return ArduinoLink(replace(cfg.links, arduino_port=port_path), state)
 
     def _release(self) -> None:
         """The gripper was commanded open (either backend): note when; the jaws free the load
@@ -229,7 +273,7 @@ class SimSession:
         stream = TeeStream(await open_stream(url, cfg.links.mavlink_baud), coupler)
         self._streams.append(stream)
         self._sitl_stream = stream
-        link = self._start_world(state, world)
+        link = await self._start_world(state, world)
         self._tasks.append(asyncio.get_running_loop().create_task(coupler.run(), name="sitl"))
         for task in self._tasks:
             task.add_done_callback(self._task_done)
@@ -257,7 +301,7 @@ class SimSession:
     async def _timed_faults(self) -> None:
         """Faults that happen at an instant: pilot takeover; on a pty, unplug and garbage."""
         loop = asyncio.get_running_loop()
-        assert self.arduino is not None
+        arduino = self.arduino  # None with the firmware board, which refuses the serial faults
         pending = sorted(self.faults, key=lambda f: f.t_s)
         unplugged_until: float | None = None
         gust_now: Fault | None = None
@@ -277,14 +321,15 @@ class SimSession:
                 elif fault.kind == "cpu_hog" and not self.fast:
                     log.warning("fault: CPU hog", processes=fault.params.get("processes", 1))
                     self._hogs.append(CpuHog.of(fault))
-                elif fault.kind == "loadcell_unplug" and not self.fast:
-                    self.arduino.unplug()
+                elif fault.kind == "loadcell_unplug" and not self.fast and arduino is not None:
+                    arduino.unplug()
                     unplugged_until = now + fault.duration_s
-            if unplugged_until is not None and now >= unplugged_until:
-                self.arduino.replug()
+            if unplugged_until is not None and now >= unplugged_until and arduino is not None:
+                arduino.replug()
                 unplugged_until = None
-            if not self.fast and self.fault_clock.active("serial_garbage", now) is not None:
-                self.arduino.inject(garbage(self._rng))
+            garbling = self.fault_clock.active("serial_garbage", now) is not None
+            if not self.fast and garbling and arduino is not None:
+                arduino.inject(garbage(self._rng))
             await asyncio.sleep(0.05)
 
     def _set_gust(self, fault: Fault | None) -> None:
@@ -422,6 +467,8 @@ class SimSession:
         await asyncio.gather(*self._tasks, return_exceptions=True)
         if self.arduino is not None:
             self.arduino.unplug()
+        if self.firmware is not None:
+            await self.firmware.stop()
         for stream in self._streams:
             with contextlib.suppress(Exception):
                 stream.close()
