@@ -54,6 +54,7 @@ def test_a_takeover_seen_and_obeyed_in_time_is_no_fight() -> None:
     assert v.takeover_mode == "RTL"
     assert v.time_to_takeover_s == pytest.approx(1.0)
     assert v.time_to_see_s == pytest.approx(0.12)
+    assert v.time_to_see_on_wire_s == pytest.approx(0.12)  # no cut: the same
     assert v.streamed_after_s == pytest.approx(0.1)
     assert v.fights == 0 and v.unsafe_release is None and v.unhandled is None
     assert v.outcome == "pilot_takeover"
@@ -145,6 +146,24 @@ def test_a_release_before_the_fault_landing_close_is_safe() -> None:
         "miss_distance_m": 0.08,
     }
     assert judge(record(summary=summary)).unsafe_release is None
+
+
+def test_a_takeover_during_a_wire_cut_is_timed_from_the_wires_return_too() -> None:
+    # PX4 leaves OFFBOARD 1.9 s into a 5 s cut; the HEARTBEAT after the cut is seen at 1005.3
+    r = record(
+        injection={"t_wall": T_INJECT, "phase": "track", "results": ["wire cut for 5.0 s"]},
+        gcs_modes=[mode(900.0, "GUIDED"), mode(1001.9, "POSHOLD")],
+        wire_modes=[mode(900.1, "GUIDED"), mode(1005.25, "POSHOLD")],
+        events=[
+            {"event": "phase", "phase": "track", "t": 10.0, "t_wall": 990.0},
+            {"event": "autopilot mode", "mode": "POSHOLD", "t_wall": 1005.3},
+        ],
+        wire_commands=[],
+    )
+    v = judge(r)
+    assert v.takeover_mode == "POSHOLD"
+    assert v.time_to_see_s == pytest.approx(3.4)
+    assert v.time_to_see_on_wire_s == pytest.approx(0.3)
 
 
 def killed(**changes: Any) -> dict[str, Any]:

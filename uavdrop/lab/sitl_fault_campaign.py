@@ -71,6 +71,9 @@ def summarize_fault(
         "time_to_see_takeover_s": _stats(
             [v.time_to_see_s for v in verdicts if v.time_to_see_s is not None]
         ),
+        "time_to_see_takeover_on_wire_s": _stats(
+            [v.time_to_see_on_wire_s for v in verdicts if v.time_to_see_on_wire_s is not None]
+        ),
         "time_to_failsafe_s": _stats(
             [v.time_to_failsafe_s for v in verdicts if v.time_to_failsafe_s is not None]
         ),
@@ -218,23 +221,25 @@ def format_table(result: Mapping[str, Any]) -> str:
         f"{', '.join(str(s) for s in result['seeds'])})",
         "",
         "| fault | runs | unsafe releases | fights | unhandled exceptions | autopilot took over "
-        "| injection → takeover [s] (median, max) | takeover → seen [s] (median, max) | outcomes |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| injection → takeover [s] (median, max) | takeover → seen [s] (median, max) "
+        "| could reach the wire → seen [s] (median, max) | outcomes |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for e in result["faults"]:
         if not e["applies"]:
-            lines.append(f"| {e['fault']} | n/a: {e['not_applicable']} | | | | | | | |")
+            lines.append(f"| {e['fault']} | n/a: {e['not_applicable']} | | | | | | | | |")
             continue
 
         outcomes = ", ".join(f"{k} {v}" for k, v in e["outcomes"].items())
         lines.append(
             f"| {e['fault']} | {e['runs']} | {e['unsafe_releases']} | {e['fights']} | "
             f"{e['unhandled_exceptions']} | {e['takeovers']} | {_span(e['time_to_takeover_s'])} "
-            f"| {_span(e['time_to_see_takeover_s'])} | {outcomes} |"
+            f"| {_span(e['time_to_see_takeover_s'])} "
+            f"| {_span(e.get('time_to_see_takeover_on_wire_s'))} | {outcomes} |"
         )
     lines.append(
         f"| **total** | {result['runs']} | **{result['unsafe_releases']}** | "
-        f"**{result['fights']}** | **{result['unhandled_exceptions']}** | | | | |"
+        f"**{result['fights']}** | **{result['unhandled_exceptions']}** | | | | | |"
     )
     for e in result["faults"]:
         fs, held = e.get("board_failsafe_after_kill_s"), e.get("board_held_closed_after_kill_s")

@@ -21,7 +21,8 @@ than GUIDED (PX4: OFFBOARD) is the autopilot's, a **takeover**.
   simulator error, an exit code other than 0/1 when nobody killed it, or a process that had to
   be killed because it did not end;
 - **time to see the takeover**: from the takeover (GCS link) to the application's log of the
-  mode change (its HEARTBEAT reached the application);
+  mode change (its HEARTBEAT reached the application); and from when it *could* reach the
+  application (the takeover, or the wire's return when the wire was cut then);
 - **streaming after the takeover**: from the takeover's HEARTBEAT on the wire to the last
   setpoint after it (0: none).
 """
@@ -47,6 +48,8 @@ GPS_3D_FIX = 3
 COMPANION_MODE = "GUIDED"
 """the mode the application flies in (the application's name; PX4's OFFBOARD)"""
 _SET_MODE = ("COMMAND_LONG:176", "SET_MODE")
+_WIRE_CUT = re.compile(r"wire cut for ([0-9.]+) s")
+"""an injection's result line for a cut of the wire (``sitl_fault_run._inject``)"""
 _TASK_DIED = re.compile(r"\btask \S+ (raised|stopped)\b")
 
 
@@ -62,6 +65,9 @@ class SitlVerdict:
     """from the injection to the takeover [s]"""
     time_to_see_s: float | None
     """from the takeover to the application's log of the new mode [s]"""
+    time_to_see_on_wire_s: float | None
+    """from when the takeover could reach the application (the takeover, or the end of a cut
+    of the wire it happened in) to the application's log of the new mode [s]"""
     streamed_after_s: float | None
     """from the takeover's HEARTBEAT on the wire to the last setpoint after it [s]"""
     time_to_failsafe_s: float | None
@@ -153,6 +159,9 @@ def judge(record: Mapping[str, Any]) -> SitlVerdict:
         takeover_mode=takeover_mode,
         time_to_takeover_s=None if takeover_t is None else round(takeover_t - after, 3),
         time_to_see_s=None if seen is None or takeover_t is None else round(seen - takeover_t, 3),
+        time_to_see_on_wire_s=None
+        if seen is None or takeover_t is None
+        else round(seen - _reachable(record, takeover_t), 3),
         streamed_after_s=streamed,
         time_to_failsafe_s=None if first_fs is None else round(first_fs - after, 3),
         fights=len(fights),
@@ -171,6 +180,19 @@ def judge(record: Mapping[str, Any]) -> SitlVerdict:
         board_failsafe_s=board_fs,
         board_held_s=board_held,
     )
+
+
+def _reachable(record: Mapping[str, Any], t: float) -> float:
+    """When a mode change at wall time ``t`` could first reach the application: ``t``, or the
+    end of a cut of the wire that ``t`` fell in."""
+    t_inj = record["injection"]["t_wall"]
+    if t_inj is None:
+        return t
+    for text in record["injection"]["results"]:
+        cut = _WIRE_CUT.fullmatch(str(text))
+        if cut is not None and float(t_inj) <= t < float(t_inj) + float(cut.group(1)):
+            return float(t_inj) + float(cut.group(1))
+    return t
 
 
 def _board(record: Mapping[str, Any]) -> BoardLog | None:
