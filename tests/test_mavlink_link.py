@@ -261,6 +261,31 @@ def test_an_ekf_doubting_its_position_in_flight_is_timed_from_its_first_report()
     assert state.vehicle.t_ekf_doubt == 1.8
 
 
+def test_a_warning_in_flight_is_timed_and_kept() -> None:
+    cfg = config()
+    link = MavlinkLink(memory_pipe()[0], cfg.links, cfg.vehicle, state := SharedState())
+    ap = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def say(severity: int, text: bytes, t: float) -> None:
+        link.feed(ap.statustext_encode(severity, text).pack(ap), t)
+
+    say(mavlink2.MAV_SEVERITY_CRITICAL, b"PreArm: GPS 1: Bad fix", 0.5)  # on the ground
+    assert state.vehicle.t_autopilot_warning is None
+    link.feed(ap.heartbeat_encode(2, 3, 128 | 1, 4, 4).pack(ap), 0.9)  # armed, GUIDED
+    say(mavlink2.MAV_SEVERITY_INFO, b"EKF3 IMU0 is using GPS", 1.0)
+    assert state.vehicle.t_autopilot_warning is None
+    say(mavlink2.MAV_SEVERITY_CRITICAL, b"EKF3 lane switch 1", 1.2)
+    say(mavlink2.MAV_SEVERITY_INFO, b"EKF3 IMU1 is using GPS", 1.3)
+    assert state.vehicle.t_autopilot_warning == 1.2
+    say(mavlink2.MAV_SEVERITY_WARNING, b"GPS Glitch or Compass error", 1.6)
+    assert state.vehicle.t_autopilot_warning == 1.6
+    assert [text for _, text in state.health.autopilot_warnings] == [
+        "PreArm: GPS 1: Bad fix",
+        "EKF3 lane switch 1",
+        "GPS Glitch or Compass error",
+    ]
+
+
 def test_decodes_ned_frd_telemetry_into_enu_flu() -> None:
     cfg = config()
     link = MavlinkLink(memory_pipe()[0], cfg.links, cfg.vehicle, state := SharedState())

@@ -213,6 +213,22 @@ def test_a_position_the_autopilot_doubts_blocks(cfg, doubt) -> None:
     assert not chk.satisfied
 
 
+@pytest.mark.parametrize(
+    ("warned_s_ago", "fresh"),
+    [(0.1, False), (9.9, False), (10.1, True)],
+    ids=["just-warned", "inside-hold", "after-hold"],
+)
+def test_an_autopilot_warning_holds_the_release(cfg, warned_s_ago, fresh) -> None:
+    """ArduCopter said 'GPS Glitch or Compass error' 0.11 s before a release that its EKF status
+    reported as glitching 2 ms after (SITL, issue 26): for warning_hold_s (10 s) after a
+    warning in flight no scene is fresh."""
+    c = with_release(cfg, warning_hold_s=10.0)
+    veh, load, pred = scene(c, x_L=1.0, x_T=1.0)
+    veh = dataclasses.replace(veh, t_autopilot_warning=10.0 - warned_s_ago)
+    chk = ReleaseDecider(c).check(10.0, veh, load, pred)
+    assert chk.fresh is fresh
+
+
 def test_telemetry_older_than_its_own_limit_blocks(cfg) -> None:
     """Vehicle telemetry 0.1 s old is within max_estimate_age_s (0.15 s) but not within
     max_telemetry_age_s (0.06 s): a link that went silent 0.1 s ago stops the release."""

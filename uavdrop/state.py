@@ -57,6 +57,9 @@ class VehicleState:
     t_ekf_doubt: float | None = None
     """when the autopilot's EKF began to report a GPS glitch or no absolute horizontal
     position (EKF_STATUS_REPORT, ArduPilot), None while it does not [s]"""
+    t_autopilot_warning: float | None = None
+    """when the autopilot last said something of severity WARNING or worse while armed
+    (STATUSTEXT: an EKF lane switch, a GPS glitch, a low battery), None if never [s]"""
 
 
 @dataclass(frozen=True)

@@ -172,6 +172,12 @@ class ReleaseConfig:
         "oldest vehicle telemetry a release may rely on (a few telemetry periods) [s]", gt=0, le=5
     )
     min_height_m: float = spec("lowest vehicle height above ground for a release [m]", ge=0)
+    warning_hold_s: float = spec(
+        "no release this long after the autopilot's last STATUSTEXT of severity WARNING or "
+        "worse in flight: its EKF lane switch or GPS glitch comes before its EKF status [s]",
+        ge=0,
+        le=600,
+    )
     max_fall_s: float = spec(
         "longest fall (open command to the box top, gripper latency included) a release may "
         "start [s]",

@@ -157,9 +157,14 @@ class _Rule(ABC):
         calm = load is not None and _drag_within(load, cfg.max_drag_mps2)
         if load is not None and prediction is not None:
             ages = (t - load.t, t - prediction.t)
-            # a position the autopilot itself doubts (no 3-D fix, an EKF GPS glitch) is no
-            # fresh estimate, however new its message
-            trusted = vehicle.t_gps_fix_lost is None and vehicle.t_ekf_doubt is None
+            # a position the autopilot itself doubts (no 3-D fix, an EKF GPS glitch, a warning
+            # of its own not long ago) is no fresh estimate, however new its message
+            warned = vehicle.t_autopilot_warning
+            trusted = (
+                vehicle.t_gps_fix_lost is None
+                and vehicle.t_ekf_doubt is None
+                and (warned is None or t - warned > cfg.warning_hold_s)
+            )
             fresh = (
                 trusted
                 and t - vehicle.t_position <= cfg.max_telemetry_age_s

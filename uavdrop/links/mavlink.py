@@ -776,6 +776,10 @@ class MavlinkLink:
         self.last_statustext = text
         if msg.severity <= mavlink2.MAV_SEVERITY_WARNING:
             self.state.health.autopilot_warnings.append((t_rx, text))
+            if self.state.vehicle.armed:
+                self.state.vehicle = dataclasses.replace(
+                    self.state.vehicle, t_autopilot_warning=t_rx
+                )
         if msg.severity <= mavlink2.MAV_SEVERITY_ERROR:
             log.error("autopilot says", text=text, severity=int(msg.severity))
         elif msg.severity <= mavlink2.MAV_SEVERITY_WARNING:
