@@ -302,3 +302,22 @@ async def test_firmware_answers_every_line_as_the_simulated_board_does(lines: Li
         expected = [m for m in LineParser().feed(sim.receive(data, 0.1)) if is_answer(m)]
         got = await lines.answers(data, 60000 + k)
         assert got == expected, line
+
+
+async def test_a_task_commanding_the_board_stops_when_cancelled(fw: FirmwareBoard) -> None:
+    """A task setting the cell's force in a loop (the world's feed, 80 Hz) is cancelled at
+    random moments: each cancellation ends it. (asyncio.wait_for on Python 3.11 lost 22 of 200
+    that came as the harness's answer arrived, and a SITL flight hung in its shutdown.)"""
+    rng = random.Random(7)
+
+    async def feed() -> None:
+        while True:
+            await fw.set_tension(TENSION_N)
+
+    for _ in range(200):
+        task = asyncio.create_task(feed())
+        await asyncio.sleep(rng.uniform(0.001, 0.02))
+        task.cancel()
+        done, _ = await asyncio.wait({task}, timeout=1.0)
+        assert done == {task}, "a cancelled task went on commanding the board"
+        assert task.cancelled()

@@ -270,7 +270,11 @@ class FirmwareBoard:
             self._data = []
             proc.stdin.write(command.encode() + b"\n")
             await proc.stdin.drain()
-            return await asyncio.wait_for(self._answer, _COMMAND_TIMEOUT_S)
+            # not asyncio.wait_for: on Python 3.11 it loses a cancellation that comes as the
+            # answer arrives (measured: 22 of 200), and a task driving the board at 80 Hz then
+            # never stops (a SITL flight hung in its shutdown)
+            async with asyncio.timeout(_COMMAND_TIMEOUT_S):
+                return await self._answer
 
     async def _read_reports(self) -> None:
         assert self._proc is not None and self._proc.stdout is not None

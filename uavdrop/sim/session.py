@@ -54,6 +54,9 @@ from uavdrop.state import Phase, SharedState
 
 log = structlog.get_logger("uavdrop.sim")
 
+STOP_TIMEOUT_S = 5.0
+"""how long :meth:`SimSession.stop` waits for its cancelled tasks to end [s]"""
+
 HIDDEN_OFFSET_M = 1e4
 """how far a hidden target is moved for the renderer [m]"""
 MONITOR_HZ = 20.0
@@ -464,7 +467,11 @@ class SimSession:
             hog.stop()
         for task in self._tasks:
             task.cancel()
-        await asyncio.gather(*self._tasks, return_exceptions=True)
+        if self._tasks:
+            _, stuck = await asyncio.wait(self._tasks, timeout=STOP_TIMEOUT_S)
+            for task in stuck:  # a bug: say so rather than hang the flight's end
+                self.errors.append(f"{task.get_name()} did not stop when cancelled")
+                log.error("simulated component did not stop", task=task.get_name())
         if self.arduino is not None:
             self.arduino.unplug()
         if self.firmware is not None:
