@@ -666,6 +666,19 @@ def test_cli_refuses_bad_arguments(
     assert not (tmp_path / "campaign.json").exists()
 
 
+def test_cli_refuses_a_fast_campaign_on_the_firmware_board(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "config.toml"
+    text = default_config_path().read_text(encoding="utf-8")
+    config.write_text(text.replace('board = "model"', 'board = "firmware"', 1), encoding="utf-8")
+    out = tmp_path / "out"
+    code = cli.main(["campaign", "--runs", "1", "--config", str(config), "--out", str(out)])
+    assert code == cli.EXIT_BAD_INPUT
+    assert 'board = "firmware" runs in real time only' in capsys.readouterr().err
+    assert not (out / "campaign.json").exists()
+
+
 def test_cli_refuses_an_unknown_controller(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["campaign", "--controller", "lqr"])

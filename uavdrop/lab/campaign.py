@@ -67,6 +67,7 @@ from uavdrop.lab.campaign_report import (
 )
 from uavdrop.lab.cluster import check_address, open_client, run_all, worker_threads
 from uavdrop.log.console import configure_logging
+from uavdrop.sim.firmware_drive import board_problem
 from uavdrop.sim.scenario import Scenario, load_scenario
 
 Controller = Literal["nmpc", "pid"]
@@ -782,6 +783,9 @@ def run_campaign(
     """
     source_config = spec.base_config or default_config_path()
     first = load_scenario(spec.scenario, source_config)
+    problem = board_problem(first.config.sim, (f.kind for f in first.faults), fast=not spec.sitl)
+    if problem is not None:  # a fast campaign on the firmware board: every run would fail
+        raise ConfigError(problem)
     controller: Controller = spec.controller or first.config.control.kind
     out = spec.out or Path(first.config.log.dir) / f"campaign-{controller}-seed{spec.seed}"
     (out / "scenarios").mkdir(parents=True, exist_ok=True)
