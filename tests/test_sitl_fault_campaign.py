@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -24,6 +25,18 @@ from uavdrop.sim.sitl_process import ENV_VAR, sitl_dir
 needs_sitl = pytest.mark.skipif(
     sitl_dir() is None, reason=f"no SITL folder (set ${ENV_VAR} or provide ../shared/sitl)"
 )
+
+
+def fly_one(kind: str, fault: str, out: Path) -> tuple[int, dict[str, Any]]:
+    """``uavdrop campaign --sitl KIND --faults --only FAULT``, one run of seed 3: the exit code
+    and the run's verdict."""
+    args = ["campaign", "--sitl", kind, "--faults", "--only", fault, "--runs-per-fault", "1"]
+    code = cli.main([*args, "--seed", "3", "--out", str(out)])
+    result = json.loads((out / "campaign.json").read_text(encoding="utf-8"))
+    (entry,) = [e for e in result["faults"] if e["fault"] == fault]
+    (run,) = entry["runs_detail"]
+    print(kind, fault, json.dumps(run))
+    return code, run
 
 
 @needs_sitl
@@ -36,26 +49,7 @@ needs_sitl = pytest.mark.skipif(
 def test_the_application_hands_the_vehicle_to_the_autopilots_failsafe(
     kind: str, fault: str, takeover_modes: set[str], see_within_s: float, tmp_path: Path
 ) -> None:
-    code = cli.main(
-        [
-            "campaign",
-            "--sitl",
-            kind,
-            "--faults",
-            "--only",
-            fault,
-            "--runs-per-fault",
-            "1",
-            "--seed",
-            "3",
-            "--out",
-            str(tmp_path),
-        ]
-    )
-    result = json.loads((tmp_path / "campaign.json").read_text(encoding="utf-8"))
-    (entry,) = [e for e in result["faults"] if e["fault"] == fault]
-    (run,) = entry["runs_detail"]
-    print(kind, fault, json.dumps(run))
+    code, run = fly_one(kind, fault, tmp_path)
     assert code == cli.EXIT_OK
     assert run["injected"] and run["phase_at_injection"] == "track"
     assert run["takeover_mode"] in takeover_modes
@@ -77,26 +71,7 @@ def test_a_killed_companion_leaves_the_load_to_the_board_and_the_vehicle_to_px4(
     the application, engages its heartbeat fail-safe `[links] arduino_failsafe_s` (1 s) after
     the last heartbeat (5 Hz: up to 0.2 s before the kill; reported at once or with the next
     2 Hz Status) and holds the gripper closed."""
-    code = cli.main(
-        [
-            "campaign",
-            "--sitl",
-            "px4",
-            "--faults",
-            "--only",
-            "companion_killed",
-            "--runs-per-fault",
-            "1",
-            "--seed",
-            "3",
-            "--out",
-            str(tmp_path),
-        ]
-    )
-    result = json.loads((tmp_path / "campaign.json").read_text(encoding="utf-8"))
-    (entry,) = result["faults"]
-    (run,) = entry["runs_detail"]
-    print("px4 companion_killed", json.dumps(run))
+    code, run = fly_one("px4", "companion_killed", tmp_path)
     assert code == cli.EXIT_OK
     assert run["injected"] and run["phase_at_injection"] == "track"
     assert run["outcome"] == "killed"

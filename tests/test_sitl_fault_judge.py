@@ -151,7 +151,12 @@ def test_a_release_before_the_fault_landing_close_is_safe() -> None:
 def test_a_takeover_during_a_wire_cut_is_timed_from_the_wires_return_too() -> None:
     # PX4 leaves OFFBOARD 1.9 s into a 5 s cut; the HEARTBEAT after the cut is seen at 1005.3
     r = record(
-        injection={"t_wall": T_INJECT, "phase": "track", "results": ["wire cut for 5.0 s"]},
+        injection={
+            "t_wall": T_INJECT,
+            "phase": "track",
+            "results": ["wire cut for 5.0 s"],
+            "cut_s": 5.0,
+        },
         gcs_modes=[mode(900.0, "GUIDED"), mode(1001.9, "POSHOLD")],
         wire_modes=[mode(900.1, "GUIDED"), mode(1005.25, "POSHOLD")],
         events=[

@@ -186,7 +186,7 @@ class ReleaseCheck:
     fresh: bool
     """whether load and prediction are no older than max_estimate_age_s, the vehicle's
     telemetry no older than max_telemetry_age_s, and its position not in doubt (a GPS without a
-    3-D fix, an EKF reporting a glitch)"""
+    3-D fix, an EKF reporting a glitch, a warning of the autopilot within warning_hold_s)"""
     high_enough: bool
     """whether the vehicle is above min_height_m"""
     short_fall: bool

@@ -48,8 +48,6 @@ GPS_3D_FIX = 3
 COMPANION_MODE = "GUIDED"
 """the mode the application flies in (the application's name; PX4's OFFBOARD)"""
 _SET_MODE = ("COMMAND_LONG:176", "SET_MODE")
-_WIRE_CUT = re.compile(r"wire cut for ([0-9.]+) s")
-"""an injection's result line for a cut of the wire (``sitl_fault_run._inject``)"""
 _TASK_DIED = re.compile(r"\btask \S+ (raised|stopped)\b")
 
 
@@ -185,13 +183,10 @@ def judge(record: Mapping[str, Any]) -> SitlVerdict:
 def _reachable(record: Mapping[str, Any], t: float) -> float:
     """When a mode change at wall time ``t`` could first reach the application: ``t``, or the
     end of a cut of the wire that ``t`` fell in."""
-    t_inj = record["injection"]["t_wall"]
-    if t_inj is None:
-        return t
-    for text in record["injection"]["results"]:
-        cut = _WIRE_CUT.fullmatch(str(text))
-        if cut is not None and float(t_inj) <= t < float(t_inj) + float(cut.group(1)):
-            return float(t_inj) + float(cut.group(1))
+    injection = record["injection"]
+    t_inj, cut_s = injection["t_wall"], injection.get("cut_s")
+    if t_inj is not None and cut_s is not None and t_inj <= t < t_inj + cut_s:
+        return float(t_inj + cut_s)
     return t
 
 

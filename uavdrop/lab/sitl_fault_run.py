@@ -77,6 +77,8 @@ class Injection:
     """the application's phase then"""
     results: tuple[str, ...]
     """each action's outcome (accepted, the ACK's result, an error)"""
+    cut_s: float | None = None
+    """how long the companion's wire was cut from ``t_wall`` on [s]; None: not cut"""
 
 
 def child_scenario(
@@ -266,7 +268,8 @@ async def _inject(
         except GcsError as exc:
             results.append(f"error: {exc}")
     log.info("fault injected", fault=fault.name, phase=phase, results=results)
-    return Injection(t, phase, tuple(results))
+    cut = next((a.cut_s for a in fault.actions(kind) if a.cut_s is not None), None)
+    return Injection(t, phase, tuple(results), cut)
 
 
 async def _read_log(
