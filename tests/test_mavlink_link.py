@@ -221,6 +221,33 @@ async def test_after_a_silence_nothing_steers_until_a_heartbeat_says_the_mode() 
     assert msg.get_type() == "SET_ATTITUDE_TARGET"
 
 
+@pytest.mark.parametrize(
+    ("target", "answers"),
+    [((255, 190), False), ((1, 1), False), ((1, 191), True), ((0, 0), True)],
+    ids=["a-ground-station's", "another-component's", "ours", "unaddressed"],
+)
+async def test_a_command_ack_answers_only_the_command_it_was_addressed_to(
+    target: tuple[int, int], answers: bool
+) -> None:
+    """On a link shared with a ground station (or the SITL world's truth request), the
+    autopilot's ACK of the other's SET_MESSAGE_INTERVAL must not answer ours."""
+    cfg = config()
+    ours, theirs = memory_pipe()
+    link = MavlinkLink(ours, cfg.links, cfg.vehicle, SharedState())
+    ap = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    pending = asyncio.ensure_future(
+        link.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 20000.0)
+    )
+    await theirs.read()  # our COMMAND_LONG went out
+    ack = ap.command_ack_encode(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 4, 0, 0, *target)
+    link.feed(ack.pack(ap), asyncio.get_running_loop().time())
+    await asyncio.sleep(0.01)
+    assert pending.done() is answers
+    if answers:
+        assert pending.result() == 4
+    pending.cancel()
+
+
 def test_a_lost_gps_fix_is_timed_from_its_first_report() -> None:
     cfg = config()
     link = MavlinkLink(memory_pipe()[0], cfg.links, cfg.vehicle, state := SharedState())

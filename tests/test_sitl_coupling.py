@@ -23,7 +23,7 @@ from uavdrop.links.mavlink import ClockOffset, GroundReference, MavlinkLink
 from uavdrop.links.transport import memory_pipe
 from uavdrop.sim.sitl import SitlCoupler
 from uavdrop.sim.world import World
-from uavdrop.state import Phase, SharedState
+from uavdrop.state import Phase, SharedState, Vec
 
 
 @pytest.mark.parametrize("rate", [1.0, 0.985, 1.01], ids=["same-rate", "1.5%-slow", "1%-fast"])
@@ -211,3 +211,162 @@ async def test_an_aborted_take_off_leaves_the_vehicle_disarmed(armed: bool, disa
     assert outcome == "takeoff_refused"
     assert app.autopilot.disarmed == disarms
     assert app.phases == [(Phase.ABORTED, why)]
+
+
+# --- the SITL's truth (sitl_truth.py) ---------------------------------------------------------
+
+LAT0, LON0, ALT0 = -35.3632610, 149.1652299, 584.09  # ArduPilot SITL's home
+
+
+def _sim_state(lat: float, lon: float, alt: float, v_ned: tuple[float, float, float]) -> bytes:
+    return _bytes(
+        AP.sim_state_encode(
+            1,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            -9.8,
+            0,
+            0,
+            0,
+            lat * 1e7,
+            lon * 1e7,
+            alt,
+            0,
+            0,
+            *v_ned,
+            round(lat * 1e7),
+            round(lon * 1e7),
+        )
+    )
+
+
+def _hil_state(lat: float, lon: float, alt: float) -> bytes:
+    return _bytes(
+        AP.hil_state_quaternion_encode(
+            0,
+            [1, 0, 0, 0],
+            0,
+            0,
+            0,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1e3),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+    )
+
+
+def _heartbeat_of(autopilot: int, armed: bool) -> bytes:
+    flags = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    flags |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+    return _bytes(AP.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, autopilot, flags, 4, 4))
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "msg_id"),
+    [
+        (mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink2.MAVLINK_MSG_ID_SIM_STATE),
+        (mavlink2.MAV_AUTOPILOT_PX4, mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION),
+        (mavlink2.MAV_AUTOPILOT_GENERIC, None),
+    ],
+    ids=["ardupilot-SIM_STATE", "px4-HIL_STATE_QUATERNION", "generic-none"],
+)
+def test_the_coupler_asks_the_autopilot_for_its_truth_until_it_comes(
+    autopilot: int, msg_id: int | None
+) -> None:
+    coupler, _ = _coupler()
+    sent: list[bytes] = []
+    coupler.send = sent.append
+    coupler.feed(_heartbeat_of(autopilot, False), 1.0)
+    coupler.feed(_heartbeat_of(autopilot, False), 1.5)  # asked 0.5 s ago: not again yet
+    if msg_id is None:
+        assert sent == []
+        return
+    (request,) = mavlink2.MAVLink(None).parse_buffer(sent[0]) or []
+    assert request.get_type() == "COMMAND_LONG"
+    assert request.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert (request.param1, request.param2) == (msg_id, 20000)  # 50 Hz
+    assert request.get_srcSystem() != 1  # not as the application (system 1): its ACK is not ours
+    assert len(sent) == 1
+    coupler.feed(_heartbeat_of(autopilot, False), 2.1)  # still nothing: asked again
+    assert len(sent) == 2
+    coupler.feed(_bytes(AP.attitude_encode(2100, 0, 0, 0, 0, 0, 0)), 2.15)
+    coupler.feed(_sim_state(LAT0, LON0, ALT0, (0, 0, 0)), 2.16)
+    coupler.feed(_heartbeat_of(autopilot, False), 2.9)  # the truth came: no more requests
+    assert len(sent) == 2 and coupler.truth.received == 1
+
+
+def test_truth_positions_are_metres_from_where_the_vehicle_armed() -> None:
+    """1e-5 deg of latitude is 1.11319 m (R = 6378137 m); of longitude at 35.363 deg south,
+    1.11319 * cos(35.363 deg) = 0.90768 m; heights from the altitude at arming."""
+    coupler, _ = _coupler()
+    coupler.feed(_heartbeat_of(mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, False), 10.0)
+    # the estimate: 7.1 m north, 0.1 m east of its origin; the truth where it stands
+    coupler.feed(_bytes(AP.local_position_ned_encode(1000, 7.1, 0.1, 0.0, 0, 0, 0)), 10.01)
+    coupler.feed(_sim_state(LAT0, LON0, ALT0, (0, 0, 0)), 10.011)
+    coupler.feed(_heartbeat_of(mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, True), 10.2)
+    assert coupler.source == "truth"
+    coupler.feed(_bytes(AP.attitude_encode(1300, 0, 0, 0, 0, 0, 0)), 10.31)
+    coupler.feed(_sim_state(LAT0 + 1e-5, LON0 + 1e-5, ALT0 + 2.0, (0.5, 0, -1.0)), 10.312)
+    pose = coupler.pose_at(10.312)
+    assert pose is not None
+    assert pose.p_I == pytest.approx([0.1 + 0.90768, 7.1 + 1.11319, 2.0], abs=2e-4)
+    assert pose.v_I == pytest.approx([0.0, 0.5, 1.0])  # NED north 0.5, down -1 -> ENU
+
+
+def _hover(truth: bool, correction_m: float) -> list[Vec]:
+    """The world's cable directions over 5 s of a hover at 5 m whose position estimate is
+    corrected ``correction_m`` east at 1 s (its velocity stays 0)."""
+    coupler, world = _coupler()
+    ap = mavlink2.MAV_AUTOPILOT_PX4
+    coupler.feed(_heartbeat_of(ap, False), 0.0)
+    coupler.feed(_bytes(AP.local_position_ned_encode(0, 0.0, 0.0, 0.0, 0, 0, 0)), 0.005)
+    if truth:
+        coupler.feed(_hil_state(LAT0, LON0, ALT0), 0.006)
+    coupler.feed(_heartbeat_of(ap, True), 0.01)
+    directions = []
+    for k in range(1, 251):  # 5 s at 50 Hz
+        t = 0.01 + k * 0.02
+        east = correction_m if t > 1.0 else 0.0
+        coupler.feed(_bytes(AP.local_position_ned_encode(k * 20, 0.0, east, -5.0, 0, 0, 0)), t)
+        coupler.feed(_bytes(AP.attitude_encode(k * 20, 0, 0, 0, 0, 0, 0)), t)
+        if truth:
+            coupler.feed(_hil_state(LAT0, LON0, ALT0 + 5.0), t)
+        coupler.step_to(t)
+        if t > 0.9:  # the load lifted off the ground and hangs
+            directions.append(world.n_I.copy())
+    return directions
+
+
+@pytest.mark.parametrize(
+    ("truth", "least_deg", "most_deg"),
+    [(True, 0.0, 0.01), (False, 7.0, 7.7)],
+    ids=["with-truth-nothing-changes", "on-the-estimate-the-load-swings"],
+)
+def test_an_estimate_correction_swings_the_load_only_without_the_truth(
+    truth: bool, least_deg: float, most_deg: float
+) -> None:
+    """The airframe hovers; its position estimate is corrected 0.2 m east at 1 s. The load must
+    move as if nothing happened (the airframe did not move), as a real one would. Pinned to the
+    estimate, the world moves the suspension point 0.2 m at once: against the same flight
+    without the correction, the cable turns by asin(0.2 / 1.5) = 7.7 deg at once (then swings
+    through the vertical to as far on the other side, a little less with the load's drag)."""
+    moved = _hover(truth, 0.2)
+    still = _hover(truth, 0.0)
+    turned = [
+        math.degrees(math.acos(min(1.0, float(a @ b)))) for a, b in zip(moved, still, strict=True)
+    ]
+    assert least_deg <= max(turned) <= most_deg

@@ -678,6 +678,17 @@ class MavlinkLink:
             and _frame_id(buf) in FOREIGN_IDS
         )
 
+    def _addressed_to_us(self, msg: mavlink2.MAVLink_message) -> bool:
+        """Whether a COMMAND_ACK answers us: its target (a MAVLink 2 extension, 0 when absent)
+        is our system and component, or unset. A ground station or the simulator's world on the
+        same link gets ACKs for its own commands, which must not answer ours."""
+        system = int(getattr(msg, "target_system", 0))
+        component = int(getattr(msg, "target_component", 0))
+        return system in (0, self.links.source_system) and component in (
+            0,
+            self.links.source_component,
+        )
+
     def _handle(self, msg: mavlink2.MAVLink_message, t_rx: float) -> None:
         kind = msg.get_type()
         self.received[kind] += 1
@@ -751,7 +762,7 @@ class MavlinkLink:
             new = dataclasses.replace(v, t=max(v.t, t_rx), t_ekf_doubt=since)
         elif kind == "STATUSTEXT":
             self._log_statustext(msg, t_rx)
-        elif kind == "COMMAND_ACK":
+        elif kind == "COMMAND_ACK" and self._addressed_to_us(msg):
             ack = self._acks.get(msg.command)
             if ack is not None and not ack.done() and msg.result != mavlink2.MAV_RESULT_IN_PROGRESS:
                 ack.set_result(int(msg.result))

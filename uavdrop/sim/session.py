@@ -353,6 +353,8 @@ class SimSession:
         return {
             "sitl_messages": c.messages,
             "sitl_world_steps_extrapolated": c.extrapolated,
+            "sitl_world_source": c.source,
+            "sitl_truth_messages": c.truth.received,
             "sitl_world_offset_xy_I": None if c.offset_I is None else list(c.offset_I),
             "sitl_clock_drift": round(c.clock.drift, 6),
             "sitl_ground_z_m": round(c.ground.z_ground_m, 3),

@@ -2,8 +2,11 @@
 
 The coupling is one way: :class:`SitlCoupler` reads the SITL's own telemetry (a tee on the
 application's MAVLink stream, so no second connection is needed) and moves the world's pinned
-vehicle there; the load swings under it through the cable constraint, the camera renders from
-its pose, the load cell reads the cable's tension. The SITL's vehicle does not feel the load
+vehicle there: where the SITL's simulation has its airframe (its truth messages, asked for on
+the same stream: ``sitl_truth.py``), with the attitude the autopilot reports (ATTITUDE), or, from
+a SITL that sends no truth, where the autopilot estimates it (LOCAL_POSITION_NED). The load
+swings under it through the cable constraint, the camera renders from its pose, the load cell
+reads the cable's tension. The SITL's vehicle does not feel the load
 (ArduCopter's own slung-payload model, SIM_SLUP_*, can be enabled for that). The autopilot
 speaks NED: this module converts at its edge, as the simulated autopilot does.
 
@@ -26,25 +29,31 @@ world does not run, so the target's start delay counts from the moment the vehic
 from __future__ import annotations
 
 import asyncio
-import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from uavdrop.links.mavlink import ClockOffset, GroundReference
 from uavdrop.links.transport import ByteStream
 from uavdrop.model.frames import euler_ned_to_enu, euler_to_matrix, ned_to_enu
 from uavdrop.sim.faults import GCS_COMPONENT, GCS_SYSTEM
+from uavdrop.sim.sitl_truth import TRUTH_KINDS, SitlTruth
+from uavdrop.sim.timed_track import TimedTrack
 from uavdrop.sim.world import STANDARD_GRAVITY_MPS2, World
 from uavdrop.state import Vec
 
-HISTORY_S = 2.0
-"""how much of the SITL's reported states the coupler keeps [s]"""
+_log = structlog.get_logger(__name__)
+
 MAX_EXTRAPOLATION_S = 0.2
 """longest extrapolation past the newest state; beyond it the pose is held [s]"""
+TRUTH_PULL_S = 0.5
+"""the world's vehicle integrates the truth's velocity and is pulled to its position with this
+time constant [s]: the truth's positions come rounded to 1e-7 deg (1.1 cm), which as steps
+would jerk the load"""
 
 
 @dataclass(frozen=True)
@@ -63,42 +72,9 @@ class SitlPose:
     """d(roll, pitch, yaw)/dt, approximated by the body rates (ENU/FLU) [rad/s]"""
 
 
-class _Track:
-    """Time-stamped samples of one vector, interpolated linearly; ``angles``: each sample is
-    unwrapped to within pi of the one before, so yaw interpolates across +-pi."""
-
-    def __init__(self, *, angles: bool = False) -> None:
-        self.angles = angles
-        self.t: list[float] = []
-        self.values: list[Vec] = []
-
-    def add(self, t: float, value: Vec) -> None:
-        if self.t and t <= self.t[-1]:
-            return  # a repeated or reordered stamp adds nothing
-        if self.angles and self.values:
-            prev = self.values[-1]
-            value = prev + (value - prev + math.pi) % (2 * math.pi) - math.pi
-        self.t.append(t)
-        self.values.append(value)
-        while self.t[-1] - self.t[0] > HISTORY_S:
-            del self.t[0], self.values[0]
-
-    def at(self, t: float) -> tuple[Vec, float] | None:
-        """The value at ``t`` and how far past the newest sample ``t`` lies [s] (0 inside)."""
-        if not self.t:
-            return None
-        i = bisect.bisect_right(self.t, t)
-        if i == 0:
-            return self.values[0], 0.0
-        if i == len(self.t):
-            return self.values[-1], t - self.t[-1]
-        t0, t1 = self.t[i - 1], self.t[i]
-        w = (t - t0) / (t1 - t0)
-        return (1 - w) * self.values[i - 1] + w * self.values[i], 0.0
-
-
 class SitlCoupler:
-    """Drives the world's vehicle from the SITL's LOCAL_POSITION_NED and ATTITUDE (module doc)."""
+    """Drives the world's vehicle from the SITL's truth (or its LOCAL_POSITION_NED) and its
+    ATTITUDE (module doc)."""
 
     def __init__(self, world: World, physics_hz: float, lag_s: float) -> None:
         world.pinned = True
@@ -116,10 +92,19 @@ class SitlCoupler:
         """where the world was moved to: the vehicle's east, north at arming [m]"""
         self.clock = ClockOffset()
         self.ground = GroundReference()
-        self._position = _Track()
-        self._velocity = _Track()
-        self._attitude = _Track(angles=True)
-        self._rates = _Track()
+        self.truth = SitlTruth()
+        self.source = "estimate"
+        """what moves the world's vehicle: "truth" (the SITL's own state, sitl_truth.py) when it
+        had arrived by arming, else "estimate" (the autopilot's LOCAL_POSITION_NED)"""
+        self.send: Callable[[bytes], None] | None = None
+        """writes to the SITL (set by :class:`TeeStream`): the truth's request"""
+        self._position = TimedTrack()
+        self._velocity = TimedTrack()
+        self._attitude = TimedTrack(angles=True)
+        self._rates = TimedTrack()
+        self._stamp: tuple[float, float] | None = None
+        self._p_world: Vec | None = None
+        self._steps = 0
         self._mav = mavlink2.MAVLink(None)
         self._mav.robust_parsing = True
 
@@ -130,10 +115,17 @@ class SitlCoupler:
             if kind == "HEARTBEAT" and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID:
                 armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
                 self.ground.armed = armed
+                request = self.truth.request(msg.autopilot, t_receive)
+                if request is not None and self.send is not None:
+                    self.send(request)
                 if armed and self.ready_t is None:
                     self._lay_world(t_receive)
+            elif kind in TRUTH_KINDS:
+                if self._stamp is not None:  # stamped as the newest stamped message (sitl_truth)
+                    self.truth.take(msg, self._stamp[0] + t_receive - self._stamp[1], t_receive)
             elif kind == "LOCAL_POSITION_NED":
                 t = self.clock.to_local(msg.time_boot_ms / 1000.0, t_receive)
+                self._stamp = (t, t_receive)
                 p = ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=float))
                 v = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz], dtype=float))
                 p[2] = self.ground.height(float(p[2]), float(v[2]))
@@ -142,6 +134,7 @@ class SitlCoupler:
                 self.messages += 1
             elif kind == "ATTITUDE":
                 t = self.clock.to_local(msg.time_boot_ms / 1000.0, t_receive)
+                self._stamp = (t, t_receive)
                 rpy = euler_ned_to_enu(msg.roll, msg.pitch, msg.yaw)
                 self._attitude.add(t, np.array(rpy, dtype=float))
                 # FRD body rates to FLU: roll rate kept, pitch and yaw rates negated
@@ -157,11 +150,20 @@ class SitlCoupler:
         self.world.translate(east, north)
         self.offset_I = (east, north)
         self.ready_t = t
+        if self.truth.anchor(np.array([east, north, 0.0])):
+            self.source = "truth"
+        else:
+            _log.warning(
+                "the SITL sent no truth by arming: the world follows the autopilot's estimate",
+                truth_messages=self.truth.received,
+            )
 
     def pose_at(self, t: float) -> SitlPose | None:
-        """The SITL vehicle's state at companion time ``t`` (None before any state arrived)."""
-        p = self._position.at(t)
-        v = self._velocity.at(t)
+        """The SITL vehicle's state at companion time ``t`` (None before any state arrived): its
+        attitude as the autopilot estimates it, its position and velocity from :attr:`source`."""
+        truth = self.source == "truth"
+        p = (self.truth.position if truth else self._position).at(t)
+        v = (self.truth.velocity if truth else self._velocity).at(t)
         a = self._attitude.at(t)
         w = self._rates.at(t)
         if p is None or v is None or a is None or w is None:
@@ -182,19 +184,35 @@ class SitlCoupler:
     async def run(self) -> None:
         """Step the world at the physics rate, ``lag_s`` behind the loop clock, forever."""
         loop = asyncio.get_running_loop()
-        steps = 0
         while True:
-            if self.ready_t is not None:
-                due = int((loop.time() - self.lag_s - self.ready_t) / self.dt)
-                for k in range(steps + 1, due + 1):
-                    pose = self.pose_at(self.ready_t + k * self.dt)
-                    if pose is None:
-                        continue
-                    x, y, z = (float(c) for c in pose.p_I)
-                    self.world.drive_vehicle((x, y, max(0.0, z)), [float(c) for c in pose.v_I])
-                    self.world.step(self.dt, euler_to_matrix(*pose.rpy), STANDARD_GRAVITY_MPS2)
-                steps = max(steps, due)
+            self.step_to(loop.time())
             await asyncio.sleep(self.dt)
+
+    def step_to(self, now: float) -> None:
+        """Run the world's steps due by loop time ``now`` [s] (it shows ``now - lag_s``)."""
+        if self.ready_t is None:
+            return
+        due = int((now - self.lag_s - self.ready_t) / self.dt)
+        for k in range(self._steps + 1, due + 1):
+            pose = self.pose_at(self.ready_t + k * self.dt)
+            if pose is None:
+                continue
+            x, y, z = (float(c) for c in self._world_position(pose))
+            self.world.drive_vehicle((x, y, max(0.0, z)), [float(c) for c in pose.v_I])
+            self.world.step(self.dt, euler_to_matrix(*pose.rpy), STANDARD_GRAVITY_MPS2)
+        self._steps = max(self._steps, due)
+
+    def _world_position(self, pose: SitlPose) -> Vec:
+        """Where the world's vehicle goes this step [m, I]: the estimate's position as it is;
+        the truth's velocity integrated, pulled to its position (TRUTH_PULL_S)."""
+        if self.source != "truth":
+            return pose.p_I
+        if self._p_world is None:
+            self._p_world = pose.p_I.copy()
+        else:
+            pull = (pose.p_I - self._p_world) * (self.dt / TRUTH_PULL_S)
+            self._p_world = self._p_world + self.dt * pose.v_I + pull
+        return self._p_world
 
 
 def world_time(lag_s: float) -> Callable[[], float]:
@@ -209,6 +227,7 @@ class TeeStream:
     def __init__(self, inner: ByteStream, coupler: SitlCoupler) -> None:
         self.inner = inner
         self.coupler = coupler
+        coupler.send = inner.write
 
     def write(self, data: bytes) -> None:
         """Send to the SITL."""
