@@ -4,13 +4,16 @@ looked for again."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from uavdrop.app.mission import WaypointController, expanding_square, lost_target_guess
+from uavdrop.app.mission import Drift, WaypointController, expanding_square, lost_target_guess
 from uavdrop.config import Config, load_config
 from uavdrop.control.pid import CascadedPid
+from uavdrop.sim.flight import fly_sim
+from uavdrop.sim.scenario import load_scenario
 from uavdrop.state import LoadEstimate, SharedState, TargetPrediction, TargetTrack, VehicleState
 
 
@@ -80,20 +83,40 @@ def _state(prediction: bool, target: bool) -> SharedState:
 
 
 @pytest.mark.parametrize(
-    ("prediction", "target", "t", "expected"),
+    ("prediction", "target", "t", "expected", "velocity"),
     [
-        (True, True, 1.5, (1.0, 4.0)),  # inside the horizon: 2 m/s for 0.5 s
-        (True, True, 10.0, (3.0, 4.0)),  # held at the horizon's end (1.5 s)
-        (False, True, 10.0, (-3.0, 4.0)),  # no prediction: the last position
-        (False, False, 10.0, (0.0, 0.0)),  # nothing: where the vehicle is
+        (True, True, 1.5, (1.0, 4.0), (2.0, 0.0)),  # inside the horizon: 2 m/s for 0.5 s
+        (True, True, 10.0, (3.0, 4.0), (2.0, 0.0)),  # held at the horizon's end (1.5 s)
+        (False, True, 10.0, (-3.0, 4.0), (0.0, 0.0)),  # no prediction: the last position
+        (False, False, 10.0, (0.0, 0.0), (0.0, 0.0)),  # nothing: where the vehicle is
     ],
     ids=["in-horizon", "after-horizon", "track-only", "nothing"],
 )
 def test_lost_target_guess(
-    prediction: bool, target: bool, t: float, expected: tuple[float, float]
+    prediction: bool,
+    target: bool,
+    t: float,
+    expected: tuple[float, float],
+    velocity: tuple[float, float],
 ) -> None:
-    guess = lost_target_guess(_state(prediction, target), t)
+    guess, v = lost_target_guess(_state(prediction, target), t)
     np.testing.assert_allclose(guess[:2], expected, atol=1e-12)
+    np.testing.assert_allclose(v[:2], velocity, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("t", "expected"),
+    [(4.0, (10.0, 2.0)), (6.5, (15.0, 4.5)), (30.0, (18.0, 6.0))],
+    ids=["at-the-loss", "2.5-s-later", "after-the-chase"],
+)
+def test_a_lost_target_is_searched_for_where_its_velocity_takes_it(
+    cfg: Config, t: float, expected: tuple[float, float]
+) -> None:
+    """Lost at 4 s at (10, 2) going 2 m/s east and 1 m/s north, chased for 4 s: the search's
+    point moves with it, 2.5 s later to (15, 4.5), and stops 4 s on at (18, 6)."""
+    drift = Drift(np.array([2.0, 1.0, 0.0]), 4.0, 4.0)
+    search = WaypointController(cfg, [np.array([10.0, 2.0, 0.0])], drift=drift)
+    np.testing.assert_allclose(search.point_at(t)[:2], expected, atol=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -119,7 +142,9 @@ def test_lost_target_guess_ignores_a_non_finite_prediction() -> None:
     s = _state(prediction=True, target=False)
     assert s.prediction is not None
     s.prediction.p_T_I[:] = np.nan
-    np.testing.assert_array_equal(lost_target_guess(s, 1.2), s.vehicle.p_I)
+    guess, velocity = lost_target_guess(s, 1.2)
+    np.testing.assert_array_equal(guess, s.vehicle.p_I)
+    np.testing.assert_array_equal(velocity, np.zeros(3))
 
 
 @pytest.mark.parametrize(
@@ -137,3 +162,39 @@ def test_waypoint_acceleration_limit(cfg: Config, accel: float | None, tilt_deg:
     sp = pid.update(1.0, vehicle, load, far_east)
     assert math.degrees(sp.roll) == pytest.approx(tilt_deg, abs=1e-6)
     assert abs(sp.pitch) < 1e-9
+
+
+@pytest.mark.parametrize(
+    ("chase_s", "found_again"),
+    [(4.0, True), (0.0, False)],
+    ids=["chased-found-again", "not-chased-lost"],
+)
+def test_a_target_hidden_while_it_drives_on_is_found_where_it_went(
+    tmp_path: Path, chase_s: float, found_again: bool
+) -> None:
+    """Tracked at 1.8 m/s on a near-straight drive, the target is hidden for 6 s (it drives
+    10.8 m, out of the 9 x 7 m view). Searched for where its velocity takes it, it is in the
+    camera's view when it shows again and tracked within 4 s; searched for where it was lost,
+    the expanding square flies away from it (its first leg goes east) and it is not seen again
+    within the flight's 35 s. The camera pipeline runs (the truth estimates see the target at
+    any distance)."""
+    path = tmp_path / "hidden.toml"
+    path.write_text(
+        "duration_s = 35.0\nseed = 2\n"
+        "[config.sim.wind]\nmean_mps = [0.0, 0.0, 0.0]\ngust_intensity_mps = 0.0\n"
+        "[config.sim.target]\nmean_speed_mps = 1.8\npeak_speed_mps = 1.8\n"
+        "circle_turn_rate_dps = 2.0\n"
+        f"[config.mission]\nsearch_chase_s = {chase_s}\n"
+        '[[faults]]\nt_s = 14.0\nkind = "target_occluded"\nduration_s = 6.0\n'
+    )
+    summary = fly_sim(load_scenario(path), fast=True).as_dict()
+    phases = [(name, t) for name, t in summary["phases"]]
+    lost_at = next(t for name, t in phases if name == "search" and t > 14.0)
+    assert lost_at < 20.0  # lost while hidden
+    seen_again = [t for name, t in phases if name == "approach" and t > lost_at]
+    tracked_again = [t for name, t in phases if name == "track" and t > lost_at]
+    if found_again:
+        assert seen_again and seen_again[0] < 21.0  # in view as it shows again at 20 s
+        assert tracked_again and tracked_again[0] < 24.0
+    else:
+        assert not seen_again

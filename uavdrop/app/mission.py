@@ -6,7 +6,8 @@
 - arm, take off: GUIDED, armed, at take-off height; then the load must be hanging (tension
   ≈ m_L g) or the mission returns and lands;
 - search: an expanding square around home while no fresh target estimate exists; after
-  ``search_timeout_s`` it gives up and returns;
+  ``search_timeout_s`` it gives up and returns; a lost target is searched for around where its
+  last predicted velocity takes it (for ``search_chase_s``), the square moving with it;
 - approach: a target is seen; the tracker flies the load towards it; no release yet;
 - track: the load within ``approach_radius_m`` of the target; the release rule is checked each
   control step; a target unseen for ``target_lost_s`` sends it back to search;
@@ -97,31 +98,65 @@ class WaypointController:
     faster than ``max_speed_mps`` [m/s] (default: ``[control.pid] max_speed_mps``),
     accelerating no harder than ``[mission] waypoint_accel_mps2`` (the load's swing), at the
     take-off height ``[mission] takeoff_alt_m`` (the tracking height, the load z_des above the
-    box top, may be too low for the camera to see much of the ground)."""
+    box top, may be too low for the camera to see much of the ground). ``drift``: the points
+    move with it (a lost target's dead reckoning), and the first is followed for as long as it
+    moves, however close the load is (the chase), before the others are flown."""
 
-    def __init__(self, cfg: Config, points: list[Vec], max_speed_mps: float | None = None) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        points: list[Vec],
+        max_speed_mps: float | None = None,
+        drift: Drift | None = None,
+    ) -> None:
         self.pid = CascadedPid(
             cfg, max_speed_mps, cfg.mission.waypoint_accel_mps2, cfg.mission.takeoff_alt_m
         )
         self.points = points
         self.index = 0
         self.cfg = cfg
+        self.drift = drift
 
     @property
     def done(self) -> bool:
         """Whether the last point has been reached."""
         return self.index >= len(self.points)
 
+    def point_at(self, t: float) -> Vec:
+        """The current point at time ``t`` [s] (I) [m]."""
+        point = self.points[min(self.index, len(self.points) - 1)]
+        return point if self.drift is None else point + self.drift.offset(t)
+
     def update(self, t: float, state: SharedState) -> Setpoint:
         """Setpoint towards the current point; moves on when the load is within reach."""
-        point = self.points[min(self.index, len(self.points) - 1)]
+        point = self.point_at(t)
         p_T = np.array([point[0], point[1], self.cfg.target.height_m])
         v = state.vehicle
         n = state.load.n_I if state.load is not None else np.array([0.0, 0.0, -1.0])
         p_L = v.p_I + self.cfg.load.cable_length_m * n
-        if float(np.hypot(*(p_L[:2] - p_T[:2]))) < WAYPOINT_REACHED_M:
+        chasing = self.index == 0 and self.drift is not None and self.drift.moving(t)
+        if not chasing and float(np.hypot(*(p_L[:2] - p_T[:2]))) < WAYPOINT_REACHED_M:
             self.index += 1
         return self.pid.update(t, v, state.load, TargetTrack(t=t, p_T_I=p_T))
+
+
+@dataclass(frozen=True)
+class Drift:
+    """A ground offset that grows at ``v_I`` [m/s, I, horizontal] from ``t0`` [s] for at most
+    ``for_s`` [s], then stays: where a target that kept its velocity has gone."""
+
+    v_I: Vec
+    t0: float
+    for_s: float
+
+    def moving(self, t: float) -> bool:
+        """Whether the offset still grows at ``t`` [s]."""
+        return t < self.t0 + self.for_s and bool(np.any(self.v_I[:2]))
+
+    def offset(self, t: float) -> Vec:
+        """The offset at time ``t`` [s] (I) [m]."""
+        elapsed = min(max(t - self.t0, 0.0), self.for_s)
+        return np.array([self.v_I[0] * elapsed, self.v_I[1] * elapsed, 0.0])
 
 
 def expanding_square(centre: Vec, leg_m: float, legs: int = 12) -> list[Vec]:
@@ -137,17 +172,20 @@ def expanding_square(centre: Vec, leg_m: float, legs: int = 12) -> list[Vec]:
     return points
 
 
-def lost_target_guess(state: SharedState, t: float) -> Vec:
-    """Where a lost target most likely is at ``t`` [s] (I) [m]: its last prediction, held at the
-    horizon's end, or without one its last position; the vehicle's position when neither is
-    finite. The search for it starts there."""
+def lost_target_guess(state: SharedState, t: float) -> tuple[Vec, Vec]:
+    """Where a lost target most likely is at ``t`` [s] and how it moves (I) [m, m/s]: its last
+    prediction (held at the horizon's end), or without one its last position, standing; the
+    vehicle's position, standing, when neither is finite. The search for it starts there."""
+    zero = np.zeros(3)
     if state.prediction is not None:
-        guess = state.prediction.at(t)[0]
+        guess, velocity = state.prediction.at(t)
     elif state.target is not None:
-        guess = state.target.p_T_I
+        guess, velocity = state.target.p_T_I, zero
     else:
-        guess = state.vehicle.p_I
-    return np.array(guess if np.all(np.isfinite(guess)) else state.vehicle.p_I, dtype=float)
+        guess, velocity = state.vehicle.p_I, zero
+    if not (np.all(np.isfinite(guess)) and np.all(np.isfinite(velocity))):
+        return np.array(state.vehicle.p_I, dtype=float), zero
+    return np.array(guess, dtype=float), np.array(velocity, dtype=float)
 
 
 async def disarm_on_ground(app: Application, why: str) -> None:
@@ -415,7 +453,11 @@ class DropMission:
                     self._enter(
                         app, Phase.SEARCH, f"target unseen for {cfg.mission.target_lost_s} s"
                     )
-                    search = self._search(cfg, lost_target_guess(app.state, app.now()))
+                    now = app.now()
+                    guess, velocity = lost_target_guess(app.state, now)
+                    search = self._search(
+                        cfg, guess, Drift(velocity, now, cfg.mission.search_chase_s)
+                    )
                     app.controller = search
                     self.rule.reset()
                 elif phase == Phase.APPROACH:
@@ -482,10 +524,11 @@ class DropMission:
             return "Arduino link lost: no load-cell samples, the gripper cannot be trusted"
         return None
 
-    def _search(self, cfg: Config, centre: Vec) -> WaypointController:
-        """The expanding-square search around ``centre`` (I), flown from the centre outwards."""
+    def _search(self, cfg: Config, centre: Vec, drift: Drift | None = None) -> WaypointController:
+        """The expanding-square search around ``centre`` (I), flown from the centre outwards;
+        with ``drift``, the whole pattern moves with it (a lost target's dead reckoning)."""
         points = [centre.copy(), *expanding_square(centre, cfg.mission.search_leg_m)]
-        return WaypointController(cfg, points, cfg.mission.search_speed_mps)
+        return WaypointController(cfg, points, cfg.mission.search_speed_mps, drift)
 
     def _target_fresh(self, app: Application) -> bool:
         target = app.state.target

@@ -65,6 +65,12 @@ class MissionConfig:
         gt=0,
         le=20,
     )
+    search_chase_s: float = spec(
+        "a lost target is looked for where it would be had it kept its predicted velocity, for "
+        "at most this long after the loss, then where that leaves it [s]",
+        ge=0,
+        le=60,
+    )
     waypoint_accel_mps2: float = spec(
         "horizontal acceleration limit while searching and returning: caps the load's swing "
         "at about 2 atan(a / g) [m/s^2]",
