@@ -60,6 +60,9 @@ class VehicleState:
     t_autopilot_warning: float | None = None
     """when the autopilot last said something of severity WARNING or worse while armed
     (STATUSTEXT: an EKF lane switch, a GPS glitch, a low battery), None if never [s]"""
+    nav_residual_m: float = 0.0
+    """how far the position estimate moved, over the last second, from where its own
+    velocity took it (horizontal; links/nav_consistency.py) [m]"""
 
 
 @dataclass(frozen=True)
@@ -186,7 +189,8 @@ class ReleaseCheck:
     fresh: bool
     """whether load and prediction are no older than max_estimate_age_s, the vehicle's
     telemetry no older than max_telemetry_age_s, and its position not in doubt (a GPS without a
-    3-D fix, an EKF reporting a glitch, a warning of the autopilot within warning_hold_s)"""
+    3-D fix, an EKF reporting a glitch, a warning of the autopilot within warning_hold_s, a
+    position straying more than max_nav_residual_m from its velocity)"""
     high_enough: bool
     """whether the vehicle is above min_height_m"""
     short_fall: bool

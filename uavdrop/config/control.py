@@ -178,6 +178,12 @@ class ReleaseConfig:
         ge=0,
         le=600,
     )
+    max_nav_residual_m: float = spec(
+        "no release while the autopilot's position estimate strays further than this from its "
+        "own velocity over the last second (links/nav_consistency.py) [m]",
+        gt=0,
+        le=10,
+    )
     max_fall_s: float = spec(
         "longest fall (open command to the box top, gripper latency included) a release may "
         "start [s]",

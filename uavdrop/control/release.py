@@ -158,12 +158,14 @@ class _Rule(ABC):
         if load is not None and prediction is not None:
             ages = (t - load.t, t - prediction.t)
             # a position the autopilot itself doubts (no 3-D fix, an EKF GPS glitch, a warning
-            # of its own not long ago) is no fresh estimate, however new its message
+            # of its own not long ago) or that strays from its own velocity is no fresh
+            # estimate, however new its message
             warned = vehicle.t_autopilot_warning
             trusted = (
                 vehicle.t_gps_fix_lost is None
                 and vehicle.t_ekf_doubt is None
                 and (warned is None or t - warned > cfg.warning_hold_s)
+                and vehicle.nav_residual_m <= cfg.max_nav_residual_m
             )
             fresh = (
                 trusted

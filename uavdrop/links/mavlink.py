@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import development as mavlink_development
 
 from uavdrop.config import LinksConfig, VehicleConfig
 from uavdrop.links.autopilot import CommandError
+from uavdrop.links.nav_consistency import NavConsistency
 from uavdrop.links.signing import enable_signing
 from uavdrop.links.transport import ByteStream, StreamClosedError
 from uavdrop.model.frames import (
@@ -303,6 +304,7 @@ class MavlinkLink:
         self._clock = ClockOffset()
         self.ground = GroundReference()
         """where heights are measured from (the ground where the vehicle armed)"""
+        self._nav = NavConsistency()
         self._acks: dict[int, asyncio.Future[int]] = {}
         self._command_lock = asyncio.Lock()
         self._heartbeat = asyncio.Event()
@@ -725,6 +727,7 @@ class MavlinkLink:
                 p_I=p_I,
                 v_I=v_I,
                 t_position=t,
+                nav_residual_m=self._nav.add(t, p_I, v_I),
             )
         elif kind == "HIGHRES_IMU":
             self._t_highres_rx = t_rx
