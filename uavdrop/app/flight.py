@@ -102,6 +102,7 @@ def mission_figures(
         "release_predicted_landing_xy_I": summary_xy(None if check is None else check.p_land_I),
         "release_predicted_target_xy_I": summary_xy(None if check is None else check.p_T_I),
         "release_refused": mission.interlock.refused,
+        "release_checks": mission.release_tally.as_dict(),
         "end_reason": mission.end_reason,
         "end_cause": mission.end_cause,
         "target_found": mission.target_found,

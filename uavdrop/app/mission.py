@@ -36,6 +36,7 @@ from uavdrop.config import Config
 from uavdrop.control.hold import HoldController
 from uavdrop.control.pid import CascadedPid
 from uavdrop.control.release import G_MPS2, ReleaseRule
+from uavdrop.control.release_tally import ReleaseTally
 from uavdrop.control.tracking import make_tracker
 from uavdrop.links.autopilot import CommandError
 from uavdrop.state import Phase, ReleaseCheck, Setpoint, SharedState, TargetTrack, Vec
@@ -323,6 +324,8 @@ class DropMission:
     flying)"""
     target_found: bool = False
     """whether the target was ever seen (an approach began)"""
+    release_tally: ReleaseTally = field(default_factory=ReleaseTally)
+    """the tracked checks, by what kept each from releasing"""
     _tracker: Controller | None = None
     _entered: float = 0.0
 
@@ -431,6 +434,8 @@ class DropMission:
                 why = f"no release within {self.duration_s:.0f} s"
                 if phase != Phase.SEARCH:
                     self._end("no_release_opportunity")
+                    blocker = self.release_tally.most_often()
+                    why += f": {blocker}" if blocker else ""
                 elif self.target_found:
                     self._end("target_lost")
                     why += ": the target was lost and not found again"
@@ -479,6 +484,7 @@ class DropMission:
             return False  # a freshly (re)acquired track: its prediction rests on few samples
         check = self.rule.check(app.now(), s.vehicle, s.load, s.prediction)
         s.release = check
+        self.release_tally.add(check)
         if not check.fire:
             return False
         self._enter(
