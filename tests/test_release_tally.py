@@ -5,25 +5,11 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
+from release_rig import waiting_check
 
 from uavdrop.control.release_tally import ReleaseTally
-from uavdrop.state import ReleaseCheck
 
-PASSING = ReleaseCheck(
-    t=0.0,
-    t_h=0.4,
-    p_land_I=None,
-    p_T_I=None,
-    miss_m=0.01,
-    inside_horizon=True,
-    fresh=True,
-    high_enough=True,
-    short_fall=True,
-    calm=True,
-    satisfied=True,
-    count=1,
-    fire=False,
-)
+PASSING = dataclasses.replace(waiting_check(0.0, 0.01), satisfied=True)
 
 
 @pytest.mark.parametrize(
