@@ -23,6 +23,18 @@ class LinksConfig:
         "requested ATTITUDE / LOCAL_POSITION_NED / IMU rate [Hz]", gt=0, le=400
     )
     heartbeat_hz: float = spec("companion heartbeat rate [Hz]", gt=0, le=50)
+    position_pull_s: float = spec(
+        "the position the application works in follows the autopilot's velocity and is pulled "
+        "to its position with this time constant (links/nav_frame.py; 0: the position as it "
+        "is) [s]",
+        ge=0,
+        le=60,
+    )
+    position_reset_m: float = spec(
+        "that position jumps back to the autopilot's when further from it than this [m]",
+        gt=0,
+        le=100,
+    )
     arduino_port: str = spec("Arduino serial device")
     arduino_baud: int = spec("Arduino baud rate [bit/s]", gt=0)
     arduino_heartbeat_hz: float = spec("heartbeat rate to the Arduino [Hz]", gt=0, le=50)

@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import development as mavlink_development
 from uavdrop.config import LinksConfig, VehicleConfig
 from uavdrop.links.autopilot import CommandError
 from uavdrop.links.nav_consistency import NavConsistency
+from uavdrop.links.nav_frame import NavFrame
 from uavdrop.links.signing import enable_signing
 from uavdrop.links.transport import ByteStream, StreamClosedError
 from uavdrop.model.frames import (
@@ -305,6 +306,7 @@ class MavlinkLink:
         self.ground = GroundReference()
         """where heights are measured from (the ground where the vehicle armed)"""
         self._nav = NavConsistency()
+        self._frame = NavFrame(links.position_pull_s, links.position_reset_m)
         self._acks: dict[int, asyncio.Future[int]] = {}
         self._command_lock = asyncio.Lock()
         self._heartbeat = asyncio.Event()
@@ -721,6 +723,7 @@ class MavlinkLink:
             p_I = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
             v_I = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
             p_I[2] = self.ground.height(float(p_I[2]), float(v_I[2]))
+            p_I = self._frame.update(t, p_I, v_I)
             new = dataclasses.replace(
                 v,
                 t=max(v.t, t),
