@@ -171,8 +171,15 @@ def test_a_followed_load_cut_by_the_window_is_searched_in_the_whole_frame(
     assert isinstance(whole, LoadDetection)
     following = LoadDetector(camera, LENGTH, CONFIG.perception, track=True)
     u, v = frame.labels.load_px
-    # the window's left edge through the load, its right edge through it, or far from it
-    for last in [(u + TRACK_WINDOW_PX - 2, v), (u - TRACK_WINDOW_PX + 2, v), (30.0, 30.0)]:
+    # the window's left edge through the load, its right edge through it, far from it, or
+    # centred beyond the image's edge (a load found cut by the edge: its centre lies outside)
+    outside = [(u, -TRACK_WINDOW_PX - 3.0), (camera.width_px + TRACK_WINDOW_PX + 3.0, v)]
+    for last in [
+        (u + TRACK_WINDOW_PX - 2, v),
+        (u - TRACK_WINDOW_PX + 2, v),
+        (30.0, 30.0),
+        *outside,
+    ]:
         following._last_load_px = last
         found = following.detect(frame.image, sc.R_I_B)
         assert isinstance(found, LoadDetection), found

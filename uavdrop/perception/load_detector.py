@@ -288,10 +288,11 @@ class LoadDetector:
         last, segmenter = self._last_load_px, self.segmenter
         if self.track and last is not None and isinstance(segmenter, ClassicalCableSegmenter):
             window = _window_around(last, TRACK_WINDOW_PX, cam.width_px, cam.height_px)
-            found = self._detect(segmenter.segment_window(image, window), R_I_B, window)
-            if not isinstance(found, NotFound):
-                self._last_load_px = found.load_px
-                return found
+            if window is not None:
+                found = self._detect(segmenter.segment_window(image, window), R_I_B, window)
+                if not isinstance(found, NotFound):
+                    self._last_load_px = found.load_px
+                    return found
         found = self._detect(segmenter.segment(image), R_I_B, None)
         self._last_load_px = None if isinstance(found, NotFound) else found.load_px
         return found
@@ -507,15 +508,13 @@ def _fmt(px: Pixel) -> str:
     return f"({px[0]:.1f}, {px[1]:.1f})"
 
 
-def _window_around(px: Pixel, half_px: int, w: int, h: int) -> Corners:
-    """The pixels within ``half_px`` of ``px``, clipped to a ``w`` x ``h`` image."""
+def _window_around(px: Pixel, half_px: int, w: int, h: int) -> Corners | None:
+    """The pixels within ``half_px`` of ``px``, clipped to a ``w`` x ``h`` image; None when
+    none of them is in the image (a load centred beyond the image's edge, by more than that)."""
     u, v = round(px[0]), round(px[1])
-    return (
-        max(0, u - half_px),
-        max(0, v - half_px),
-        min(w, u + half_px + 1),
-        min(h, v + half_px + 1),
-    )
+    x0, y0 = max(0, u - half_px), max(0, v - half_px)
+    x1, y1 = min(w, u + half_px + 1), min(h, v + half_px + 1)
+    return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
 
 def _reaches_edge(box: tuple[int, int, int, int], window: Corners, size: tuple[int, int]) -> bool:
