@@ -26,7 +26,8 @@ from uavdrop.state import Vec
 
 
 class NavFrame:
-    """The velocity-consistent position [m, I] from the autopilot's position and velocity."""
+    """The velocity-consistent position [m, I] from a position and a velocity (the autopilot's;
+    the SITL world's vehicle also moves so on the SITL's truth, whose positions are rounded)."""
 
     def __init__(self, pull_s: float, reset_m: float) -> None:
         self.pull_s = pull_s

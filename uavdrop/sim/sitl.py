@@ -38,6 +38,7 @@ import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from uavdrop.links.mavlink import ClockOffset, GroundReference
+from uavdrop.links.nav_frame import NavFrame
 from uavdrop.links.transport import ByteStream
 from uavdrop.model.frames import euler_ned_to_enu, euler_to_matrix, ned_to_enu
 from uavdrop.sim.faults import GCS_COMPONENT, GCS_SYSTEM
@@ -103,7 +104,7 @@ class SitlCoupler:
         self._attitude = TimedTrack(angles=True)
         self._rates = TimedTrack()
         self._stamp: tuple[float, float] | None = None
-        self._p_world: Vec | None = None
+        self._truth_frame = NavFrame(TRUTH_PULL_S, reset_m=math.inf)
         self._steps = 0
         self._mav = mavlink2.MAVLink(None)
         self._mav.robust_parsing = True
@@ -207,12 +208,7 @@ class SitlCoupler:
         the truth's velocity integrated, pulled to its position (TRUTH_PULL_S)."""
         if self.source != "truth":
             return pose.p_I
-        if self._p_world is None:
-            self._p_world = pose.p_I.copy()
-        else:
-            pull = (pose.p_I - self._p_world) * (self.dt / TRUTH_PULL_S)
-            self._p_world = self._p_world + self.dt * pose.v_I + pull
-        return self._p_world
+        return self._truth_frame.update(pose.t, pose.p_I, pose.v_I)
 
 
 def world_time(lag_s: float) -> Callable[[], float]:
