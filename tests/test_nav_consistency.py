@@ -7,11 +7,12 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from release_rig import hanging_load
 
 from uavdrop.config import load_config
 from uavdrop.control.release import make_release_rule
 from uavdrop.links.nav_consistency import WINDOW_S, NavConsistency
-from uavdrop.state import LoadEstimate, TargetPrediction, VehicleState
+from uavdrop.state import TargetPrediction, VehicleState
 
 Path2 = Callable[[float], tuple[float, float]]
 
@@ -73,14 +74,7 @@ def test_a_straying_estimate_is_no_fresh_estimate_for_the_release(
         t_attitude=t,
         nav_residual_m=residual_m,
     )
-    load = LoadEstimate(
-        t=t,
-        n_I=np.array([0.0, 0.0, -1.0]),
-        ndot_I=np.zeros(3),
-        eta_L=(0.0, 0.0),
-        etadot_L=(0.0, 0.0),
-        d_std_mps2=0.1,  # a drag estimated as calm
-    )
+    load = hanging_load(t, d_std_mps2=0.1)  # a drag estimated as calm
     times = t + 0.05 * np.arange(21)
     p = np.column_stack([np.zeros(21), np.zeros(21), np.full(21, cfg.target.height_m)])
     prediction = TargetPrediction(t=t, times=times, p_T_I=p, v_T_I=np.zeros((21, 3)))

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from release_rig import hanging_load
 
 from uavdrop.app.mission import Drift, WaypointController, expanding_square, lost_target_guess
 from uavdrop.config import Config, load_config
@@ -37,13 +38,7 @@ def _flying_east(speed_mps: float, t: float = 1.0) -> tuple[VehicleState, LoadEs
         t_position=t,
         t_attitude=t,
     )
-    load = LoadEstimate(
-        t=t,
-        n_I=np.array([0.0, 0.0, -1.0]),
-        ndot_I=np.zeros(3),
-        eta_L=(0.0, 0.0),
-        etadot_L=(0.0, 0.0),
-    )
+    load = hanging_load(t)
     return vehicle, load
 
 

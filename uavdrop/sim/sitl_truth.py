@@ -94,8 +94,9 @@ class SitlTruth:
         kind = msg.get_type()
         if kind == "SIM_STATE":
             # the degE7 extension fields; without them, the float fields in degrees
-            lat = msg.lat_int * 1e-7 if msg.lat_int or msg.lon_int else float(msg.lat)
-            lon = msg.lon_int * 1e-7 if msg.lat_int or msg.lon_int else float(msg.lon)
+            extension = bool(msg.lat_int or msg.lon_int)
+            lat = msg.lat_int * 1e-7 if extension else float(msg.lat)
+            lon = msg.lon_int * 1e-7 if extension else float(msg.lon)
             alt = float(msg.alt)
             v_ned = (msg.vn, msg.ve, msg.vd)
         elif kind == "HIL_STATE_QUATERNION":
