@@ -55,3 +55,15 @@ def test_no_pull_passes_the_estimate_through() -> None:
     frame.update(0.0, np.zeros(3), np.zeros(3))
     p = frame.update(0.02, np.array([0.0, 0.3, 0.0]), np.zeros(3))
     assert p == pytest.approx([0.0, 0.3, 0.0])
+
+
+def test_a_restart_takes_the_estimate_and_integrates_from_there() -> None:
+    """Disarmed, the estimate is taken as it is (0.3 m off the frame's integral); armed, the
+    frame moves on from it with the velocity: 1 m/s east for 0.5 s."""
+    frame = NavFrame(3.0, 1.5)
+    frame.update(0.0, np.zeros(3), np.zeros(3))
+    p = frame.restart(0.02, np.array([0.0, 0.3, 0.0]), np.array([1.0, 0.0, 0.0]))
+    assert p == pytest.approx([0.0, 0.3, 0.0])
+    for k in range(1, 26):
+        p = frame.update(0.02 + k / 50, np.array([k / 50, 0.3, 0.0]), np.array([1.0, 0.0, 0.0]))
+    assert p == pytest.approx([0.5, 0.3, 0.0], abs=1e-12)

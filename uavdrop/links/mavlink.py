@@ -723,7 +723,8 @@ class MavlinkLink:
             p_I = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
             v_I = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
             p_I[2] = self.ground.height(float(p_I[2]), float(v_I[2]))
-            p_I = self._frame.update(t, p_I, v_I)
+            frame = self._frame.update if self.ground.armed else self._frame.restart
+            p_I = frame(t, p_I, v_I)
             new = dataclasses.replace(
                 v,
                 t=max(v.t, t),

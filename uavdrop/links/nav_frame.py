@@ -12,8 +12,9 @@ and the relative geometry the release rests on is free of it; the pull keeps the
 a few tenths of a metre of the estimate over minutes (geofence, home, the return). A frame
 further than ``position_reset_m`` from the estimate (a GPS glitch, a reset of the autopilot's
 own origin) jumps back to it: the target track follows such a jump (estimation/position_jump.py).
-Both heights and horizontal positions are filtered. ``position_pull_s = 0`` passes the estimate
-through.
+Both heights and horizontal positions are filtered, in flight: while the vehicle is disarmed
+the estimate is used as it is (:meth:`NavFrame.restart`). ``position_pull_s = 0`` passes the
+estimate through.
 """
 
 from __future__ import annotations
@@ -37,6 +38,14 @@ class NavFrame:
         self.resets = 0
         """jumps back to the estimate (the first sample not counted)"""
         self._last: tuple[float, Vec, Vec] | None = None
+
+    def restart(self, t: float, p_I: Vec, v_I: Vec) -> Vec:
+        """Start the frame anew at the estimate's ``p_I`` [m] and ``v_I`` [m/s] at ``t`` [s] and
+        return ``p_I``: on the ground, disarmed, the application uses the estimate as it is
+        (heights from where it arms, the world laid around where it arms)."""
+        p: Vec = np.asarray(p_I, dtype=float)
+        self._last = (t, p, np.asarray(v_I, dtype=float))
+        return p
 
     def update(self, t: float, p_I: Vec, v_I: Vec) -> Vec:
         """The frame's position at ``t`` [s] for the estimate's ``p_I`` [m] and ``v_I`` [m/s]."""
